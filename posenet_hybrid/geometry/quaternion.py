@@ -1,0 +1,179 @@
+"""Unit quaternions, **(w, x, y, z) order everywhere** (thesis §2.1.4, Eq. 2.43–2.47).
+
+``q`` and ``-q`` are the same rotation; functions that return a quaternion
+from a rotation (:func:`from_matrix`, :func:`from_axis_angle`) return the one
+with ``w ≥ 0``. Compare rotations on the group (:mod:`.distances`), not by
+component. All functions take any leading batch shape ``...``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..errors import check_last_dims
+from ._safe import eps_for, safe_norm
+
+
+def identity(*shape: int, dtype=None, device=None) -> torch.Tensor:
+    """Identity quaternions ``(1, 0, 0, 0)`` of shape ``(*shape, 4)``."""
+    q = torch.zeros(*shape, 4, dtype=dtype, device=device)
+    q[..., 0] = 1
+    return q
+
+
+def multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
+    """Hamilton product ``q1 ∘ q2`` of ``(..., 4)`` (w, x, y, z) quaternions (broadcasting).
+
+    ``to_matrix(multiply(q1, q2)) == to_matrix(q1) @ to_matrix(q2)``.
+    """
+    check_last_dims("q1", q1, (4,))
+    check_last_dims("q2", q2, (4,))
+    w1, x1, y1, z1 = q1.unbind(-1)
+    w2, x2, y2, z2 = q2.unbind(-1)
+    return torch.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        dim=-1,
+    )
+
+
+def conjugate(q: torch.Tensor) -> torch.Tensor:
+    """``(w, −x, −y, −z)``: the inverse rotation of a unit (w, x, y, z) quaternion."""
+    check_last_dims("q", q, (4,))
+    return q * torch.tensor([1, -1, -1, -1], dtype=q.dtype, device=q.device)
+
+
+def normalize(q: torch.Tensor) -> torch.Tensor:
+    """Scale ``(..., 4)`` quaternions to unit length; a zero quaternion becomes the identity.
+
+    Gradients stay finite at zero. (Input validation with warnings lives in
+    :func:`posenet_hybrid.sensors` readers, not here.)
+    """
+    check_last_dims("q", q, (4,))
+    n = safe_norm(q, keepdim=True)
+    ok = n > eps_for(q)
+    unit = q / torch.where(ok, n, torch.ones_like(n))
+    return torch.where(ok, unit, identity(dtype=q.dtype, device=q.device).expand_as(q))
+
+
+def rotate(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Rotate ``(..., 3)`` points by ``(..., 4)`` (w, x, y, z) unit quaternions."""
+    check_last_dims("q", q, (4,))
+    check_last_dims("p", p, (3,))
+    q, p = torch.broadcast_tensors(q, torch.cat([torch.zeros_like(p[..., :1]), p], -1))
+    w, u, p = q[..., :1], q[..., 1:], p[..., 1:]
+    t = 2 * torch.cross(u, p, dim=-1)
+    return p + w * t + torch.cross(u, t, dim=-1)
+
+
+def to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """``(..., 4)`` (w, x, y, z) quaternions → ``(..., 3, 3)`` rotation matrices.
+
+    The quaternion is normalised first, so any non-zero input gives a rotation.
+    """
+    check_last_dims("q", q, (4,))
+    w, x, y, z = normalize(q).unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(*q.shape[:-1], 3, 3)
+
+
+def from_matrix(R: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)`` rotation matrices → ``(..., 4)`` (w, x, y, z) unit quaternions, ``w ≥ 0``.
+
+    Largest-pivot method (Shepperd): of the four candidates ``4w², 4x², 4y²,
+    4z²`` the largest (≥ 1) is taken as the pivot, so no division by a small
+    number occurs; arguments of the square roots are clamped so gradients of
+    the unused candidates stay finite.
+    """
+    check_last_dims("R", R, (3, 3))
+    r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    r20, r21, r22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    pivots = torch.stack(
+        [1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22, 1 - r00 - r11 + r22],
+        dim=-1,
+    )
+    # Each row k is 4·q_k·q: the candidate quaternion scaled by its own pivot component.
+    cand = torch.stack(
+        [
+            torch.stack([pivots[..., 0], r21 - r12, r02 - r20, r10 - r01], -1),
+            torch.stack([r21 - r12, pivots[..., 1], r01 + r10, r02 + r20], -1),
+            torch.stack([r02 - r20, r01 + r10, pivots[..., 2], r12 + r21], -1),
+            torch.stack([r10 - r01, r02 + r20, r12 + r21, pivots[..., 3]], -1),
+        ],
+        dim=-2,
+    )
+    denom = 2 * torch.sqrt(pivots.clamp_min(0.1))  # pivot = 4 q_k², so 4 q_k = 2 √pivot
+    cand = cand / denom[..., None]
+    best = pivots.argmax(-1)
+    q = torch.gather(cand, -2, best[..., None, None].expand(*best.shape, 1, 4)).squeeze(-2)
+    q = normalize(q)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
+def from_axis_angle(w: torch.Tensor) -> torch.Tensor:
+    """Rotation vectors ``θω`` ``(..., 3)`` → (w, x, y, z) quaternions ``(cos θ/2, sin θ/2 · ω)``.
+
+    Exact at θ = 0 (Taylor series of ``sin(θ/2)/θ``); ``w ≥ 0`` for θ ≤ π.
+    """
+    check_last_dims("w", w, (3,))
+    theta2 = (w * w).sum(-1, keepdim=True)
+    small = theta2 < (1e-6 if w.dtype == torch.float64 else 1e-3)
+    t2 = torch.where(small, torch.ones_like(theta2), theta2)
+    t = torch.sqrt(t2)
+    half_sinc = torch.where(small, 0.5 - theta2 / 48 + theta2**2 / 3840, torch.sin(0.5 * t) / t)
+    cos_half = torch.where(small, 1 - theta2 / 8 + theta2**2 / 384, torch.cos(0.5 * t))
+    return torch.cat([cos_half, half_sinc * w], dim=-1)
+
+
+def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
+    """(w, x, y, z) quaternions ``(..., 4)`` → rotation vectors ``(..., 3)`` with angle in ``[0, π]``.
+
+    ``θ = 2·atan2(|q_xyz|, |q_w|)``: accurate near 0 and near π, gradients
+    finite at the identity.
+    """
+    check_last_dims("q", q, (4,))
+    q = normalize(q)
+    q = torch.where(q[..., :1] < 0, -q, q)
+    w, v = q[..., :1], q[..., 1:]
+    n2 = (v * v).sum(-1, keepdim=True)
+    small = n2 < (1e-8 if q.dtype == torch.float64 else 1e-4)
+    n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
+    ws = torch.where(small, w, torch.ones_like(w))  # w ≈ 1 where the series is used
+    factor = torch.where(small, 2 / ws - (2.0 / 3.0) * n2 / ws**3, 2 * torch.atan2(n, w) / n)
+    return factor * v
+
+
+def slerp(q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor | float) -> torch.Tensor:
+    """Spherical linear interpolation along the shorter arc between (w, x, y, z) quaternions.
+
+    Args:
+        q0, q1: ``(..., 4)`` unit quaternions.
+        t: interpolation parameter in ``[0, 1]``, a float or a tensor broadcastable to ``(...)``.
+
+    Returns:
+        ``(..., 4)`` unit quaternions; ``t = 0`` gives ``q0``, ``t = 1`` gives ``±q1``.
+    """
+    check_last_dims("q0", q0, (4,))
+    check_last_dims("q1", q1, (4,))
+    q0, q1 = normalize(q0), normalize(q1)
+    q1 = torch.where((q0 * q1).sum(-1, keepdim=True) < 0, -q1, q1)
+    t = torch.as_tensor(t, dtype=q0.dtype, device=q0.device)
+    t = t[..., None] if t.dim() > 0 else t
+    # half angle between q0 and q1 without acos: Ω/2 = atan2(|q1 − q0|, |q1 + q0|)
+    omega = 2 * torch.atan2(safe_norm(q1 - q0, keepdim=True), safe_norm(q1 + q0, keepdim=True))
+    small = omega < (1e-6 if q0.dtype == torch.float64 else 1e-3)
+    s = torch.sin(torch.where(small, torch.ones_like(omega), omega))
+    a = torch.where(small, 1 - t, torch.sin((1 - t) * omega) / s)
+    b = torch.where(small, t, torch.sin(t * omega) / s)
+    return normalize(a * q0 + b * q1)
