@@ -144,7 +144,8 @@ def is_rotation(R: torch.Tensor, atol: float | None = None) -> torch.Tensor:
 def _atan2_safe(y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     """``atan2`` whose gradient is 0 (not NaN) where ``x = y = 0``."""
     zero = (x == 0) & (y == 0)
-    return torch.where(zero, torch.zeros_like(x), torch.atan2(y, torch.where(zero, torch.ones_like(x), x)))
+    safe_x = torch.where(zero, torch.ones_like(x), x)
+    return torch.where(zero, torch.zeros_like(x), torch.atan2(y, safe_x))
 
 
 def euler_angles(R: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
@@ -153,7 +154,7 @@ def euler_angles(R: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
     The product of three revolute joints about fixed (rest-frame) axes — the
     ball-joint parametrisation of thesis §2.1.9 (a generalised Tait–Bryan
     decomposition). The middle angle is in ``[−π/2, π/2]``; at gimbal lock
-    (``|θ2| = π/2``) ``θ3 = 0`` is chosen. Gradients stay finite there.
+    (``|θ2| = π/2``) ``θ3 = 0`` (up to rounding) is chosen. Gradients stay finite there.
     See :func:`posenet_hybrid.tracking.ik.solve_ball_joint` for the Paden–Kahan
     solver that returns both solutions.
 
@@ -177,5 +178,10 @@ def euler_angles(R: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
     lock = cb < (1e-9 if R.dtype == torch.float64 else 1e-5)
     t1 = torch.where(lock, _atan2_safe(Rp[..., 2, 1], Rp[..., 1, 1]),
                      _atan2_safe(-Rp[..., 1, 2], Rp[..., 2, 2]))
-    t3 = torch.where(lock, torch.zeros_like(t1), _atan2_safe(-Rp[..., 0, 1], Rp[..., 0, 0]))
+    # θ3 from the remainder Rx(θ1)ᵀ Rp = Ry(θ2) Rz(θ3) (its row 1 is (sin θ3, cos θ3, 0)), so an
+    # ill-conditioned θ1 near gimbal lock is compensated and the angles recompose R exactly;
+    # at lock this gives θ3 = 0 up to rounding.
+    c1, s1 = torch.cos(t1), torch.sin(t1)
+    t3 = _atan2_safe(c1 * Rp[..., 1, 0] + s1 * Rp[..., 2, 0],
+                     c1 * Rp[..., 1, 1] + s1 * Rp[..., 2, 1])
     return torch.stack([t1, t2, s * t3], dim=-1)

@@ -1,0 +1,15 @@
+"""Readers and writers of real motion-capture formats.
+
+Each reader returns a :class:`posenet_hybrid.body.motion.Motion` whose
+skeleton mirrors the file (joints in file order, end sites as 0-DoF joints
+named ``<parent>_end``) and whose poses are in this package's pose vector
+(root twist, then revolute joint angles). Malformed files raise
+:class:`posenet_hybrid.errors.FormatError` naming the file and line.
+"""
+
+from .asf_amc import read_asf_amc
+from .bvh import read_bvh, write_bvh
+from .cmu_expmap import read_cmu_expmap
+from .deepmimic import read_deepmimic
+
+__all__ = ["read_bvh", "write_bvh", "read_asf_amc", "read_cmu_expmap", "read_deepmimic"]

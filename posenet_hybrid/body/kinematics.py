@@ -1,0 +1,312 @@
+"""Batched forward kinematics and pose Jacobians (thesis §2.1.8–2.1.9, Eq. 2.50–2.58, 4.15–4.17).
+
+The product of exponentials (Eq. 2.50 / 4.2) is evaluated level by level over
+the kinematic tree: one batched matrix product per tree depth, never a loop
+over particles. The pose Jacobian (Eq. 2.58) is analytic: column ``i`` of a
+revolute DoF is ``ξ̂'_i p_s = ω'_i × (p_s − q'_i)``, the spatial twist of the
+joint transformed to the current pose (Eq. 2.51), and the first six columns
+are ``[I | −p̂_s]`` with respect to a twist increment ``δ`` composed on the left
+of the root motion, ``G_root ← se3.exp(δ) · G_root`` (:meth:`KinematicChain.retract`).
+An autograd route (``torch.func``) differentiating the same retraction gives the
+same Jacobians and is used to test the analytic one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from ..errors import ShapeError
+from ..geometry import se3, so3
+from .skeleton import Skeleton
+
+
+@dataclass
+class ChainState:
+    """Global joint frames of a batch of poses.
+
+    Attributes:
+        R: ``(B, J, 3, 3)`` rotation of each joint's bone frame (world).
+        t: ``(B, J, 3)`` translation of each joint's bone transform.
+        axes: ``(B, n, 3)`` DoF axes ``ω'_i`` transformed to the current pose.
+        positions: ``(B, J, 3)`` posed joint positions ``q'_j``.
+    """
+
+    R: torch.Tensor
+    t: torch.Tensor
+    axes: torch.Tensor
+    positions: torch.Tensor
+
+
+class KinematicChain(nn.Module):
+    """Forward kinematics of a :class:`Skeleton` with analytic and autograd Jacobians.
+
+    All methods take poses ``x`` of shape ``(B, D)`` (``D = 6 + n``; any
+    leading shape ``(..., D)`` is accepted and flattened), root twist first
+    (Eq. 2.54). Buffers hold the constants, so ``.to(device, dtype)`` moves
+    everything.
+    """
+
+    def __init__(self, skeleton: Skeleton, dtype: torch.dtype = torch.float32):
+        super().__init__()
+        self.skeleton = skeleton
+        J, n = skeleton.n_joints, skeleton.n_dofs
+        axes = skeleton.axes(dtype)
+        K = so3.hat(axes)
+        self.register_buffer("axes", axes)
+        self.register_buffer("K", K)
+        self.register_buffer("K2", K @ K)
+        self.register_buffer("rest", skeleton.rest_positions.to(dtype))
+        # Per joint, up to `width` DoF slots; empty slots point at an identity slot (index n).
+        per_joint: list[list[int]] = [[] for _ in range(J)]
+        for i, d in enumerate(skeleton.dofs):
+            per_joint[d.joint].append(i)
+        self.width = max([len(p) for p in per_joint] + [1])
+        slots = torch.full((J, self.width), n, dtype=torch.long)
+        slot_of_dof = torch.zeros(n, dtype=torch.long)
+        for j, p in enumerate(per_joint):
+            for k, i in enumerate(p):
+                slots[j, k] = i
+                slot_of_dof[i] = k
+        self.register_buffer("slots", slots)
+        self.register_buffer("slot_of_dof", slot_of_dof)
+        self.register_buffer("dof_joint", torch.tensor(skeleton.dof_joints, dtype=torch.long))
+        # Tree levels: joints at each depth and the position of their parents in the level above.
+        depth = skeleton.depth()
+        levels = [[j for j in range(J) if depth[j] == d] for d in range(max(depth) + 1)]
+        self._n_levels = len(levels)
+        for d, lev in enumerate(levels):
+            self.register_buffer(f"_level{d}", torch.tensor(lev, dtype=torch.long))
+            if d > 0:
+                prev = {j: k for k, j in enumerate(levels[d - 1])}
+                par = [prev[skeleton.parents[j]] for j in lev]
+                self.register_buffer(f"_parent_pos{d}", torch.tensor(par, dtype=torch.long))
+        order = [j for lev in levels for j in lev]
+        self.register_buffer("_unsort", torch.argsort(torch.tensor(order)))
+        # ancestor[j, i]: DoF i moves joint j's bone (its joint is j or an ancestor of j).
+        anc = torch.zeros(J, n, dtype=torch.bool)
+        for j in range(J):
+            path = set(skeleton.ancestors(j))
+            for i, d in enumerate(skeleton.dofs):
+                anc[j, i] = d.joint in path
+        self.register_buffer("ancestor", anc)
+        self.register_buffer("bone_joints", torch.tensor(skeleton.bone_joints, dtype=torch.long))
+        self.register_buffer("joint_bone", torch.tensor(skeleton.joint_bone, dtype=torch.long))
+
+    def _apply(self, fn, recurse=True):
+        # Re-derive the float constants from the skeleton's float64 values, so that
+        # chain.double() after a float32 construction keeps full precision.
+        super()._apply(fn, recurse)
+        dtype, device = self.rest.dtype, self.rest.device
+        axes = self.skeleton.axes(torch.float64)
+        K = so3.hat(axes)
+        self.axes = axes.to(device, dtype)
+        self.K = K.to(device, dtype)
+        self.K2 = (K @ K).to(device, dtype)
+        self.rest = self.skeleton.rest_positions.to(device, dtype)
+        return self
+
+    # ------------------------------------------------------------ helpers
+    @property
+    def pose_dim(self) -> int:
+        return self.skeleton.pose_dim
+
+    def _flat(self, x: torch.Tensor) -> tuple[torch.Tensor, tuple[int, ...]]:
+        if x.shape[-1:] != (self.pose_dim,):
+            raise ShapeError(f"pose must have shape (..., {self.pose_dim}), got {tuple(x.shape)}")
+        if x.dtype != self.rest.dtype:
+            raise ShapeError(f"pose is {x.dtype} but the chain holds {self.rest.dtype} constants; "
+                             "convert one of them (e.g. chain.double() or x.float())")
+        return x.reshape(-1, self.pose_dim), tuple(x.shape[:-1])
+
+    def dof_rotations(self, theta: torch.Tensor) -> torch.Tensor:
+        """``exp(θ_i ω̂_i)`` by Rodrigues with precomputed ``ω̂, ω̂²`` (Eq. 2.16): ``(B, n) -> (B, n, 3, 3)``."""
+        s, c = torch.sin(theta)[..., None, None], torch.cos(theta)[..., None, None]
+        eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
+        return eye + s * self.K + (1 - c) * self.K2
+
+    def state(self, x: torch.Tensor, root: torch.Tensor | None = None) -> ChainState:
+        """Global frames of all joints for ``(B, D)`` poses.
+
+        Args:
+            x: ``(B, D)`` poses.
+            root: optional ``(B, 4, 4)`` root motion to use instead of ``se3.exp(x[:, :6])``.
+        """
+        B = x.shape[0]
+        G0 = se3.exp(x[:, :6]) if root is None else root
+        R_root, t_root = G0[:, :3, :3], G0[:, :3, 3]
+        Rd = self.dof_rotations(x[:, 6:])
+        eye = torch.eye(3, dtype=x.dtype, device=x.device).expand(B, 1, 3, 3)
+        Rd = torch.cat([Rd, eye], dim=1)  # identity slot at index n
+        slot_R = Rd[:, self.slots]  # (B, J, width, 3, 3)
+        # partial products P_k = R_1 ⋯ R_k within each joint (P_0 = I)
+        partial = [eye.expand(B, self.skeleton.n_joints, 3, 3)]
+        for k in range(self.width):
+            partial.append(partial[-1] @ slot_R[:, :, k])
+        R_local = partial[-1]
+        q = self.rest
+        t_local = q - (R_local @ q[..., None])[..., 0]  # (I − R) q: rotation about the joint
+        Rs, ts, Rps = [], [], []
+        Rp, tp = R_root[:, None], t_root[:, None]
+        for d in range(self._n_levels):
+            lev = getattr(self, f"_level{d}")
+            if d > 0:
+                pos = getattr(self, f"_parent_pos{d}")
+                Rp, tp = Rs[-1][:, pos], ts[-1][:, pos]
+            Rl, tl = R_local[:, lev], t_local[:, lev]
+            Rps.append(Rp.expand(B, len(lev), 3, 3))
+            Rs.append(Rp @ Rl)
+            ts.append((Rp @ tl[..., None])[..., 0] + tp)
+        R = torch.cat(Rs, 1)[:, self._unsort]
+        t = torch.cat(ts, 1)[:, self._unsort]
+        R_parent = torch.cat(Rps, 1)[:, self._unsort]
+        positions = (R @ q[..., None])[..., 0] + t
+        # ω'_i = R_parent(joint) · P_{k(i)} · ω_i
+        j = self.dof_joint
+        P = torch.stack(partial[:-1], dim=2)[:, j, self.slot_of_dof]  # (B, n, 3, 3)
+        axes = (R_parent[:, j] @ P @ self.axes[..., None])[..., 0]
+        return ChainState(R, t, axes, positions)
+
+    # --------------------------------------------------------- public API
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Bone transforms ``(..., n_bones, 4, 4)`` in ``skeleton.bone_names`` order (Eq. 2.50).
+
+        Each maps rest-pose world points of that bone to posed world points.
+        """
+        xf, lead = self._flat(x)
+        st = self.state(xf)
+        G = se3.from_rt(st.R[:, self.bone_joints], st.t[:, self.bone_joints])
+        return G.reshape(*lead, self.skeleton.n_bones, 4, 4)
+
+    def joint_positions(self, x: torch.Tensor) -> torch.Tensor:
+        """Posed joint positions ``(..., J, 3)`` in metres."""
+        xf, lead = self._flat(x)
+        return self.state(xf).positions.reshape(*lead, self.skeleton.n_joints, 3)
+
+    def bone_rotations(self, x: torch.Tensor) -> torch.Tensor:
+        """World rotations of the bones ``(..., n_bones, 3, 3)``."""
+        xf, lead = self._flat(x)
+        return self.state(xf).R[:, self.bone_joints].reshape(*lead, self.skeleton.n_bones, 3, 3)
+
+    @staticmethod
+    def _check_points(points: torch.Tensor, bone_index: torch.Tensor) -> None:
+        if points.shape[-1:] != (3,) or bone_index.dim() != 1 or points.shape[-2] != len(bone_index):
+            raise ShapeError(
+                f"points must be (N, 3) or (B, N, 3) with bone_index (N,), got "
+                f"{tuple(points.shape)} and {tuple(bone_index.shape)}"
+            )
+
+    def _posed_points(self, st: ChainState, points, bone_index) -> torch.Tensor:
+        j = self.bone_joints[bone_index]
+        return (st.R[:, j] @ points[..., None])[..., 0] + st.t[:, j]
+
+    def transform_points(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor
+                         ) -> torch.Tensor:
+        """Pose rest-frame points: ``(B, D), (N, 3), (N,) -> (B, N, 3)``.
+
+        Args:
+            x: ``(B, D)`` poses.
+            points: ``(N, 3)`` (or ``(B, N, 3)``) points in the rest pose, world frame.
+            bone_index: ``(N,)`` index into ``skeleton.bone_names`` of each point's bone.
+        """
+        self._check_points(points, bone_index)
+        xf, lead = self._flat(x)
+        out = self._posed_points(self.state(xf), points, bone_index)
+        return out.reshape(*lead, *out.shape[-2:])
+
+    def pose_jacobian(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor
+                      ) -> torch.Tensor:
+        """Analytic pose Jacobian ``J_p(x; p_s)`` of Eq. (2.58): ``(B, N, 3, D)``.
+
+        Columns 0–5: ``[I | −p̂_s]`` for a left twist increment of the root
+        (``(δv, δω)``); column ``6+i``: ``ω'_i × (p_s − q'_i)`` if DoF ``i``
+        moves the point's bone, else 0.
+        """
+        self._check_points(points, bone_index)
+        xf, lead = self._flat(x)
+        st = self.state(xf)
+        p = self._posed_points(st, points, bone_index)  # (B, N, 3)
+        B, N = p.shape[:2]
+        eye = torch.eye(3, dtype=p.dtype, device=p.device).expand(B, N, 3, 3)
+        root = torch.cat([eye, -so3.hat(p)], dim=-1)
+        q = st.positions[:, self.dof_joint]  # (B, n, 3)
+        w = st.axes
+        cols = torch.cross(w[:, None].expand(B, N, -1, 3),
+                           p[:, :, None] - q[:, None], dim=-1)  # (B, N, n, 3)
+        mask = self.ancestor[self.bone_joints[bone_index]]  # (N, n)
+        cols = cols * mask[None, :, :, None].to(cols.dtype)
+        Jp = torch.cat([root, cols.transpose(-1, -2)], dim=-1)
+        return Jp.reshape(*lead, N, 3, self.pose_dim)
+
+    def orientation_jacobian(self, x: torch.Tensor, bone_index: torch.Tensor) -> torch.Tensor:
+        """Angular-velocity Jacobian of bone rotations (Eq. 4.15–4.17): ``(B, S, 3, D)``.
+
+        For ``R_b(retract(x, dx)) ≈ exp(ŵ) R_b(x)``, ``w = J dx``: columns 0–5
+        are ``[0 | I]``, column ``6+i`` is ``ω'_i`` if DoF ``i`` moves bone ``b``.
+
+        Args:
+            x: ``(B, D)`` poses.
+            bone_index: ``(S,)`` bone indices (e.g. the bones carrying IMUs).
+        """
+        xf, lead = self._flat(x)
+        st = self.state(xf)
+        B, S = xf.shape[0], len(bone_index)
+        mask = self.ancestor[self.bone_joints[bone_index]].to(xf.dtype)  # (S, n)
+        cols = st.axes[:, None] * mask[None, :, :, None]  # (B, S, n, 3)
+        eye = torch.eye(3, dtype=xf.dtype, device=xf.device).expand(B, S, 3, 3)
+        root = torch.cat([torch.zeros_like(eye), eye], dim=-1)
+        Jw = torch.cat([root, cols.transpose(-1, -2)], dim=-1)
+        return Jw.reshape(*lead, S, 3, self.pose_dim)
+
+    def retract(self, x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
+        """Apply a step: root ``G ← se3.exp(dx[:6]) · G`` (tangent space, no gimbal lock), angles ``+ dx[6:]``.
+
+        Args:
+            x, dx: ``(..., D)``.
+
+        Returns:
+            ``(..., D)`` new poses (the root twist re-expressed by ``se3.log``).
+        """
+        root = se3.log(se3.exp(dx[..., :6]) @ se3.exp(x[..., :6]))
+        return torch.cat([root, x[..., 6:] + dx[..., 6:]], dim=-1)
+
+    # ------------------------------------------------------ autograd route
+    def _retracted_state(self, dx: torch.Tensor, x: torch.Tensor) -> ChainState:
+        """State at ``retract(x, dx)`` for one pose ``(D,)``, composed without the log."""
+        G0 = se3.exp(dx[:6]) @ se3.exp(x[:6])
+        xr = torch.cat([x[:6], x[6:] + dx[6:]])[None]
+        return self.state(xr, root=G0[None])
+
+    def pose_jacobian_autograd(self, x: torch.Tensor, points: torch.Tensor,
+                               bone_index: torch.Tensor, mode: str = "jacfwd") -> torch.Tensor:
+        """Pose Jacobian by ``torch.func`` (``mode`` = ``"jacfwd"`` or ``"jacrev"``): ``(B, N, 3, D)``.
+
+        Differentiates ``transform_points(retract(x, dx))`` at ``dx = 0``.
+        """
+        self._check_points(points, bone_index)
+        xf, lead = self._flat(x)
+        jac = {"jacfwd": torch.func.jacfwd, "jacrev": torch.func.jacrev}[mode]
+
+        def f(dx, x1):
+            return self._posed_points(self._retracted_state(dx, x1), points, bone_index)[0]
+
+        J = torch.func.vmap(jac(f))(torch.zeros_like(xf), xf)
+        return J.reshape(*lead, *J.shape[-3:])
+
+    def orientation_jacobian_autograd(self, x: torch.Tensor, bone_index: torch.Tensor,
+                                      mode: str = "jacfwd") -> torch.Tensor:
+        """Orientation Jacobian by ``torch.func``: column k = ``vee(∂R/∂dx_k · Rᵀ)``; ``(B, S, 3, D)``."""
+        xf, lead = self._flat(x)
+        jac = {"jacfwd": torch.func.jacfwd, "jacrev": torch.func.jacrev}[mode]
+        joints = self.bone_joints[bone_index]
+
+        def f(dx, x1):
+            return self._retracted_state(dx, x1).R[0, joints]
+
+        dR = torch.func.vmap(jac(f))(torch.zeros_like(xf), xf)  # (B, S, 3, 3, D)
+        R = self.state(xf).R[:, joints]
+        W = torch.einsum("bsijk,bslj->bsilk", dR, R)  # ∂R/∂dx_k Rᵀ
+        Jw = so3.vee(W.movedim(-1, 2)).movedim(2, -1)  # (B, S, 3, D)
+        return Jw.reshape(*lead, *Jw.shape[-3:])
