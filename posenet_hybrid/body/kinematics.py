@@ -29,15 +29,21 @@ class ChainState:
 
     Attributes:
         R: ``(B, J, 3, 3)`` rotation of each joint's bone frame (world).
-        t: ``(B, J, 3)`` translation of each joint's bone transform.
-        axes: ``(B, n, 3)`` DoF axes ``ω'_i`` transformed to the current pose.
         positions: ``(B, J, 3)`` posed joint positions ``q'_j``.
+        axes: ``(B, n, 3)`` DoF axes ``ω'_i`` transformed to the current pose
+            (``None`` unless asked for).
+        rest: ``(J, 3)`` rest joint positions ``q_j``.
     """
 
     R: torch.Tensor
-    t: torch.Tensor
-    axes: torch.Tensor
     positions: torch.Tensor
+    axes: torch.Tensor | None
+    rest: torch.Tensor
+
+    @property
+    def t(self) -> torch.Tensor:
+        """``(B, J, 3)`` translation of each bone transform: ``q'_j − R_j q_j``."""
+        return self.positions - (self.R @ self.rest[..., None])[..., 0]
 
 
 class KinematicChain(nn.Module):
@@ -59,19 +65,23 @@ class KinematicChain(nn.Module):
         self.register_buffer("K", K)
         self.register_buffer("K2", K @ K)
         self.register_buffer("rest", skeleton.rest_positions.to(dtype))
-        # Per joint, up to `width` DoF slots; empty slots point at an identity slot (index n).
+        # DoF slots per joint: slot k of joint j holds its (k+1)-th DoF; joints without a
+        # DoF point slot 0 at an identity rotation (index n).
         per_joint: list[list[int]] = [[] for _ in range(J)]
         for i, d in enumerate(skeleton.dofs):
             per_joint[d.joint].append(i)
         self.width = max([len(p) for p in per_joint] + [1])
-        slots = torch.full((J, self.width), n, dtype=torch.long)
-        slot_of_dof = torch.zeros(n, dtype=torch.long)
+        self.register_buffer("slot0", torch.tensor([p[0] if p else n for p in per_joint]))
+        for k in range(1, self.width):
+            sel = [j for j, p in enumerate(per_joint) if len(p) > k]
+            self.register_buffer(f"_multi{k}", torch.tensor(sel, dtype=torch.long))
+            self.register_buffer(f"_slot{k}", torch.tensor([per_joint[j][k] for j in sel]))
+        # Rotation applied before DoF i inside its joint: index into [I, P_1 (J), P_2 (J), ...]
+        pre = torch.zeros(n, dtype=torch.long)
         for j, p in enumerate(per_joint):
             for k, i in enumerate(p):
-                slots[j, k] = i
-                slot_of_dof[i] = k
-        self.register_buffer("slots", slots)
-        self.register_buffer("slot_of_dof", slot_of_dof)
+                pre[i] = 0 if k == 0 else 1 + (k - 1) * J + j
+        self.register_buffer("_pre_index", pre)
         self.register_buffer("dof_joint", torch.tensor(skeleton.dof_joints, dtype=torch.long))
         # Tree levels: joints at each depth and the position of their parents in the level above.
         depth = skeleton.depth()
@@ -83,6 +93,10 @@ class KinematicChain(nn.Module):
                 prev = {j: k for k, j in enumerate(levels[d - 1])}
                 par = [prev[skeleton.parents[j]] for j in lev]
                 self.register_buffer(f"_parent_pos{d}", torch.tensor(par, dtype=torch.long))
+        parents0 = torch.tensor([max(p, 0) for p in skeleton.parents])
+        self._parents0 = parents0
+        self.register_buffer("offsets", skeleton.rest_positions.to(dtype)
+                             - skeleton.rest_positions.to(dtype)[parents0])
         order = [j for lev in levels for j in lev]
         self.register_buffer("_unsort", torch.argsort(torch.tensor(order)))
         # ancestor[j, i]: DoF i moves joint j's bone (its joint is j or an ancestor of j).
@@ -106,6 +120,8 @@ class KinematicChain(nn.Module):
         self.K = K.to(device, dtype)
         self.K2 = (K @ K).to(device, dtype)
         self.rest = self.skeleton.rest_positions.to(device, dtype)
+        self.offsets = (self.skeleton.rest_positions
+                        - self.skeleton.rest_positions[self._parents0]).to(device, dtype)
         return self
 
     # ------------------------------------------------------------ helpers
@@ -127,47 +143,55 @@ class KinematicChain(nn.Module):
         eye = torch.eye(3, dtype=theta.dtype, device=theta.device)
         return eye + s * self.K + (1 - c) * self.K2
 
-    def state(self, x: torch.Tensor, root: torch.Tensor | None = None) -> ChainState:
-        """Global frames of all joints for ``(B, D)`` poses.
+    def state(self, x: torch.Tensor, root: torch.Tensor | None = None, axes: bool = True
+              ) -> ChainState:
+        """Global frames of all joints for ``(B, D)`` poses (Eq. 2.50), level by level.
+
+        Per level ``p_c = R_parent (q_c − q_parent) + p_parent`` and
+        ``R_c = R_parent · R_local,c`` with ``R_local`` the product of the
+        joint's DoF rotations; one batched product per tree depth.
 
         Args:
             x: ``(B, D)`` poses.
             root: optional ``(B, 4, 4)`` root motion to use instead of ``se3.exp(x[:, :6])``.
+            axes: also compute the transformed DoF axes ``ω'_i`` (needed by the Jacobians).
         """
         B = x.shape[0]
         G0 = se3.exp(x[:, :6]) if root is None else root
         R_root, t_root = G0[:, :3, :3], G0[:, :3, 3]
-        Rd = self.dof_rotations(x[:, 6:])
         eye = torch.eye(3, dtype=x.dtype, device=x.device).expand(B, 1, 3, 3)
-        Rd = torch.cat([Rd, eye], dim=1)  # identity slot at index n
-        slot_R = Rd[:, self.slots]  # (B, J, width, 3, 3)
-        # partial products P_k = R_1 ⋯ R_k within each joint (P_0 = I)
-        partial = [eye.expand(B, self.skeleton.n_joints, 3, 3)]
-        for k in range(self.width):
-            partial.append(partial[-1] @ slot_R[:, :, k])
-        R_local = partial[-1]
-        q = self.rest
-        t_local = q - (R_local @ q[..., None])[..., 0]  # (I − R) q: rotation about the joint
-        Rs, ts, Rps = [], [], []
-        Rp, tp = R_root[:, None], t_root[:, None]
+        Rd = torch.cat([self.dof_rotations(x[:, 6:]), eye], dim=1)  # identity slot at index n
+        R_local = Rd.index_select(1, self.slot0)
+        partial = [R_local]
+        for k in range(1, self.width):
+            sel = getattr(self, f"_multi{k}")
+            prod = R_local.index_select(1, sel) @ Rd.index_select(1, getattr(self, f"_slot{k}"))
+            R_local = R_local.index_copy(1, sel, prod)
+            partial.append(R_local)
+        Rs, ps, Rps = [], [], []
+        q0 = self.rest[0]
+        Rp = R_root[:, None]
+        pp = ((R_root @ q0[:, None])[..., 0] + t_root)[:, None]
         for d in range(self._n_levels):
             lev = getattr(self, f"_level{d}")
             if d > 0:
                 pos = getattr(self, f"_parent_pos{d}")
-                Rp, tp = Rs[-1][:, pos], ts[-1][:, pos]
-            Rl, tl = R_local[:, lev], t_local[:, lev]
-            Rps.append(Rp.expand(B, len(lev), 3, 3))
-            Rs.append(Rp @ Rl)
-            ts.append((Rp @ tl[..., None])[..., 0] + tp)
-        R = torch.cat(Rs, 1)[:, self._unsort]
-        t = torch.cat(ts, 1)[:, self._unsort]
-        R_parent = torch.cat(Rps, 1)[:, self._unsort]
-        positions = (R @ q[..., None])[..., 0] + t
-        # ω'_i = R_parent(joint) · P_{k(i)} · ω_i
-        j = self.dof_joint
-        P = torch.stack(partial[:-1], dim=2)[:, j, self.slot_of_dof]  # (B, n, 3, 3)
-        axes = (R_parent[:, j] @ P @ self.axes[..., None])[..., 0]
-        return ChainState(R, t, axes, positions)
+                Rp, pp = Rs[-1].index_select(1, pos), ps[-1].index_select(1, pos)
+                pp = (Rp @ self.offsets.index_select(0, lev)[..., None])[..., 0] + pp
+            Rps.append(Rp)
+            Rs.append(Rp @ R_local.index_select(1, lev))
+            ps.append(pp)
+        R = torch.cat(Rs, 1).index_select(1, self._unsort)
+        positions = torch.cat(ps, 1).index_select(1, self._unsort)
+        w = None
+        if axes:
+            # ω'_i = R_parent(joint) · (rotations of the joint's earlier DoFs) · ω_i
+            R_parent = torch.cat([r.expand(B, -1, 3, 3) for r in Rps], 1).index_select(
+                1, self._unsort)
+            pre = torch.cat([eye] + partial[:-1], dim=1).index_select(1, self._pre_index)
+            M = R_parent.index_select(1, self.dof_joint) @ pre
+            w = (M @ self.axes[..., None])[..., 0]
+        return ChainState(R, positions, w, self.rest)
 
     # --------------------------------------------------------- public API
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -176,19 +200,19 @@ class KinematicChain(nn.Module):
         Each maps rest-pose world points of that bone to posed world points.
         """
         xf, lead = self._flat(x)
-        st = self.state(xf)
+        st = self.state(xf, axes=False)
         G = se3.from_rt(st.R[:, self.bone_joints], st.t[:, self.bone_joints])
         return G.reshape(*lead, self.skeleton.n_bones, 4, 4)
 
     def joint_positions(self, x: torch.Tensor) -> torch.Tensor:
         """Posed joint positions ``(..., J, 3)`` in metres."""
         xf, lead = self._flat(x)
-        return self.state(xf).positions.reshape(*lead, self.skeleton.n_joints, 3)
+        return self.state(xf, axes=False).positions.reshape(*lead, self.skeleton.n_joints, 3)
 
     def bone_rotations(self, x: torch.Tensor) -> torch.Tensor:
         """World rotations of the bones ``(..., n_bones, 3, 3)``."""
         xf, lead = self._flat(x)
-        return self.state(xf).R[:, self.bone_joints].reshape(*lead, self.skeleton.n_bones, 3, 3)
+        return self.state(xf, axes=False).R[:, self.bone_joints].reshape(*lead, self.skeleton.n_bones, 3, 3)
 
     @staticmethod
     def _check_points(points: torch.Tensor, bone_index: torch.Tensor) -> None:
@@ -200,7 +224,8 @@ class KinematicChain(nn.Module):
 
     def _posed_points(self, st: ChainState, points, bone_index) -> torch.Tensor:
         j = self.bone_joints[bone_index]
-        return (st.R[:, j] @ points[..., None])[..., 0] + st.t[:, j]
+        local = points - self.rest[j]
+        return (st.R[:, j] @ local[..., None])[..., 0] + st.positions[:, j]
 
     def transform_points(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor
                          ) -> torch.Tensor:
@@ -213,7 +238,7 @@ class KinematicChain(nn.Module):
         """
         self._check_points(points, bone_index)
         xf, lead = self._flat(x)
-        out = self._posed_points(self.state(xf), points, bone_index)
+        out = self._posed_points(self.state(xf, axes=False), points, bone_index)
         return out.reshape(*lead, *out.shape[-2:])
 
     def pose_jacobian(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor

@@ -1,0 +1,134 @@
+"""The demo behind ``posenet-hybrid demo``: runs on built-in procedural motion, no external data.
+
+Current scope (Foundation): procedural motions of the thesis31 body → batched
+forward kinematics → checks (bone lengths, ground contact, analytic vs autograd
+Jacobian) → BVH per motion, a posed mesh (GLB and PLY), a PNG figure, and
+``report.md``. Later stages (synthetic scenes, trackers, posebits) extend it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from .body.formats import write_bvh
+from .body.kinematics import KinematicChain
+from .body.presets import thesis31
+from .data.procedural import MOTIONS, procedural_motion
+
+
+def _progress(iterable, desc: str):
+    try:
+        from tqdm import tqdm
+
+        return tqdm(iterable, desc=desc, unit="motion")
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return iterable
+
+
+def _plot(motions, joints, skel, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(motions)
+    fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 6.4), squeeze=False)
+    for k, (m, j) in enumerate(zip(motions, joints)):
+        ax = axes[0, k]
+        frames = torch.linspace(0, len(m) - 1, 6).round().long()
+        for a, f in enumerate(frames):
+            alpha = 0.25 + 0.75 * a / max(len(frames) - 1, 1)
+            for c, p in enumerate(skel.parents):
+                if p < 0:
+                    continue
+                seg = j[f, [p, c]]
+                ax.plot(seg[:, 0], seg[:, 2], color="C0", alpha=alpha, lw=1.5)
+        ax.set_title(m.name)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m)")
+        ax = axes[1, k]
+        t = torch.arange(len(m)) / m.fps
+        for name, color in (("left_ankle", "C1"), ("right_ankle", "C2"), ("left_wrist", "C3")):
+            ax.plot(t, j[:, skel.joint_index(name), 2], color=color, label=name)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("height (m)")
+        if k == 0:
+            ax.legend(fontsize=7)
+    fig.suptitle("Procedural motions of thesis31: stick figures (side view) and joint heights")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "cpu",
+             config=None) -> Path:
+    """Run the demo and return the path of ``report.md``.
+
+    Args:
+        out: output directory (created).
+        quick: fewer and shorter motions.
+        device: torch device for the kinematics.
+        config: optional YAML file overriding ``seconds`` and ``motions``.
+    """
+    from .body.mesh import BodyMesh
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = {"seconds": 2.0 if quick else 4.0,
+                "motions": list(MOTIONS[:3] if quick else MOTIONS)}
+    if config is not None:
+        import yaml
+
+        settings.update(yaml.safe_load(Path(config).read_text()) or {})
+    skel = thesis31()
+    chain = KinematicChain(skel, dtype=torch.float64).to(device)
+    rows, motions, joints = [], [], []
+    for kind in _progress(settings["motions"], "motions"):
+        m = procedural_motion(kind, seconds=float(settings["seconds"]))
+        x = m.poses.to(device)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            j = chain.joint_positions(x)
+        fk_ms = 1e3 * (time.perf_counter() - t0)
+        lengths = (j[:, 1:] - j[:, list(skel.parents[1:])]).norm(dim=-1)
+        drift = (lengths - lengths[0]).abs().max().item()
+        pts = skel.rest_positions.to(device)
+        bone = torch.tensor(skel.joint_bone, device=device)
+        Ja = chain.pose_jacobian(x[:8], pts, bone)
+        Jg = chain.pose_jacobian_autograd(x[:8], pts, bone)
+        jac_err = (Ja - Jg).abs().max().item()
+        write_bvh(m, out / f"{kind}.bvh")
+        rows.append({"motion": kind, "frames": len(m), "fps": m.fps,
+                     "fk_ms_all_frames": round(fk_ms, 3),
+                     "bone_length_drift_m": drift,
+                     "min_height_m": j[..., 2].min().item(),
+                     "jacobian_analytic_vs_autograd": jac_err})
+        motions.append(m)
+        joints.append(j.cpu())
+    mesh = BodyMesh(skel)
+    mid = motions[0].poses[len(motions[0]) // 2]
+    mesh.export(mid, out / "posed_mesh.glb")
+    mesh.export(mid, out / "posed_mesh.ply")
+    _plot(motions, joints, skel, out / "motions.png")
+    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    lines = ["# posenet_hybrid demo", "",
+             f"Body: thesis31 ({skel.n_bones} bones, {skel.pose_dim} DoF); device {device}.", "",
+             "| motion | frames | FK of all frames (ms) | bone-length drift (m) | lowest point (m) "
+             "| max |J_analytic − J_autograd| |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        lines.append(f"| {r['motion']} | {r['frames']} | {r['fk_ms_all_frames']:.2f} | "
+                     f"{r['bone_length_drift_m']:.1e} | {r['min_height_m']:.3f} | "
+                     f"{r['jacobian_analytic_vs_autograd']:.1e} |")
+    lines += ["", "![motions](motions.png)", "",
+              "Files: " + ", ".join(f"`{m.name}.bvh`" for m in motions)
+              + ", `posed_mesh.glb`, `posed_mesh.ply` (mid-frame of the first motion), "
+              "`summary.json`.", ""]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report

@@ -1,0 +1,99 @@
+"""Forward kinematics and pose-Jacobian speed of KinematicChain vs pytorch_kinematics.
+
+Same skeleton (thesis31, exported to URDF for pytorch_kinematics), same batch
+of random poses. FK: all bone transforms. Jacobian: the analytic pose
+Jacobian (Eq. 2.58) of the 30 joint positions vs the autograd routes
+(torch.func jacfwd / jacrev under vmap) of the same retraction.
+
+    python scripts/bench_kinematics.py [--quick] [--write BENCHMARKS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _benchlib import update_benchmarks_section  # noqa: E402
+
+from posenet_hybrid.body.kinematics import KinematicChain  # noqa: E402
+from posenet_hybrid.body.presets import thesis31  # noqa: E402
+
+
+def timeit(fn, min_time: float = 0.3, max_reps: int = 200) -> float:
+    """Median seconds of one call (after a warm-up call)."""
+    fn()
+    times = []
+    start = time.perf_counter()
+    while len(times) < max_reps and (time.perf_counter() - start < min_time or len(times) < 3):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    times.sort()
+    return times[len(times) // 2]
+
+
+def main(argv=None) -> str:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer batch sizes")
+    ap.add_argument("--write", type=Path, help="update this BENCHMARKS.md section")
+    args = ap.parse_args(argv)
+
+    import pytorch_kinematics as pk
+
+    skel = thesis31()
+    sizes = [1, 200] if args.quick else [1, 200, 1000, 10000]
+    rows = ["| B | dtype | ours FK (ms) | pytorch_kinematics FK (ms) | ours / pk |",
+            "|---:|---|---:|---:|---:|"]
+    for dtype in (torch.float32, torch.float64):
+        chain = KinematicChain(skel, dtype=dtype)
+        pchain = pk.build_chain_from_urdf(skel.to_urdf().encode()).to(dtype=dtype)
+        perm = [skel.dof_index(n) for n in pchain.get_joint_parameter_names()]
+        for B in sizes:
+            gen = torch.Generator().manual_seed(0)
+            x = torch.randn(B, skel.pose_dim, generator=gen, dtype=dtype) * 0.5
+            x[:, :6] = 0
+            th = x[:, 6:][:, perm].contiguous()
+            with torch.no_grad():
+                t_ours = timeit(lambda: chain(x))
+                t_pk = timeit(lambda: pchain.forward_kinematics(th))
+            rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_ours:.3f} | "
+                        f"{1e3 * t_pk:.3f} | {t_ours / t_pk:.2f} |")
+    fk_table = "\n".join(rows)
+
+    rows = ["| B | dtype | analytic (ms) | jacfwd (ms) | jacrev (ms) | best autograd / analytic |",
+            "|---:|---|---:|---:|---:|---:|"]
+    for dtype in (torch.float32, torch.float64):
+        chain = KinematicChain(skel, dtype=dtype)
+        pts = skel.rest_positions.to(dtype)
+        bone = torch.tensor(skel.joint_bone)
+        for B in [1, 200] if args.quick else [1, 200, 1000]:
+            x = torch.randn(B, skel.pose_dim, generator=torch.Generator().manual_seed(1),
+                            dtype=dtype) * 0.5
+            with torch.no_grad():
+                t_a = timeit(lambda: chain.pose_jacobian(x, pts, bone))
+            t_f = timeit(lambda: chain.pose_jacobian_autograd(x, pts, bone, "jacfwd"))
+            t_r = timeit(lambda: chain.pose_jacobian_autograd(x, pts, bone, "jacrev"))
+            rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_a:.3f} | {1e3 * t_f:.3f} "
+                        f"| {1e3 * t_r:.3f} | {min(t_f, t_r) / t_a:.1f} |")
+    jac_table = "\n".join(rows)
+
+    cmd = "python scripts/bench_kinematics.py" + (" --quick" if args.quick else "")
+    md = (f"Command: `{cmd}`\n\n"
+          "Forward kinematics (all 25 bone transforms of thesis31), ratio < 1 means faster than "
+          "pytorch_kinematics (goal at B ≥ 200: ≤ 0.33):\n\n" + fk_table +
+          "\n\nPose Jacobian of the 30 joint positions, 31 DoF (goal at B = 200: analytic ≥ 10× "
+          "faster than the best autograd route):\n\n" + jac_table + "\n")
+    print(md)
+    if args.write:
+        update_benchmarks_section(args.write, "Kinematics", md)
+    return md
+
+
+if __name__ == "__main__":
+    main()
