@@ -39,7 +39,7 @@ def ball_dofs(joint: int, prefix: str, axes, suffixes, limits=None):
     from ..skeleton import Dof
 
     out = []
-    for k, (axis, suffix) in enumerate(zip(axes, suffixes)):
+    for k, (axis, suffix) in enumerate(zip(axes, suffixes, strict=True)):
         lo, hi = (limits[k] if limits is not None else (float("-inf"), float("inf")))
         out.append(Dof(f"{prefix}_{suffix}", joint, tuple(float(a) for a in axis), lo, hi))
     return out
