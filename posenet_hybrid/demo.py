@@ -37,7 +37,7 @@ def _plot(motions, joints, skel, path: Path) -> None:
 
     n = len(motions)
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 6.4), squeeze=False)
-    for k, (m, j) in enumerate(zip(motions, joints)):
+    for k, (m, j) in enumerate(zip(motions, joints, strict=True)):
         ax = axes[0, k]
         frames = torch.linspace(0, len(m) - 1, 6).round().long()
         for a, f in enumerate(frames):

@@ -60,8 +60,8 @@ def main(argv=None) -> str:
             x[:, :6] = 0
             th = x[:, 6:][:, perm].contiguous()
             with torch.no_grad():
-                t_ours = timeit(lambda: chain(x))
-                t_pk = timeit(lambda: pchain.forward_kinematics(th))
+                t_ours = timeit(lambda c=chain, x=x: c(x))
+                t_pk = timeit(lambda c=pchain, th=th: c.forward_kinematics(th))
             rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_ours:.3f} | "
                         f"{1e3 * t_pk:.3f} | {t_ours / t_pk:.2f} |")
     fk_table = "\n".join(rows)
@@ -76,9 +76,9 @@ def main(argv=None) -> str:
             x = torch.randn(B, skel.pose_dim, generator=torch.Generator().manual_seed(1),
                             dtype=dtype) * 0.5
             with torch.no_grad():
-                t_a = timeit(lambda: chain.pose_jacobian(x, pts, bone))
-            t_f = timeit(lambda: chain.pose_jacobian_autograd(x, pts, bone, "jacfwd"))
-            t_r = timeit(lambda: chain.pose_jacobian_autograd(x, pts, bone, "jacrev"))
+                t_a = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian(x, p, bone))
+            t_f = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian_autograd(x, p, bone, "jacfwd"))
+            t_r = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian_autograd(x, p, bone, "jacrev"))
             rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_a:.3f} | {1e3 * t_f:.3f} "
                         f"| {1e3 * t_r:.3f} | {min(t_f, t_r) / t_a:.1f} |")
     jac_table = "\n".join(rows)

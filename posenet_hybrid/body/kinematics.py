@@ -286,7 +286,7 @@ class KinematicChain(nn.Module):
         return Jw.reshape(*lead, S, 3, self.pose_dim)
 
     def retract(self, x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
-        """Apply a step: root ``G ← se3.exp(dx[:6]) · G`` (tangent space, no gimbal lock), angles ``+ dx[6:]``.
+        """Apply a step: root ``G ← se3.exp(dx[:6]) · G`` (no gimbal lock), angles ``+ dx[6:]``.
 
         Args:
             x, dx: ``(..., D)``.

@@ -47,7 +47,7 @@ def to_urdf(skeleton: Skeleton) -> str:
         p = skeleton.parents[j]
         if p < 0:
             continue
-        offset = [a - b for a, b in zip(rest[j], rest[p])]
+        offset = [a - b for a, b in zip(rest[j], rest[p], strict=True)]
         parent_link = names[p]
         dofs = by_joint.get(j, [])
         if not dofs:

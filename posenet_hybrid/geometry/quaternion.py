@@ -137,7 +137,7 @@ def from_axis_angle(w: torch.Tensor) -> torch.Tensor:
 
 
 def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
-    """(w, x, y, z) quaternions ``(..., 4)`` → rotation vectors ``(..., 3)`` with angle in ``[0, π]``.
+    """(w, x, y, z) quaternions ``(..., 4)`` → rotation vectors ``(..., 3)``, angle in ``[0, π]``.
 
     ``θ = 2·atan2(|q_xyz|, |q_w|)``: accurate near 0 and near π, gradients
     finite at the identity.

@@ -14,7 +14,8 @@ from . import so3
 
 
 def hat(xi: torch.Tensor) -> torch.Tensor:
-    """Twist action ``ξ̂ = [ω̂ v; 0 0]`` of twist coordinates ``(..., 6) -> (..., 4, 4)`` (Eq. 2.18)."""
+    """Twist action ``ξ̂ = [ω̂ v; 0 0]`` of twist coordinates, ``(..., 6) -> (..., 4, 4)`` (Eq. 2.18).
+    """
     check_last_dims("xi", xi, (6,))
     top = torch.cat([so3.hat(xi[..., 3:]), xi[..., :3, None]], dim=-1)
     return torch.cat([top, torch.zeros_like(top[..., :1, :])], dim=-2)
@@ -27,7 +28,11 @@ def vee(X: torch.Tensor) -> torch.Tensor:
 
 
 def from_rt(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Homogeneous ``(..., 4, 4)`` matrices from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    """Homogeneous ``(..., 4, 4)`` matrices ``[R t; 0 1]``.
+
+    Args:
+        R: ``(..., 3, 3)`` rotations; t: ``(..., 3)`` translations (broadcasting).
+    """
     R, t = torch.broadcast_tensors(R, t[..., None])
     top = torch.cat([R, t[..., :1]], dim=-1)
     bottom = torch.zeros_like(top[..., :1, :])
@@ -76,7 +81,7 @@ def transform(G: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
 
 
 def adjoint(G: torch.Tensor) -> torch.Tensor:
-    """Adjoint ``Ad_G = [R t̂R; 0 R]`` mapping ``(v, ω)`` twists from body to spatial frame (Eq. 2.24).
+    """Adjoint ``Ad_G = [R t̂R; 0 R]``: ``(v, ω)`` twists from body to spatial frame (Eq. 2.24).
 
     Args:
         G: ``(..., 4, 4)`` rigid motions.
