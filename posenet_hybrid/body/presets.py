@@ -72,7 +72,7 @@ def thesis31(height: float = 1.75) -> Skeleton:
     def add(joint: str, name: str, axis, lo: float, hi: float) -> None:
         dofs.append(Dof(name, index[joint], tuple(float(a) for a in axis), _D(lo), _D(hi)))
 
-    # Lower spine: flexion (forward bend), lateral bend (to the left), axial twist (to the left).
+    # Lower spine: flexion (forward bend), lateral bend (to the right), axial twist (to the left).
     add("spine", "spine_flexion", (0, -1, 0), -30, 80)
     add("spine", "spine_lateral", (1, 0, 0), -40, 40)
     add("spine", "spine_twist", (0, 0, 1), -50, 50)
