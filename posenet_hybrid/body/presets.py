@@ -72,9 +72,10 @@ def thesis31(height: float = 1.75) -> Skeleton:
     def add(joint: str, name: str, axis, lo: float, hi: float) -> None:
         dofs.append(Dof(name, index[joint], tuple(float(a) for a in axis), _D(lo), _D(hi)))
 
-    # Lower spine: flexion (forward bend), lateral bend (to the right), axial twist (to the left).
-    add("spine", "spine_flexion", (0, -1, 0), -30, 80)
-    add("spine", "spine_lateral", (1, 0, 0), -40, 40)
+    # Lower spine (segment pointing up): flexion (forward bend), lateral bend (to the left),
+    # axial twist (to the left).
+    add("spine", "spine_flexion", (0, 1, 0), -30, 80)
+    add("spine", "spine_lateral", (-1, 0, 0), -40, 40)
     add("spine", "spine_twist", (0, 0, 1), -50, 50)
     for side, sy in (("left", 1.0), ("right", -1.0)):
         # Hip ball joint: flexion (thigh forward), abduction (thigh outward), internal twist.
@@ -90,8 +91,9 @@ def thesis31(height: float = 1.75) -> Skeleton:
         add(f"{side}_shoulder", f"{side}_shoulder_twist", (0, 0, -sy), -100, 100)
         add(f"{side}_elbow", f"{side}_elbow_flexion", (0, -1, 0), 0, 155)
         add(f"{side}_wrist", f"{side}_wrist_flexion", (0, -1, 0), -80, 80)
-    add("neck", "neck_flexion", (0, -1, 0), -60, 70)
-    add("neck", "neck_lateral", (1, 0, 0), -45, 45)
+    # Neck: flexion (chin to chest), lateral bend (to the left).
+    add("neck", "neck_flexion", (0, 1, 0), -60, 70)
+    add("neck", "neck_lateral", (-1, 0, 0), -45, 45)
     return Skeleton(names, parents, rest, dofs, bone_names=bones, name="thesis31")
 
 

@@ -281,8 +281,9 @@ def retarget(motion: Motion, target: Skeleton | None = None, refine_steps: int =
     if head_tip is not None and "neck" in pos:
         R_par = bone_R("chest")
         dloc = _unit((R_par.transpose(-1, -2) @ (pos[head_tip] - pos["neck"])[..., None])[..., 0])
-        x[:, dof("neck_lateral")] = torch.atan2(-dloc[:, 1], dloc[:, [0, 2]].norm(dim=-1))
-        x[:, dof("neck_flexion")] = torch.atan2(-dloc[:, 0], dloc[:, 2])
+        # R_flex(a) R_lat(b) e_z = (cos b sin a, sin b, cos b cos a) for axes +y, −x
+        x[:, dof("neck_lateral")] = torch.atan2(dloc[:, 1], dloc[:, [0, 2]].norm(dim=-1))
+        x[:, dof("neck_flexion")] = torch.atan2(dloc[:, 0], dloc[:, 2])
     x = skel.clamp_to_limits(x)
     # 5. damped Gauss-Newton on the mapped joint positions (all frames at once).
     idx = torch.tensor([J[t] for t in mapping])

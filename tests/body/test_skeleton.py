@@ -110,3 +110,21 @@ def test_motion_joint_positions_match_chain():
     m = Motion(s, x, fps=40)
     chain = KinematicChain(s, dtype=torch.float64)
     assert torch.allclose(m.joint_positions(), chain.joint_positions(x))
+
+
+@pytest.mark.parametrize("dof, joint, axis, sign", [
+    ("spine_flexion", "head_end", 0, 1), ("neck_flexion", "head_end", 0, 1),
+    ("spine_lateral", "head_end", 1, 1), ("neck_lateral", "head_end", 1, 1),
+    ("left_hip_flexion", "left_ankle", 0, 1), ("right_hip_flexion", "right_ankle", 0, 1),
+    ("left_shoulder_flexion", "left_wrist", 0, 1), ("left_knee_flexion", "left_ankle", 0, -1),
+    ("left_elbow_flexion", "left_wrist", 0, 1), ("left_hip_abduction", "left_ankle", 1, 1),
+    ("right_hip_abduction", "right_ankle", 1, -1), ("left_shoulder_abduction", "left_wrist", 1, 1),
+    ("right_shoulder_abduction", "right_wrist", 1, -1),
+])
+def test_positive_angles_mean_the_anatomical_motion(dof, joint, axis, sign):
+    """Flexion moves forward (+x; the knee bends backward), abduction outward, lateral bend left."""
+    s = thesis31()
+    x = torch.zeros(2, s.pose_dim, dtype=torch.float64)
+    x[1, 6 + s.dof_index(dof)] = 0.5
+    p = KinematicChain(s, torch.float64).joint_positions(x)[:, s.joint_index(joint)]
+    assert sign * (p[1, axis] - p[0, axis]) > 0.02

@@ -1,0 +1,643 @@
+"""Inertial sensors: rig, bone offsets, orientation residuals, synthetic IMUs, clap sync.
+
+Frames (thesis §3.2–3.3, §4.4.2): the IMU reports ``R_IS(t)``, sensor frame
+``F^S`` → inertial frame ``F^I``; the tracker works in the tracking frame
+``F^T``, ``R_TS = R_TI R_IS`` (Eq. 3.12), with ``R_TI`` a heading rotation about
+the vertical (z in ``thesis31``). A bone's orientation is ``R_TB(x)`` (forward
+kinematics) and the sensor sits on it with a constant offset ``R_BS``
+(Eq. 4.9 / 5.10), so the tracking orientation is ``R̂_TS(x) = R_TB(x) R_BS``.
+Quaternions are (w, x, y, z); rotations act on column vectors; SI units.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body.kinematics import KinematicChain
+from ..body.skeleton import Skeleton
+from ..errors import ConfigError, FormatError, ShapeError
+from ..geometry import quaternion, so3
+from .vmf import sample_rotation_noise
+
+GRAVITY = 9.81
+"""Magnitude of gravity in m/s²; gravity is ``g = (0, 0, −GRAVITY)`` in ``F^T`` (z up)."""
+VERTICAL = (0.0, 0.0, 1.0)
+"""The world's vertical axis (``thesis31``: z up); heading rotations are about it."""
+QUAT_TOLERANCE = 1e-3
+"""Loaded quaternions whose norm differs from 1 by more are renormalised with a warning."""
+
+
+class UnknownBoneError(ConfigError, KeyError):
+    """A sensor is placed on a bone the skeleton does not have (a ConfigError and a KeyError)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+# --------------------------------------------------------------------------- rig
+class IMURig:
+    """Where the IMUs sit: sensor name → bone name, tracking and validation sensors (§4.5, §5.3.1).
+
+    Args:
+        sensors: tracking sensors ``{name: bone}``, in order.
+        validation: optional validation sensors ``{name: bone}`` (used only to
+            evaluate, Eq. 5.40); names must differ from the tracking ones.
+    """
+
+    def __init__(self, sensors: dict[str, str], validation: dict[str, str] | None = None):
+        validation = dict(validation or {})
+        for label, group in (("sensors", sensors), ("validation", validation)):
+            if not isinstance(group, dict) or not all(
+                    isinstance(k, str) and isinstance(v, str) and k for k, v in group.items()):
+                raise ConfigError(f"IMURig {label} must map sensor names to bone names, "
+                                  f"got {group!r}")
+        if not sensors:
+            raise ConfigError("IMURig needs at least one tracking sensor")
+        both = set(sensors) & set(validation)
+        if both:
+            raise ConfigError(f"sensor names used for tracking and validation: {sorted(both)}")
+        self.sensors = dict(sensors)
+        self.validation = validation
+
+    @classmethod
+    def thesis_indoor(cls) -> IMURig:
+        """Ch. 4 / MPI08: five sensors on the lower legs, the hands (wrists) and the neck (§4.5)."""
+        return cls({"left_shin": "left_shin", "right_shin": "right_shin",
+                    "left_hand": "left_hand", "right_hand": "right_hand", "neck": "neck"})
+
+    @classmethod
+    def thesis_outdoor(cls) -> IMURig:
+        """Ch. 5: tracking on back, forearms, shins; validation on chest, upper arms, thighs.
+
+        The "back" sensor is on the ``pelvis`` bone: §5.4.1 takes the root joint's
+        three rotations as passive parameters solved from one sensor, and in
+        ``thesis31`` the root drives the pelvis (the abdomen hangs below the 3-DoF
+        spine joint and would mix both). This gives the 31 − 15 = 16-dimensional
+        manifold of ``presets.thesis31``.
+        """
+        return cls({"back": "pelvis", "left_forearm": "left_forearm",
+                    "right_forearm": "right_forearm", "left_shin": "left_shin",
+                    "right_shin": "right_shin"},
+                   {"chest": "chest", "left_upper_arm": "left_upper_arm",
+                    "right_upper_arm": "right_upper_arm", "left_thigh": "left_thigh",
+                    "right_thigh": "right_thigh"})
+
+    def _group(self, which: str) -> dict[str, str]:
+        if which == "tracking":
+            return self.sensors
+        if which == "validation":
+            return self.validation
+        if which == "all":
+            return {**self.sensors, **self.validation}
+        raise ConfigError(f"which must be 'tracking', 'validation' or 'all', got {which!r}")
+
+    def names(self, which: str = "tracking") -> tuple[str, ...]:
+        """Sensor names of ``which`` ∈ {"tracking", "validation", "all" (tracking first)}."""
+        return tuple(self._group(which))
+
+    def bones(self, which: str = "tracking") -> tuple[str, ...]:
+        """Bone name of each sensor of ``which``."""
+        return tuple(self._group(which).values())
+
+    def validate(self, skeleton: Skeleton) -> None:
+        """Raise :class:`UnknownBoneError` (listing the valid bones) if a bone is missing."""
+        bad = {s: b for s, b in self._group("all").items() if b not in skeleton.bone_names}
+        if bad:
+            raise UnknownBoneError(
+                f"IMU rig: unknown bone(s) {bad} for skeleton {skeleton.name!r}; valid bones: "
+                f"{', '.join(skeleton.bone_names)}")
+
+    def bone_index(self, skeleton: Skeleton, which: str = "tracking") -> torch.Tensor:
+        """``(S,)`` long tensor: index into ``skeleton.bone_names`` of each sensor's bone."""
+        self.validate(skeleton)
+        return torch.tensor([skeleton.bone_names.index(b) for b in self.bones(which)],
+                            dtype=torch.long)
+
+    def to_dict(self) -> dict:
+        """JSON-ready ``{"sensors": {...}, "validation": {...}}``."""
+        return {"sensors": dict(self.sensors), "validation": dict(self.validation)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> IMURig:
+        """Inverse of :meth:`to_dict`; ConfigError on a malformed mapping."""
+        if not isinstance(d, dict) or "sensors" not in d or set(d) - {"sensors", "validation"}:
+            raise ConfigError(f"IMU rig must be {{'sensors': {{...}}, 'validation': {{...}}}}, "
+                              f"got {d!r}")
+        return cls(d["sensors"], d.get("validation"))
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, IMURig) and self.to_dict() == other.to_dict()
+
+
+def sensor_rest_positions(skeleton: Skeleton, bone_index: torch.Tensor, offset: float = 0.04
+                          ) -> torch.Tensor:
+    """Rest-pose positions ``(S, 3)`` (m) of sensors: bone midpoint moved ``offset`` outward.
+
+    The bone of joint ``j`` runs from ``q_j`` to the mean of its children's rest
+    positions. Outward is the horizontal direction away from the root's vertical
+    line; for bones on the midline (within 2 cm) it is −x, the back.
+    """
+    rest = skeleton.rest_positions
+    up = torch.tensor(VERTICAL, dtype=rest.dtype)
+    out = []
+    for b in bone_index.tolist():
+        j = skeleton.bone_joints[b]
+        kids = skeleton.children[j]
+        end = rest[list(kids)].mean(0) if kids else rest[j]
+        mid = 0.5 * (rest[j] + end)
+        radial = mid - rest[0]
+        radial = radial - (radial @ up) * up
+        if radial.norm() < 0.02:
+            radial = torch.tensor([-1.0, 0.0, 0.0], dtype=rest.dtype)
+        out.append(mid + offset * radial / radial.norm())
+    return torch.stack(out)
+
+
+# --------------------------------------------------------------------------- offsets, residuals
+def _as_matrix(R: torch.Tensor, name: str) -> torch.Tensor:
+    if R.shape[-1:] == (4,):
+        return quaternion.to_matrix(R)
+    if R.shape[-2:] == (3, 3):
+        return R
+    raise ShapeError(f"{name} must be (..., 4) (w, x, y, z) quaternions or (..., 3, 3) "
+                     f"rotations, got {tuple(R.shape)}")
+
+
+def estimate_offsets(R_TS0: torch.Tensor, R_TB0: torch.Tensor) -> torch.Tensor:
+    """Sensor-to-bone offsets from the first frame, ``R_BS = R_TB(0)ᵀ R_TS(0)`` (Eq. 4.9).
+
+    Eq. (5.10) is the same relation transposed, ``R_SB = R_TS(0)ᵀ R_TB(0)``.
+
+    Args:
+        R_TS0: ``(..., S, 3, 3)`` or ``(..., S, 4)`` (w, x, y, z) measured sensor orientations.
+        R_TB0: ``(..., S, 3, 3)`` bone orientations of the first frame.
+
+    Returns:
+        ``(..., S, 3, 3)`` constant offsets ``R_BS``.
+    """
+    R_TS0 = _as_matrix(R_TS0, "R_TS0")
+    R_TB0 = _as_matrix(R_TB0, "R_TB0")
+    if R_TS0.shape != R_TB0.shape:
+        raise ShapeError(f"R_TS0 {tuple(R_TS0.shape)} and R_TB0 {tuple(R_TB0.shape)} differ")
+    return R_TB0.transpose(-1, -2) @ R_TS0.to(R_TB0.dtype)
+
+
+def _index(rig, skeleton: Skeleton, which: str) -> torch.Tensor:
+    if isinstance(rig, IMURig):
+        return rig.bone_index(skeleton, which)
+    idx = torch.as_tensor(rig, dtype=torch.long)
+    if idx.dim() != 1:
+        raise ShapeError(f"bone index must be (S,), got {tuple(idx.shape)}")
+    return idx
+
+
+def sensor_orientations(chain: KinematicChain, x: torch.Tensor, rig, R_BS: torch.Tensor,
+                        which: str = "tracking") -> torch.Tensor:
+    """Tracking orientations ``R̂_TS(x) = R_TB(x) R_BS`` (§4.4.2, Eq. 4.10): ``(..., S, 3, 3)``.
+
+    Args:
+        chain: forward kinematics of the body.
+        x: ``(..., D)`` poses.
+        rig: an :class:`IMURig` (sensors of ``which``) or an ``(S,)`` bone index.
+        R_BS: ``(S, 3, 3)`` sensor-to-bone offsets.
+    """
+    idx = _index(rig, chain.skeleton, which).to(x.device)
+    if R_BS.shape != (len(idx), 3, 3):
+        raise ShapeError(f"R_BS must be ({len(idx)}, 3, 3), got {tuple(R_BS.shape)}")
+    return chain.bone_rotations(x)[..., idx, :, :] @ R_BS.to(x)
+
+
+def orientation_residual(R_pred: torch.Tensor, R_meas: torch.Tensor) -> torch.Tensor:
+    """The 9 orientation residuals per sensor of Eq. (4.25)–(4.28): ``(..., S, 9)``.
+
+    Eq. (4.25) asks the tracking sensor axes ``r̂_i^TS(x)`` (columns of
+    ``R̂_TS(x)``) to match the measured axes ``r_i^TS(t)``; the residual is their
+    difference, columns stacked: ``e[3(i−1)+k] = r_i^TS(t)[k] − r̂_i^TS(x)[k]``,
+    i = 1..3. Its squared norm is the Frobenius cost of Eq. (4.10).
+
+    Args:
+        R_pred: ``(..., S, 3, 3)`` or ``(..., S, 4)`` (w, x, y, z) tracking orientations.
+        R_meas: same shape, measured sensor orientations ``R_TS(t)`` (NaN rows give NaN).
+    """
+    R_pred, R_meas = _as_matrix(R_pred, "R_pred"), _as_matrix(R_meas, "R_meas")
+    diff = R_meas.to(R_pred.dtype) - R_pred
+    return diff.transpose(-1, -2).reshape(*diff.shape[:-2], 9)
+
+
+def orientation_residual_jacobian(chain: KinematicChain, x: torch.Tensor, rig,
+                                  R_BS: torch.Tensor, which: str = "tracking") -> torch.Tensor:
+    """``∂e/∂Δx (..., S, 9, D)`` of :func:`orientation_residual` at ``retract(x, Δx)``, Δx = 0.
+
+    With ``R_TB(retract(x, Δx)) ≈ exp([J_ori Δx]^) R_TB(x)`` (Eq. 4.12,
+    :meth:`KinematicChain.orientation_jacobian`), each tracking axis moves by
+    ``[J_ori Δx]^ r̂_i`` (Eq. 4.26–4.28), so block ``i`` is ``+r̂_i^ J_ori``. The
+    linear system of Eq. (4.8), ``J_sens Δx = e_sens``, uses ``J_sens = −∂e/∂Δx``.
+    """
+    idx = _index(rig, chain.skeleton, which).to(x.device)
+    R = sensor_orientations(chain, x, idx, R_BS)  # (..., S, 3, 3)
+    Jw = chain.orientation_jacobian(x.reshape(-1, x.shape[-1]), idx)
+    Jw = Jw.reshape(*R.shape[:-2], 3, x.shape[-1])
+    cols = so3.hat(R.transpose(-1, -2))  # (..., S, 3 columns, 3, 3)
+    J = cols @ Jw.unsqueeze(-3)  # (..., S, 3, 3, D)
+    return J.reshape(*R.shape[:-2], 9, x.shape[-1])
+
+
+# --------------------------------------------------------------------------- noise model
+@dataclass
+class IMUNoise:
+    """Error sources of a synthetic IMU stream (§3.2.2, §5.4.3; BENCHMARK.md).
+
+    Attributes:
+        kappa: vMF concentration of the per-sample orientation noise
+            ``q̃ = q ∘ q_w`` (Eq. 5.34); None = none.
+        mounting: random fixed rotation ``R_BS`` of each sensor on its bone (else I).
+        heading_misalignment_deg: heading ψ of the inertial frame in the tracking
+            frame, ``R_TI = Rz(ψ)``; the stream reports ``R_IS = R_TIᵀ R_TS`` (Eq. 3.12).
+        latency_ms: the orientation stream (Kalman-filter output, §3.2.2) shows
+            at ``t`` the orientation at ``t − latency`` (slerp; held before frame 0).
+        gyro_drift_deg_per_min: heading random walk per sensor, ``std = rate·√(t / 1 min)``.
+        dropout_rate: about this fraction of ``(frame, sensor)`` samples is lost (NaN rows),
+            lost in spans of ``dropout_span`` frames.
+        dropouts: explicit spans ``(sensor name, start frame, stop frame)`` (stop excluded).
+        seed: all randomness derives from it.
+    """
+
+    kappa: float | None = None
+    mounting: bool = False
+    heading_misalignment_deg: float = 0.0
+    latency_ms: float = 0.0
+    gyro_drift_deg_per_min: float = 0.0
+    dropout_rate: float = 0.0
+    dropout_span: int = 1
+    dropouts: tuple = field(default_factory=tuple)
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.kappa is not None and not (isinstance(self.kappa, (int, float))
+                                           and math.isfinite(self.kappa) and self.kappa > 0):
+            raise ConfigError(f"IMUNoise.kappa must be a number > 0 or None, got {self.kappa!r}")
+        for name in ("heading_misalignment_deg", "latency_ms", "gyro_drift_deg_per_min"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ConfigError(f"IMUNoise.{name} must be a finite number, got {v!r}")
+            if v < 0 and name != "heading_misalignment_deg":
+                raise ConfigError(f"IMUNoise.{name} must be >= 0, got {v}")
+        if not 0 <= self.dropout_rate < 1:
+            raise ConfigError(f"IMUNoise.dropout_rate must be in [0, 1), got {self.dropout_rate}")
+        if not (isinstance(self.dropout_span, int) and self.dropout_span >= 1):
+            raise ConfigError(f"IMUNoise.dropout_span must be an int >= 1, got {self.dropout_span}")
+        self.dropouts = tuple(tuple(d) for d in self.dropouts)
+        for d in self.dropouts:
+            if len(d) != 3 or not isinstance(d[0], str) or not all(
+                    isinstance(v, int) and v >= 0 for v in d[1:]) or d[2] < d[1]:
+                raise ConfigError(f"IMUNoise.dropouts entries must be (sensor, start, stop), "
+                                  f"got {d!r}")
+
+    @classmethod
+    def indoor(cls, seed: int = 0) -> IMUNoise:
+        """BENCHMARK.md indoor: κ = 10,000, random mounting, no latency/misalignment/drift."""
+        return cls(kappa=10000.0, mounting=True, seed=seed)
+
+    @classmethod
+    def outdoor(cls, seed: int = 0) -> IMUNoise:
+        """BENCHMARK.md outdoor: κ = 1,000, 25 ms latency, 5° heading, 0.5°/min drift."""
+        return cls(kappa=1000.0, mounting=True, heading_misalignment_deg=5.0, latency_ms=25.0,
+                   gyro_drift_deg_per_min=0.5, seed=seed)
+
+    def to_dict(self) -> dict:
+        """JSON-ready field values."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> IMUNoise:
+        """Inverse of :meth:`to_dict`; ConfigError on unknown keys."""
+        unknown = sorted(set(d) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ConfigError(f"unknown IMUNoise fields {unknown}")
+        return cls(**d)
+
+
+def _heading(angle: torch.Tensor) -> torch.Tensor:
+    """(w, x, y, z) quaternions ``(..., 4)`` of rotations by ``angle (...)`` rad about z."""
+    z = torch.zeros_like(angle)
+    return torch.stack([torch.cos(angle / 2), z, z, torch.sin(angle / 2)], -1)
+
+
+def _generators(seed: int, n: int) -> list[torch.Generator]:
+    states = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint64)
+    return [torch.Generator().manual_seed(int(s) >> 1) for s in states]
+
+
+def second_difference(p: torch.Tensor, fps: float) -> torch.Tensor:
+    """Accelerations ``(T, ..., 3)`` of positions ``(T, ..., 3)`` sampled at ``fps`` (m/s²).
+
+    Central ``(p[t+1] − 2p[t] + p[t−1])·fps²`` inside; at the edges the one-sided
+    ``(2p0 − 5p1 + 4p2 − p3)·fps²`` (exact for cubics), or the 3-point stencil
+    for T = 3; zeros for T < 3.
+    """
+    T = p.shape[0]
+    a = torch.zeros_like(p)
+    if T < 3:
+        return a
+    a[1:-1] = p[2:] - 2 * p[1:-1] + p[:-2]
+    if T == 3:
+        a[0], a[-1] = a[1], a[1]
+    else:
+        a[0] = 2 * p[0] - 5 * p[1] + 4 * p[2] - p[3]
+        a[-1] = 2 * p[-1] - 5 * p[-2] + 4 * p[-3] - p[-4]
+    return a * fps**2
+
+
+def delay(q: torch.Tensor, frames: float) -> torch.Tensor:
+    """Stream ``(T, ..., 4)`` (w, x, y, z) delayed by ``frames``: out[t] = slerp at ``t − frames``.
+
+    Times before frame 0 hold the first sample; a whole number of frames is an
+    exact shift.
+    """
+    T = q.shape[0]
+    if frames == 0 or T == 1:
+        return q.clone()
+    u = torch.arange(T, dtype=torch.float64, device=q.device) - frames
+    u = u.clamp(0, T - 1)
+    i0 = u.floor().long().clamp(max=T - 2)
+    s = (u - i0).to(q.dtype).reshape(T, *([1] * (q.dim() - 2)))
+    return quaternion.slerp(q[i0], q[i0 + 1], s.expand(q.shape[:-1]))
+
+
+# --------------------------------------------------------------------------- data
+@dataclass
+class IMUData:
+    """A recorded or simulated IMU stream.
+
+    Attributes:
+        quats: ``(T, S, 4)`` (w, x, y, z) measured orientations; NaN rows are dropouts.
+        accel: ``(T, S, 3)`` specific force in the sensor frame, m/s² (gravity included,
+            ``R_TSᵀ (a_T − g)``; (0, 0, +9.81) rotated into the sensor frame at rest).
+        fps: samples per second.
+        names: ``S`` sensor names.
+        R_BS_true: ``(S, 3, 3)`` true mounting of each sensor (simulation only).
+        truth: ``(T, S, 4)`` noise-free ``R_TS`` (simulation only).
+    """
+
+    quats: torch.Tensor
+    accel: torch.Tensor
+    fps: float
+    names: tuple[str, ...]
+    R_BS_true: torch.Tensor | None = None
+    truth: torch.Tensor | None = None
+
+    def __post_init__(self):
+        self.names = tuple(self.names)
+        T, S = self.quats.shape[:2] if self.quats.dim() == 3 else (None, None)
+        if self.quats.shape != (T, S, 4) or self.accel.shape != (T, S, 3) or len(self.names) != S:
+            raise ShapeError(f"IMUData needs quats (T, S, 4), accel (T, S, 3) and S names; got "
+                             f"{tuple(self.quats.shape)}, {tuple(self.accel.shape)}, "
+                             f"{len(self.names)} names")
+
+    @property
+    def valid(self) -> torch.Tensor:
+        """``(T, S)`` bool: the sample arrived (no NaN in its quaternion)."""
+        return ~torch.isnan(self.quats).any(-1)
+
+    @property
+    def n_dropped(self) -> int:
+        """Number of lost ``(frame, sensor)`` samples."""
+        return int((~self.valid).sum())
+
+    def matrices(self) -> torch.Tensor:
+        """``(T, S, 3, 3)`` measured rotation matrices ``R_TS``."""
+        return quaternion.to_matrix(self.quats)
+
+    def select(self, names) -> IMUData:
+        """The sensors ``names`` (in that order)."""
+        try:
+            k = [self.names.index(n) for n in names]
+        except ValueError:
+            raise KeyError(f"unknown sensor in {list(names)}; have {list(self.names)}") from None
+        pick = lambda t, dim: None if t is None else t.index_select(
+            dim, torch.tensor(k, device=t.device))
+        return IMUData(pick(self.quats, 1), pick(self.accel, 1), self.fps, tuple(names),
+                       pick(self.R_BS_true, 0), pick(self.truth, 1))
+
+    def save(self, path: str | Path) -> None:
+        """Write an ``.npz`` with quats, accel, names, fps (and truth, R_BS_true if set)."""
+        arrays = {"quats": self.quats.detach().cpu().numpy(),
+                  "accel": self.accel.detach().cpu().numpy(),
+                  "names": np.array(self.names, dtype=str), "fps": np.array(float(self.fps))}
+        if self.truth is not None:
+            arrays["truth"] = self.truth.detach().cpu().numpy()
+        if self.R_BS_true is not None:
+            arrays["R_BS_true"] = self.R_BS_true.detach().cpu().numpy()
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)
+
+    @classmethod
+    def load(cls, path: str | Path, fps: float | None = None) -> IMUData:
+        """Read an ``.npz`` written by :meth:`save` (or by hand: quats, accel, names[, fps]).
+
+        Validation: FormatError naming the file and field for a missing field or
+        wrong shape, for zero, infinite or partly-NaN quaternions, or non-finite
+        accelerations outside dropout rows (all four components NaN). Quaternions
+        are renormalised, with a warning if a norm is off by more than 1e-3.
+        ``fps`` overrides / supplies the rate.
+        """
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:
+            raise FormatError(path, f"not a readable .npz file ({exc})") from exc
+        for k in ("quats", "accel", "names"):
+            if k not in data:
+                raise FormatError(path, f"missing field {k!r} (have {sorted(data)})")
+        q, a, names = data["quats"], data["accel"], data["names"]
+        if q.ndim != 3 or q.shape[2] != 4 or not np.issubdtype(q.dtype, np.floating):
+            raise FormatError(path, f"field 'quats' must be float (T, S, 4), got {q.shape}")
+        T, S = q.shape[:2]
+        if a.shape != (T, S, 3) or not np.issubdtype(a.dtype, np.floating):
+            raise FormatError(path, f"field 'accel' must be float ({T}, {S}, 3), got {a.shape}")
+        if names.shape != (S,) or names.dtype.kind != "U":
+            raise FormatError(path, f"field 'names' must be ({S},) strings, got {names.shape} "
+                                    f"{names.dtype}")
+        if fps is None:
+            if "fps" not in data:
+                raise FormatError(path, "missing field 'fps' (or pass fps=)")
+            fps = float(data["fps"])
+        if not (math.isfinite(fps) and fps > 0):
+            raise FormatError(path, f"field 'fps' must be positive, got {fps}")
+        drop = np.isnan(q).all(-1)
+        norm = np.where(drop, 1.0, np.linalg.norm(np.where(drop[..., None], 0.5, q), axis=-1))
+        bad = ~drop & ~(np.isfinite(norm) & (norm > 1e-6))
+        if bad.any():
+            t, s = np.argwhere(bad)[0]
+            raise FormatError(path, f"field 'quats': zero or non-finite quaternion at frame {t}, "
+                                    f"sensor {names[s]!r} (only whole NaN rows mark dropouts)")
+        if not np.isfinite(a[~drop]).all():
+            raise FormatError(path, "field 'accel': non-finite values outside dropout rows")
+        off = np.abs(norm - 1).max(initial=0.0)
+        if off > QUAT_TOLERANCE:
+            warnings.warn(f"{path}: field 'quats' has norms off by up to {off:.3g} "
+                          f"(> {QUAT_TOLERANCE}); renormalised", stacklevel=2)
+        q = q / norm[..., None]
+        opt = {}
+        for k, shape in (("truth", (T, S, 4)), ("R_BS_true", (S, 3, 3))):
+            if k in data:
+                if data[k].shape != shape:
+                    raise FormatError(path, f"field {k!r} must be {shape}, got {data[k].shape}")
+                opt[k] = torch.from_numpy(data[k])
+        return cls(torch.from_numpy(q), torch.from_numpy(a), fps, tuple(str(n) for n in names),
+                   **opt)
+
+
+# --------------------------------------------------------------------------- simulation
+def _random_rotations(n: int, generator: torch.Generator) -> torch.Tensor:
+    """``n`` uniformly distributed (w, x, y, z) unit quaternions ``(n, 4)``, float64."""
+    g = torch.randn(n, 4, generator=generator, dtype=torch.float64)
+    return quaternion.normalize(g)
+
+
+def simulate_imu(motion, rig: IMURig, noise: IMUNoise | None = None,
+                 chain: KinematicChain | None = None, sensor_offset: float = 0.04) -> IMUData:
+    """Synthetic IMU stream of all sensors of ``rig`` (tracking, then validation).
+
+    The truth is ``R_TS(t) = R_TB(x_t) R_BS`` (Eq. 4.9); the stream is
+    ``q̃(t) = Rz(δ_s(t) − ψ) ∘ q_TS(t − latency) ∘ q_w`` — heading drift δ and
+    misalignment ψ (Eq. 3.12) act in the inertial frame, vMF noise ``q_w``
+    (Eq. 5.34) in the sensor frame. Accelerations are the specific force
+    ``R_TSᵀ(a_T − g)`` of the sensor point (:func:`sensor_rest_positions`),
+    ``a_T`` by :func:`second_difference`, in the true (undelayed) sensor frame.
+    Dropout samples are NaN in ``quats`` and ``accel``. Batched over frames;
+    deterministic from ``noise.seed``.
+
+    Args:
+        motion: a :class:`~posenet_hybrid.body.motion.Motion` (poses ``(T, D)``, fps).
+        rig: sensor placement.
+        noise: error model (None: noise-free, identity mounting).
+        chain: forward kinematics (default: ``KinematicChain(motion.skeleton)`` in the
+            poses' dtype); the poses are converted to its dtype.
+        sensor_offset: distance (m) of the sensor point outward from the bone midpoint.
+
+    Returns:
+        :class:`IMUData` in the chain's dtype, with ``truth`` and ``R_BS_true``.
+    """
+    noise = noise or IMUNoise()
+    skel = motion.skeleton
+    if chain is None:
+        chain = KinematicChain(skel).to(motion.poses.dtype)
+    dtype = chain.rest.dtype
+    x = motion.poses.to(dtype)
+    T, fps = x.shape[0], float(motion.fps)
+    names = rig.names("all")
+    idx = rig.bone_index(skel, "all").to(x.device)
+    S = len(idx)
+    g_mount, g_drift, g_vmf, g_drop = _generators(noise.seed, 4)
+
+    if noise.mounting:
+        R_BS = quaternion.to_matrix(_random_rotations(S, g_mount))
+    else:
+        R_BS = torch.eye(3, dtype=torch.float64).expand(S, 3, 3).clone()
+    R_BS = R_BS.to(x)
+    G = chain(x)[:, idx]  # (T, S, 4, 4)
+    R_TS = G[..., :3, :3] @ R_BS
+    truth = quaternion.from_matrix(R_TS)
+
+    p0 = sensor_rest_positions(skel, idx.cpu(), sensor_offset).to(x)
+    p = (G[..., :3, :3] @ p0[..., None])[..., 0] + G[..., :3, 3]
+    g = torch.tensor([0.0, 0.0, -GRAVITY], dtype=dtype, device=x.device)
+    a_T = second_difference(p, fps)
+    accel = (R_TS.transpose(-1, -2) @ (a_T - g)[..., None])[..., 0]
+
+    shift = noise.latency_ms * 1e-3 * fps
+    shift = float(round(shift)) if abs(shift - round(shift)) < 1e-9 else shift
+    q = delay(truth, shift)
+    heading = torch.full((T, S), -math.radians(noise.heading_misalignment_deg), dtype=torch.float64)
+    if noise.gyro_drift_deg_per_min > 0 and T > 1:
+        sigma = math.radians(noise.gyro_drift_deg_per_min) * math.sqrt(1.0 / (60.0 * fps))
+        steps = torch.randn(T - 1, S, generator=g_drift, dtype=torch.float64) * sigma
+        heading[1:] += torch.cumsum(steps, 0)
+    if noise.heading_misalignment_deg != 0 or noise.gyro_drift_deg_per_min > 0:
+        q = quaternion.multiply(_heading(heading).to(q), q)
+    if noise.kappa is not None:
+        qw = sample_rotation_noise(T * S, float(noise.kappa), g_vmf, dtype=torch.float64)
+        q = quaternion.multiply(q, qw.reshape(T, S, 4).to(q))
+    q = torch.where(q[..., :1] < 0, -q, q)
+
+    lost = torch.zeros(T, S, dtype=torch.bool)
+    if noise.dropout_rate > 0:
+        start = torch.rand(T, S, generator=g_drop, dtype=torch.float64) < (
+            noise.dropout_rate / noise.dropout_span)
+        for k in range(noise.dropout_span):
+            lost[k:] |= start[:T - k]
+    for name, a, b in noise.dropouts:
+        if name not in names:
+            raise ConfigError(f"IMUNoise.dropouts: unknown sensor {name!r}; sensors: {names}")
+        lost[a:b, names.index(name)] = True
+    lost = lost.to(x.device)
+    q = q.masked_fill(lost[..., None], float("nan"))
+    accel = accel.masked_fill(lost[..., None], float("nan"))
+    return IMUData(q, accel, fps, names, R_BS, truth)
+
+
+# --------------------------------------------------------------------------- synchronisation
+def _highpass(y: np.ndarray, rate: float, window_s: float) -> np.ndarray:
+    """Subtract a centred moving average of ``window_s`` seconds."""
+    n = max(1, int(round(window_s * rate)) | 1)
+    pad = np.pad(y, n // 2, mode="edge")
+    return y - np.convolve(pad, np.ones(n) / n, mode="valid")
+
+
+def synchronize(accel, video_signal, fps_imu: float, fps_video: float, max_lag_s: float,
+                highpass_s: float = 0.5) -> float:
+    """Clap synchronisation (§3.3, §5.3.1): lag τ in seconds with ``t_video = t_imu + τ``.
+
+    The IMU signal is the specific-force magnitude minus gravity (``accel``
+    ``(T, 3)`` m/s², or its magnitude ``(T,)``); both signals are high-passed
+    (moving average of ``highpass_s`` removed), resampled linearly to the higher
+    of the two rates, standardised, and cross-correlated over lags
+    ``|τ| ≤ max_lag_s``, each lag normalised by the energy of the overlap. The
+    peak is refined to sub-sample precision by a parabola through its neighbours.
+
+    Args:
+        accel: ``(T,)`` or ``(T, 3)`` IMU accelerations (one sensor, e.g. a hand).
+        video_signal: ``(T2,)`` a clap signal on the video clock (audio envelope, hand speed).
+        fps_imu, fps_video: sample rates in Hz.
+        max_lag_s: largest |τ| searched.
+    """
+    a = np.asarray(accel, dtype=np.float64)
+    a = np.linalg.norm(a, axis=-1) if a.ndim == 2 else a
+    v = np.asarray(video_signal, dtype=np.float64)
+    if a.ndim != 1 or v.ndim != 1 or len(a) < 3 or len(v) < 3:
+        raise ShapeError(f"accel must be (T,) or (T, 3) and video_signal (T2,), T >= 3; got "
+                         f"{np.shape(accel)} and {np.shape(video_signal)}")
+    if not (fps_imu > 0 and fps_video > 0 and max_lag_s > 0):
+        raise ShapeError("fps_imu, fps_video and max_lag_s must be positive")
+    if not (np.isfinite(a).all() and np.isfinite(v).all()):
+        raise ShapeError("synchronize needs finite signals (fill dropouts first)")
+    rate = max(fps_imu, fps_video)
+    a, v = _highpass(a - GRAVITY, fps_imu, highpass_s), _highpass(v, fps_video, highpass_s)
+    ta, tv = np.arange(len(a)) / fps_imu, np.arange(len(v)) / fps_video
+    a = np.interp(np.arange(int(ta[-1] * rate) + 1) / rate, ta, a)
+    v = np.interp(np.arange(int(tv[-1] * rate) + 1) / rate, tv, v)
+    a, v = (a - a.mean()) / (a.std() + 1e-12), (v - v.mean()) / (v.std() + 1e-12)
+    K = int(math.ceil(max_lag_s * rate))
+    lags = np.arange(-K, K + 1)
+    corr = np.full(len(lags), -np.inf)
+    for i, k in enumerate(lags):  # overlap of a(t) and v(t + k)
+        lo, hi = max(0, -k), min(len(a), len(v) - k)
+        if hi - lo < 3:
+            continue
+        x, y = a[lo:hi], v[lo + k:hi + k]
+        corr[i] = (x @ y) / (np.linalg.norm(x) * np.linalg.norm(y) + 1e-12)
+    i = int(np.argmax(corr))
+    delta = 0.0
+    if 0 < i < len(lags) - 1 and np.isfinite(corr[i - 1]) and np.isfinite(corr[i + 1]):
+        den = corr[i - 1] - 2 * corr[i] + corr[i + 1]
+        if den < 0:
+            delta = float(np.clip(0.5 * (corr[i - 1] - corr[i + 1]) / den, -0.5, 0.5))
+    return float((lags[i] + delta) / rate)
