@@ -119,7 +119,7 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
     lines = ["# posenet_hybrid demo", "",
              f"Body: thesis31 ({skel.n_bones} bones, {skel.pose_dim} DoF); device {device}.", "",
              "| motion | frames | FK of all frames (ms) | bone-length drift (m) | lowest point (m) "
-             "| max |J_analytic − J_autograd| |",
+             "| max abs(J_analytic − J_autograd) |",
              "|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['motion']} | {r['frames']} | {r['fk_ms_all_frames']:.2f} | "

@@ -1,0 +1,29 @@
+"""The README's main command: the quick demo runs end to end and writes finite numbers."""
+
+import json
+import math
+
+import trimesh
+
+from posenet_hybrid.body.formats import read_bvh
+from posenet_hybrid.cli import main
+
+
+def test_quick_demo(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    assert "walking" in report and "motions.png" in report
+    rows = json.loads((out / "summary.json").read_text())
+    assert len(rows) >= 3
+    for r in rows:
+        for k, v in r.items():
+            if isinstance(v, float):
+                assert math.isfinite(v), (k, v)
+        assert r["bone_length_drift_m"] < 1e-9
+        assert r["jacobian_analytic_vs_autograd"] < 1e-9
+    assert (out / "motions.png").stat().st_size > 10_000
+    mesh = trimesh.load(out / "posed_mesh.ply")
+    assert len(mesh.vertices) > 1000
+    motion = read_bvh(out / "walking.bvh")
+    assert len(motion) == rows[0]["frames"]
