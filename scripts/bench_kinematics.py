@@ -76,9 +76,9 @@ def main(argv=None) -> str:
             x = torch.randn(B, skel.pose_dim, generator=torch.Generator().manual_seed(1),
                             dtype=dtype) * 0.5
             with torch.no_grad():
-                t_a = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian(x, p, bone))
-            t_f = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian_autograd(x, p, bone, "jacfwd"))
-            t_r = timeit(lambda c=chain, x=x, p=pts: c.pose_jacobian_autograd(x, p, bone, "jacrev"))
+                t_a = timeit(lambda c=chain, x=x, p=pts, b=bone: c.pose_jacobian(x, p, b))
+            t_f = timeit(lambda c=chain, x=x, p=pts, b=bone: c.pose_jacobian_autograd(x, p, b, "jacfwd"))
+            t_r = timeit(lambda c=chain, x=x, p=pts, b=bone: c.pose_jacobian_autograd(x, p, b, "jacrev"))
             rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_a:.3f} | {1e3 * t_f:.3f} "
                         f"| {1e3 * t_r:.3f} | {min(t_f, t_r) / t_a:.1f} |")
     jac_table = "\n".join(rows)

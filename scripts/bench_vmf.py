@@ -1,0 +1,95 @@
+"""Time posenet_hybrid's von Mises-Fisher sampler against scipy.stats.vonmises_fisher.
+
+Draws ``--n`` samples on S^(p−1) (default: 100,000 on S³, κ = 1000, the thesis'
+IMU noise setting of §5.4.3) with both, interleaved, and reports the median
+of ``--repeats`` runs each and the speed ratio as a markdown table row.
+``--write BENCHMARKS.md`` puts the table into the section
+"## von Mises-Fisher sampling" of that file (other sections are kept).
+
+    python scripts/bench_vmf.py [--n 100000] [--kappa 1000] [--p 4] [--threads 1]
+                                [--dtype float64 float32] [--repeats 15]
+                                [--write BENCHMARKS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+from _benchlib import update_benchmarks_section
+from scipy.stats import vonmises_fisher
+
+from posenet_hybrid.sensors.vmf import VonMisesFisher
+
+TITLE = "von Mises-Fisher sampling"
+HEADER = ("| samples | ours: dtype | ours | scipy.stats.vonmises_fisher (float64) | speed-up "
+          "| command |\n| --- | --- | --- | --- | --- | --- |")
+
+
+def bench(p: int, kappa: float, n: int, repeats: int, dtype: torch.dtype = torch.float64,
+          seed: int = 0) -> tuple[float, float]:
+    """Median seconds of ours and of scipy for ``n`` samples, runs interleaved."""
+    mu = np.zeros(p)
+    mu[0] = 1.0
+    mu_t = torch.from_numpy(mu).to(dtype)
+    gen = torch.Generator().manual_seed(seed)
+    rng = np.random.default_rng(seed)
+
+    def ours():
+        return VonMisesFisher(mu_t, kappa).sample((n,), generator=gen)
+
+    def theirs():
+        return vonmises_fisher(mu, kappa).rvs(n, random_state=rng)
+
+    ours(), theirs()                                      # warm-up
+    t_ours, t_theirs = [], []
+    for _ in range(repeats):
+        for fn, out in ((ours, t_ours), (theirs, t_theirs)):
+            start = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - start)
+    return statistics.median(t_ours), statistics.median(t_theirs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, default=100_000, help="samples per run")
+    ap.add_argument("--kappa", type=float, default=1000.0, help="concentration κ")
+    ap.add_argument("--p", type=int, nargs="+", default=[4], help="ambient dimension(s) p")
+    ap.add_argument("--dtype", nargs="+", default=["float64", "float32"],
+                    choices=["float64", "float32"], help="dtype(s) of our samples")
+    ap.add_argument("--repeats", type=int, default=15, help="timed runs of each sampler")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (default 1: scipy samples on one core)")
+    ap.add_argument("--write", metavar="PATH", help="update the section in this markdown file")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+
+    command = "python scripts/bench_vmf.py " + " ".join(
+        a for a in (argv if argv is not None else sys.argv[1:]) if a)
+    command = command.replace(f" --write {args.write}", "").strip()
+    rows = []
+    for p in args.p:
+        for name in args.dtype:
+            t_ours, t_theirs = bench(p, args.kappa, args.n, args.repeats, getattr(torch, name))
+            rows.append(f"| {args.n:,} on S^{p - 1} (p = {p}), κ = {args.kappa:g} | {name} "
+                        f"| {t_ours * 1e3:.2f} ms | {t_theirs * 1e3:.2f} ms "
+                        f"| {t_theirs / t_ours:.1f}× | `{command}` |")
+    table = HEADER + "\n" + "\n".join(rows)
+    print(table)
+    if args.write:
+        note = (f"Median of {args.repeats} interleaved runs, torch on {args.threads} thread(s); "
+                "ours is Wood's (1994) rejection sampler, fully vectorised (per-sample "
+                "arithmetic in the samples' dtype, constants in float64), timed including "
+                "the construction of the distribution, as scipy's.")
+        update_benchmarks_section(args.write, TITLE, table + "\n\n" + note)
+        print(f"updated section '{TITLE}' of {args.write}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
