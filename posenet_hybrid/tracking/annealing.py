@@ -1,0 +1,197 @@
+"""Interacting simulated annealing / annealed particle filter (thesis §2.6.2 Alg. 1, §5.4.4 Alg. 2).
+
+Each layer ``k``: **weighting** ``π_i ∝ exp(−β_k E(x_i))`` (Eq. 5.38), **resampling**
+(multinomial, or Gall et al.'s interacting selection that keeps a particle with
+probability ``π_i / max π`` and replaces only the others), **diffusion** with a
+Gaussian of covariance ``Σ = α_Σ/(N−1) (ρI + Σ_i (x_i − µ)(x_i − µ)ᵀ)``
+(Eq. 5.37). The estimate is the weighted mean of the last layer's (full-space)
+particles (Eq. 5.39). Everything is batched over particles: one cost call per
+layer for all of them.
+
+The search space can differ from the pose space: ``cost`` receives particles
+``(N, d)`` (for the IK sampling tracker, the active manifold coordinates) and
+returns their energies and the full poses they stand for.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+from ..errors import ConfigError
+
+CostFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+
+
+@dataclass
+class AnnealingConfig:
+    """Settings of :func:`anneal` (defaults: the thesis' 200 particles × 15 layers).
+
+    Attributes:
+        n_particles: N.
+        n_layers: number of annealing layers M.
+        alpha: α_Σ, diffusion covariance scale (Eq. 5.37).
+        rho: ρ, regulariser added to the sample covariance (Eq. 5.37), in squared units of
+            the search space.
+        schedule: ``"adaptive"`` (β chosen per layer so that the effective sample size of
+            the weights is ``survival`` · N, Deutscher's survival rate, never decreasing) or ``"polynomial"``
+            (``β_k = beta0 · (k + 1)^power``, Gall et al.'s ISA).
+        survival: target survival rate for the adaptive schedule.
+        beta0, power: polynomial schedule parameters.
+        resampling: ``"multinomial"`` or ``"interacting"`` (Gall's selection).
+        alpha_decay: α_Σ is multiplied by this after each layer (1 = constant).
+    """
+
+    n_particles: int = 200
+    n_layers: int = 15
+    alpha: float = 0.4
+    rho: float = 1e-6
+    schedule: str = "adaptive"
+    survival: float = 0.5
+    beta0: float = 1.0
+    power: float = 0.7
+    resampling: str = "interacting"
+    alpha_decay: float = 0.9
+
+    def __post_init__(self):
+        if self.n_particles < 2 or self.n_layers < 1:
+            raise ConfigError("annealing needs n_particles ≥ 2 and n_layers ≥ 1")
+        if self.schedule not in ("adaptive", "polynomial"):
+            raise ConfigError(f"schedule must be 'adaptive' or 'polynomial', got {self.schedule!r}")
+        if self.resampling not in ("multinomial", "interacting"):
+            raise ConfigError("resampling must be 'multinomial' or 'interacting', "
+                              f"got {self.resampling!r}")
+        if not 0 < self.survival < 1:
+            raise ConfigError(f"survival must be in (0, 1), got {self.survival}")
+
+
+@dataclass
+class AnnealingResult:
+    """Outcome of :func:`anneal`.
+
+    Attributes:
+        estimate: ``(D,)`` weighted mean of the last layer's full poses (Eq. 5.39).
+        particles: ``(N, d)`` search-space particles after the last weighting.
+        poses: ``(N, D)`` their full poses.
+        weights: ``(N,)`` normalised weights of the last layer.
+        energies: ``(N,)`` their energies.
+        history: per layer ``{"beta", "min_energy", "mean_energy", "ess"}``.
+    """
+
+    estimate: torch.Tensor
+    particles: torch.Tensor
+    poses: torch.Tensor
+    weights: torch.Tensor
+    energies: torch.Tensor
+    history: list = field(default_factory=list)
+
+
+def normalized_weights(energies: torch.Tensor, beta: torch.Tensor | float) -> torch.Tensor:
+    """``π_i ∝ exp(−β E_i)`` normalised, computed stably (Eq. 5.38): ``(N,) -> (N,)``.
+
+    Non-finite energies get weight 0 (all non-finite → uniform).
+    """
+    E = torch.where(torch.isfinite(energies), energies, torch.full_like(energies, float("inf")))
+    logw = -beta * (E - E.min())
+    if not torch.isfinite(E).any():
+        return torch.full_like(energies, 1.0 / len(energies))
+    return torch.softmax(logw, dim=0)
+
+
+def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
+    """``1 / Σ π_i²`` for normalised weights."""
+    return 1.0 / weights.square().sum()
+
+
+def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 40) -> torch.Tensor:
+    """β with effective sample size ``survival · N`` (bisection on log β; Deutscher et al.)."""
+    N = len(energies)
+    E = energies[torch.isfinite(energies)]
+    spread = (E - E.min()).clamp_min(0)
+    scale = spread.mean().clamp_min(torch.finfo(energies.dtype).tiny)
+    lo, hi = torch.tensor(-12.0, dtype=energies.dtype), torch.tensor(12.0, dtype=energies.dtype)
+    target = survival * N
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        ess = effective_sample_size(normalized_weights(energies, torch.exp(mid) / scale))
+        if ess > target:
+            lo = mid
+        else:
+            hi = mid
+    return torch.exp(0.5 * (lo + hi)) / scale
+
+
+def resample(weights: torch.Tensor, method: str, generator: torch.Generator | None = None
+             ) -> torch.Tensor:
+    """Indices ``(N,)`` of the surviving particles.
+
+    ``"multinomial"``: N draws from the weights. ``"interacting"`` (Gall et al.): particle
+    ``i`` is kept with probability ``π_i / max π``; the others are replaced by draws from
+    the weights, so good particles are never lost.
+    """
+    N = len(weights)
+    drawn = torch.multinomial(weights, N, replacement=True, generator=generator)
+    if method == "multinomial":
+        return drawn
+    keep = torch.rand(N, generator=generator, dtype=weights.dtype, device=weights.device) < (
+        weights / weights.max())
+    return torch.where(keep, torch.arange(N, device=weights.device), drawn)
+
+
+def diffusion_covariance(particles: torch.Tensor, alpha: float, rho: float) -> torch.Tensor:
+    """``Σ = α/(N−1) (ρI + Σ_i (x_i − µ)(x_i − µ)ᵀ)`` (Eq. 5.37): ``(N, d) -> (d, d)``."""
+    N, d = particles.shape
+    c = particles - particles.mean(0)
+    eye = torch.eye(d, dtype=particles.dtype, device=particles.device)
+    return alpha / (N - 1) * (rho * eye + c.T @ c)
+
+
+def diffuse(particles: torch.Tensor, cov: torch.Tensor, generator: torch.Generator | None = None
+            ) -> torch.Tensor:
+    """Add zero-mean Gaussian noise of covariance ``cov`` to every particle: ``(N, d)``."""
+    L = torch.linalg.cholesky(cov + 1e-12 * torch.eye(len(cov), dtype=cov.dtype, device=cov.device))
+    z = torch.randn(particles.shape, generator=generator, dtype=particles.dtype,
+                    device=particles.device)
+    return particles + z @ L.T
+
+
+def anneal(cost: CostFn, particles: torch.Tensor, config: AnnealingConfig | None = None,
+           generator: torch.Generator | None = None) -> AnnealingResult:
+    """Minimise ``cost`` by interacting simulated annealing (Alg. 1 / Alg. 2 of the thesis).
+
+    Args:
+        cost: ``(N, d) -> (energies (N,), full poses (N, D))``; called once per layer.
+        particles: ``(N, d)`` initial particles (e.g. the predicted particle set).
+        config: :class:`AnnealingConfig`.
+        generator: source of randomness (required for reproducible runs).
+
+    Returns:
+        :class:`AnnealingResult` with the weighted-mean estimate of the last layer.
+    """
+    cfg = config or AnnealingConfig()
+    x = particles
+    alpha = cfg.alpha
+    history = []
+    beta_prev = torch.tensor(0.0, dtype=x.dtype)
+    for k in range(cfg.n_layers):
+        E, poses = cost(x)
+        if cfg.schedule == "adaptive":
+            # the temperature only decreases: β never falls below the previous layer's
+            beta = torch.maximum(adaptive_beta(E, cfg.survival), beta_prev)
+            beta_prev = beta
+        else:
+            beta = torch.tensor(cfg.beta0 * (k + 1) ** cfg.power, dtype=x.dtype)
+        w = normalized_weights(E, beta)
+        history.append({"beta": float(beta), "min_energy": float(E.min()),
+                        "mean_energy": float(E[torch.isfinite(E)].mean()) if torch.isfinite(E).any()
+                        else float("inf"), "ess": float(effective_sample_size(w))})
+        if k == cfg.n_layers - 1:
+            estimate = (w[:, None] * poses).sum(0)
+            return AnnealingResult(estimate, x, poses, w, E, history)
+        idx = resample(w, cfg.resampling, generator)
+        x = x[idx]
+        x = diffuse(x, diffusion_covariance(x, alpha, cfg.rho), generator)
+        alpha *= cfg.alpha_decay
+    raise AssertionError("unreachable")

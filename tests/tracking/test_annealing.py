@@ -1,0 +1,95 @@
+"""Interacting simulated annealing: weighting, schedule, resampling, diffusion (Eq. 5.37–5.39)."""
+
+import numpy as np
+import pytest
+import torch
+from scipy import optimize, stats
+
+from posenet_hybrid.errors import ConfigError
+from posenet_hybrid.tracking.annealing import (
+    AnnealingConfig,
+    adaptive_beta,
+    anneal,
+    diffuse,
+    diffusion_covariance,
+    effective_sample_size,
+    normalized_weights,
+    resample,
+)
+
+
+def test_weights_are_a_stable_softmax():
+    E = torch.tensor([1000.0, 1001.0, 1003.0, float("nan")], dtype=torch.float64)
+    w = normalized_weights(E, 2.0)
+    ref = np.exp(-2.0 * np.array([0.0, 1.0, 3.0]))
+    assert np.allclose(w[:3].numpy(), ref / ref.sum()) and w[3] == 0
+
+
+def test_adaptive_beta_hits_the_survival_rate():
+    gen = torch.Generator().manual_seed(0)
+    E = torch.rand(500, generator=gen, dtype=torch.float64) * 10
+    beta = adaptive_beta(E, 0.3)
+    assert abs(effective_sample_size(normalized_weights(E, beta)) / 500 - 0.3) < 0.01
+
+
+def test_multinomial_resampling_follows_the_weights():
+    gen = torch.Generator().manual_seed(1)
+    w = torch.tensor([0.5, 0.3, 0.15, 0.05], dtype=torch.float64)
+    counts = torch.zeros(4)
+    for _ in range(50):
+        counts += torch.bincount(resample(w, "multinomial", gen), minlength=4)
+    assert stats.chisquare(counts.numpy(), 50 * 4 * w.numpy()).pvalue > 1e-3
+
+
+def test_interacting_resampling_keeps_the_best_particle():
+    gen = torch.Generator().manual_seed(2)
+    w = torch.softmax(torch.randn(100, generator=gen, dtype=torch.float64) * 3, 0)
+    best = int(w.argmax())
+    for _ in range(20):
+        assert resample(w, "interacting", gen)[best] == best
+
+
+def test_diffusion_covariance_and_samples():
+    gen = torch.Generator().manual_seed(3)
+    x = torch.randn(300, 3, generator=gen, dtype=torch.float64) @ torch.tensor(
+        [[1.0, 0.3, 0.0], [0.0, 0.5, 0.2], [0.0, 0.0, 0.1]], dtype=torch.float64)
+    cov = diffusion_covariance(x, alpha=0.5, rho=1e-3)
+    ref = 0.5 / 299 * (1e-3 * np.eye(3) + 299 * np.cov(x.numpy().T))
+    assert np.allclose(cov.numpy(), ref)
+    base = torch.zeros(20000, 3, dtype=torch.float64)
+    noise = diffuse(base, cov, gen)
+    assert np.allclose(np.cov(noise.numpy().T), cov.numpy(), atol=0.02 * float(cov.max()))
+
+
+def test_anneal_finds_the_global_minimum_of_a_multimodal_function():
+    # Two wells: a shallow broad one near the start and the deep narrow global one.
+    def f(p):
+        p = np.atleast_2d(p)
+        return (-1.0 * np.exp(-((p - [1.0, 1.0]) ** 2).sum(-1) / 0.5)
+                - 2.0 * np.exp(-((p - [-1.5, 2.0]) ** 2).sum(-1) / 0.1))
+
+    ref = optimize.brute(lambda p: float(f(p)[0]), ((-3, 3), (-3, 3)), Ns=121, finish=None)
+
+    def cost(x):
+        return torch.as_tensor(f(x.numpy())), x
+
+    found = 0
+    for seed in range(5):
+        gen = torch.Generator().manual_seed(seed)
+        # a broad initial distribution over both wells, centred nearer the shallow one
+        x0 = torch.tensor([0.5, 1.0], dtype=torch.float64) + 1.5 * torch.randn(
+            200, 2, generator=gen, dtype=torch.float64)
+        res = anneal(cost, x0, AnnealingConfig(n_layers=15, alpha=0.6), gen)
+        found += int(np.linalg.norm(res.estimate.numpy() - ref) < 0.1)
+        assert abs(res.weights.sum().item() - 1) < 1e-12
+        assert len(res.history) == 15
+        betas = [h["beta"] for h in res.history]
+        assert all(b1 >= b0 for b0, b1 in zip(betas, betas[1:], strict=False))
+    assert found >= 4  # stochastic search: the deep narrow well is found in most runs
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        AnnealingConfig(schedule="linear")
+    with pytest.raises(ConfigError):
+        AnnealingConfig(n_particles=1)
