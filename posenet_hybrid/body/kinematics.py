@@ -201,7 +201,13 @@ class KinematicChain(nn.Module):
         """
         xf, lead = self._flat(x)
         st = self.state(xf, axes=False)
-        G = se3.from_rt(st.R[:, self.bone_joints], st.t[:, self.bone_joints])
+        R = st.R.index_select(1, self.bone_joints)
+        p = st.positions.index_select(1, self.bone_joints)
+        q = self.rest.index_select(0, self.bone_joints)
+        G = torch.zeros(*R.shape[:2], 4, 4, dtype=R.dtype, device=R.device)
+        G[..., :3, :3] = R
+        G[..., :3, 3] = p - (R * q[:, None, :]).sum(-1)  # t = q' − R q
+        G[..., 3, 3] = 1
         return G.reshape(*lead, self.skeleton.n_bones, 4, 4)
 
     def joint_positions(self, x: torch.Tensor) -> torch.Tensor:
