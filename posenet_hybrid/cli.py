@@ -2,6 +2,7 @@
 
 Subcommands:
     demo    run the built-in demo on procedural motion (no external data needed)
+    synth   generate indoor/outdoor synthetic multi-view + IMU sequences from mocap files
     bench   run every ``scripts/bench_*.py`` and rewrite ``BENCHMARKS.md``
 
 Run ``posenet-hybrid <command> --help`` for the options of each.
@@ -52,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="a shorter version (about a minute)")
     _add_common(p)
     p.set_defaults(func=_cmd_demo)
+    from .data.synth import register_cli as register_synth
+
+    register_synth(sub)
     p = sub.add_parser("bench", help="run scripts/bench_*.py and rewrite BENCHMARKS.md")
     p.add_argument("--quick", action="store_true", help="fewer sizes")
     _add_common(p)

@@ -1,0 +1,418 @@
+"""Synthetic multi-view + IMU benchmark generator: the ``indoor`` and ``outdoor`` suites.
+
+Stand-ins for the thesis' MPI08 studio recordings (ch. 4, §4.5) and its
+outdoor recordings (ch. 5, §5.5), with the settings fixed in
+``../shared/BENCHMARK.md`` (version 1):
+
+* motion: real mocap retargeted onto ``thesis31`` (subject's proportions),
+  resampled to 40 fps; body :class:`~posenet_hybrid.body.mesh.BodyMesh` with
+  the subject's bone lengths, posed with linear blend skinning (Eq. 2.60);
+* cameras: :func:`~.rigs.indoor_rig` (8 on a 4 m ring, exact calibration) or
+  :func:`~.rigs.outdoor_rig` (4 irregular; the tracker gets
+  :func:`~.rigs.perturb_calibration`), centred on the motion's mean ground position;
+* silhouettes: exact indoors; outdoors corrupted by :mod:`.noise`;
+* IMUs: :func:`~posenet_hybrid.sensors.imu.simulate_imu` with
+  ``IMURig.thesis_indoor``/``IMUNoise.indoor`` or
+  ``IMURig.thesis_outdoor`` (tracking + validation)/``IMUNoise.outdoor``;
+* camera–IMU synchronisation: exact indoors; outdoors the IMU stream lags the
+  video by one frame (``imu[t]`` measured at video frame ``t − 1``, recorded as
+  ``meta["camera_imu_offset_frames"] = 1``), on top of the 25 ms sensor latency;
+* colour images (optional): per-part colours, Lambertian shading, a static
+  background per camera; outdoors ±25 % global illumination changes.
+
+:func:`make_sequence` builds one :class:`~.sequence.SyntheticSequence` from a
+motion; :func:`synthesize` reads mocap files and writes one sequence each;
+:func:`register_cli` adds the ``posenet-hybrid synth`` subcommand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from ..body.kinematics import KinematicChain
+from ..body.mesh import BodyMesh
+from ..body.motion import Motion
+from ..body.presets import thesis31
+from ..errors import ConfigError, FormatError, ShapeError
+from ..geometry import quaternion
+from ..sensors.imu import IMUData, IMUNoise, IMURig, simulate_imu
+from .noise import (
+    SilhouetteNoise,
+    apply_illumination,
+    corrupt_silhouettes,
+    illumination_gains,
+    shadow_polygon,
+)
+from .render import DEFAULT_AMBIENT, DEFAULT_LIGHT, make_background, render_colour, render_silhouettes
+from .rigs import indoor_rig, outdoor_rig, perturb_calibration
+from .sequence import (
+    BENCHMARK_VERSION,
+    SUITES,
+    GroundTruth,
+    ImageStack,
+    SyntheticSequence,
+    without_truth,
+)
+
+__all__ = ["CMU_SCALE", "SUITE_SETTINGS", "make_sequence", "read_mocap", "synthesize",
+           "register_cli"]
+
+CMU_SCALE = 0.056444
+"""Metres per CMU length unit (1/0.45 inch) for BVH, ASF/AMC and expmap files."""
+SUITE_SETTINGS = {
+    "indoor": {"camera_imu_offset_frames": 0, "perturb": None, "silhouette_noise": False,
+               "illumination": 0.0},
+    "outdoor": {"camera_imu_offset_frames": 1, "perturb": {"rot_deg": 0.3, "trans_m": 0.015},
+                "silhouette_noise": True, "illumination": 0.25},
+}
+"""Per-suite settings of BENCHMARK.md that live here (cameras in :mod:`.rigs`, IMU noise in
+:class:`~posenet_hybrid.sensors.imu.IMUNoise`, silhouette noise in :mod:`.noise`)."""
+_STREAMS = ("rig", "perturb", "imu", "silhouettes", "background", "illumination", "sun")
+
+
+def _version() -> str:
+    try:
+        return version("posenet-hybrid")
+    except PackageNotFoundError:  # pragma: no cover - source checkout without install
+        from .. import __version__
+
+        return __version__
+
+
+def _seeds(seed: int) -> dict[str, int]:
+    """Independent sub-seeds (31-bit ints) of every random stream, from one seed."""
+    state = np.random.SeedSequence(int(seed)).generate_state(len(_STREAMS), dtype=np.uint32)
+    return {k: int(s) >> 1 for k, s in zip(_STREAMS, state, strict=True)}
+
+
+def _is_thesis31(motion: Motion) -> bool:
+    base = thesis31()
+    sk = motion.skeleton
+    return sk.joint_names == base.joint_names and sk.dof_names == base.dof_names
+
+
+def _prepare_motion(motion: Motion, fps: float, need: int | None) -> tuple[Motion, float | None]:
+    """thesis31 motion at ``fps`` (retargeted if needed); only the first ``need`` frames matter."""
+    if need is not None:  # cut the source first: retargeting is the slow step
+        n_src = int(math.ceil((need - 1) * motion.fps / fps)) + 2
+        motion = motion.slice(0, n_src)
+    err = None
+    if not _is_thesis31(motion):
+        from ..body.retarget import retarget
+
+        res = retarget(motion)
+        motion, err = res.motion, res.mean_error
+    if abs(motion.fps - fps) > 1e-6 * fps:
+        motion = motion.resample(fps)
+    return Motion(motion.skeleton, motion.poses.to(torch.float64), motion.fps, motion.name), err
+
+
+def _posed_vertices(mesh: BodyMesh, x: torch.Tensor, skinning: bool, batch: int = 64
+                    ) -> torch.Tensor:
+    with torch.no_grad():
+        return torch.cat([mesh.posed_vertices(x[s:s + batch], skinning=skinning)
+                          for s in range(0, len(x), batch)])
+
+
+def _visibility(rig, verts: torch.Tensor, batch: int = 32) -> list[float]:
+    """Per camera: share of frames in which every vertex is in front of it and inside the image."""
+    ok = []
+    with torch.no_grad():
+        for s in range(0, len(verts), batch):
+            ok.append(rig.visible(verts[s:s + batch].to(rig.K.dtype)).all(-1))
+    return torch.cat(ok).double().mean(0).tolist()
+
+
+def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: int | None = None,
+                  fps: float = 40.0, images: bool = False, source: str | None = None,
+                  skinning: bool = True) -> SyntheticSequence:
+    """One synthetic benchmark sequence of ``motion`` (BENCHMARK.md, version 1).
+
+    Args:
+        motion: any :class:`Motion` the retargeter knows (CMU BVH/ASF/expmap,
+            DeepMimic) or a ``thesis31`` motion (used as is), metres.
+        suite: ``"indoor"`` (MPI08-like, ch. 4) or ``"outdoor"`` (ch. 5).
+        seed: every random choice (rig, calibration error, IMU noise and
+            mounting, silhouette noise, background, illumination) derives from it.
+        frames: number of video frames (default: all the motion allows).
+        fps: video and IMU rate (BENCHMARK.md: 40).
+        images: also render colour images (rendered lazily, frame by frame, when read).
+        source: the source file, for ``meta.json`` (default: the motion's name).
+        skinning: pose the mesh with linear blend skinning (Eq. 2.60) instead of rigidly.
+
+    Returns:
+        A :class:`SyntheticSequence` (``save`` writes it to disk).
+
+    Raises:
+        ConfigError: unknown suite, ``fps <= 0`` or ``frames < 1``.
+        ShapeError: the motion is too short for ``frames`` (plus the IMU offset).
+    """
+    if suite not in SUITES:
+        raise ConfigError(f"suite must be one of {SUITES}, got {suite!r}")
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        raise ConfigError(f"fps must be a positive number, got {fps!r}")
+    if frames is not None and (not isinstance(frames, int) or frames < 1):
+        raise ConfigError(f"frames must be a positive integer or None, got {frames!r}")
+    cfg = SUITE_SETTINGS[suite]
+    seeds = _seeds(seed)
+    off = cfg["camera_imu_offset_frames"]
+    motion, retarget_err = _prepare_motion(motion, float(fps), None if frames is None
+                                           else frames + off + 1)
+    T = len(motion) - off if frames is None else frames
+    if T < 1 or len(motion) < T + off:
+        raise ShapeError(f"motion {motion.name!r} has {len(motion)} frames at {fps} fps; "
+                         f"{T} frames + {off} IMU offset frame(s) needed")
+    skel = motion.skeleton
+    x = motion.poses[off:T + off]  # video clock: video frame t is motion frame t + off
+    chain = KinematicChain(skel).double()
+    with torch.no_grad():
+        joints = chain.joint_positions(x)
+        bone_R = chain.bone_rotations(x)
+
+    # ---- cameras, centred on the mean ground position, aimed at mid-height
+    rest = skel.rest_positions
+    height = float(rest[:, 2].max() - rest[:, 2].min())
+    ground = float(joints[..., 2].amin(-1).median())
+    cx, cy = joints[:, 0, :2].mean(0).tolist()
+    centre = (cx, cy, ground)
+    if suite == "indoor":
+        rig_true = indoor_rig(seed=seeds["rig"], centre=centre, aim_height=height / 2)
+        cams = rig_true
+    else:
+        rig_true = outdoor_rig(seed=seeds["rig"], centre=centre, aim_height=height / 2,
+                               body_height=height)
+        cams = perturb_calibration(rig_true, **cfg["perturb"], generator=seeds["perturb"])
+    C, W, H = len(rig_true), rig_true.widths[0], rig_true.heights[0]
+
+    # ---- IMUs: simulated on the IMU clock (video frame t − off), truth on the video clock
+    imu_rig = IMURig.thesis_indoor() if suite == "indoor" else IMURig.thesis_outdoor()
+    noise = (IMUNoise.indoor if suite == "indoor" else IMUNoise.outdoor)(seed=seeds["imu"])
+    # simulated with the next frame too where the motion has one (so sample T − 1 still
+    # gets a central second difference), then cut to the T samples of the IMU clock
+    full = simulate_imu(Motion(skel, motion.poses[:T + 1], fps, motion.name), imu_rig, noise,
+                        chain=chain)
+    sim = IMUData(full.quats[:T], full.accel[:T], full.fps, full.names, full.R_BS_true,
+                  full.truth[:T])
+    idx = imu_rig.bone_index(skel, "all")
+    sensor_quats = quaternion.from_matrix(bone_R[:, idx] @ sim.R_BS_true)
+    # the streams as the tracker gets them (and as they load from disk): no truth, no mounting
+    imu = without_truth(sim.select(imu_rig.names("tracking")))
+    val = without_truth(sim.select(imu_rig.names("validation"))) if imu_rig.validation else None
+    gt = GroundTruth(x.clone(), joints, bone_R, sensor_quats, imu_rig.names("all"),
+                     sim.R_BS_true.clone(), rest.clone())
+
+    # ---- body, silhouettes
+    mesh = BodyMesh(skel)
+    closed = bool(trimesh.Trimesh(mesh.vertices.numpy(), mesh.faces.numpy(),
+                                  process=False).is_watertight)
+    verts = _posed_vertices(mesh, x.to(mesh.vertices.dtype), skinning)
+    sil = render_silhouettes(verts, mesh.faces, rig_true, cull_backfaces=closed)
+    visibility = _visibility(rig_true, verts)
+    sil_meta = None
+    if cfg["silhouette_noise"]:
+        rng = np.random.default_rng(seeds["sun"])
+        sun = float(rng.uniform(0, 2 * math.pi))
+        feet = joints[:, [skel.joint_index(n) for n in ("left_ankle", "right_ankle", "left_toe",
+                                                        "right_toe")]].mean(1)
+        shadows = shadow_polygon(feet, rig_true, sun, ground=ground)
+        ncfg = SilhouetteNoise()
+        sil, report = corrupt_silhouettes(sil, seeds["silhouettes"], ncfg, shadows)
+        sil_meta = {**ncfg.to_dict(), **report.summary(), "sun_azimuth": sun}
+
+    # ---- colour images, rendered when read
+    stack, gains = None, None
+    if images:
+        bg = make_background((W, H), seeds["background"], C)
+        colours = mesh.part_colors()[mesh.face_bone.numpy()]
+        faces = mesh.faces
+        if cfg["illumination"] > 0:
+            gains = illumination_gains(T, fps, seeds["illumination"], cfg["illumination"])
+
+        def frame(t: int) -> np.ndarray:
+            img = render_colour(verts[t], faces, colours, rig_true, bg,
+                                cull_backfaces=closed)
+            return img if gains is None else apply_illumination(img[None], gains[t:t + 1])[0]
+
+        stack = ImageStack(frame, (T, C, H, W))
+
+    meta = {
+        "benchmark_version": BENCHMARK_VERSION, "suite": suite, "fps": float(fps), "frames": T,
+        "seed": int(seed), "source": str(source if source is not None else motion.name),
+        "image_size": [W, H], "n_cameras": C, "camera_imu_offset_frames": off,
+        "camera_imu_offset_note": "imu[t] was measured at video frame t - offset",
+        "rig": {"imu": imu_rig.to_dict(),
+                "cameras": {"kind": suite, "centre": [cx, cy, ground], "aim_height": height / 2,
+                            "seed": seeds["rig"]}},
+        "calibration_error": cfg["perturb"], "imu_noise": noise.to_dict(),
+        "silhouette_noise": sil_meta,
+        "illumination_gains": None if gains is None else [round(float(g), 6) for g in gains],
+        "render": {"light_dir": list(DEFAULT_LIGHT), "ambient": DEFAULT_AMBIENT},
+        "body": {"height": height, "skinning": bool(skinning), "n_vertices": mesh.n_vertices,
+                 "n_faces": mesh.n_faces, "watertight": closed},
+        "retarget_error_m": retarget_err, "body_fully_visible": visibility,
+        "images": stack is not None, "generator": f"posenet_hybrid {_version()}",
+        "seeds": seeds,
+    }
+    return SyntheticSequence(cams, rig_true, sil, stack, imu, val, gt, float(fps), meta,
+                             thesis31().with_rest_positions(rest, name="thesis31_subject"),
+                             imu_rig)
+
+
+# --------------------------------------------------------------------------- files
+def _find_upwards(start: Path, name: str, levels: int = 3) -> Path | None:
+    d = start
+    for _ in range(levels):
+        if (d / name).is_file():
+            return d / name
+        d = d.parent
+    return None
+
+
+def _mocap_source(path: Path) -> tuple[str, Path | None]:
+    """``(kind, skeleton file)`` of a mocap file by its extension and location; FormatError if
+    it is missing, of an unknown kind, or lacks its skeleton file."""
+    p = Path(path)
+    if not p.is_file():
+        raise FormatError(p, "no such mocap file")
+    ext = p.suffix.lower()
+    if ext == ".bvh":
+        return "bvh", None
+    if ext == ".amc":
+        asf = p.with_suffix(".asf")
+        if not asf.is_file():
+            cands = sorted(p.parent.glob("*.asf"))
+            if len(cands) != 1:
+                raise FormatError(p, f"need the .asf skeleton next to it ({asf.name} or a single "
+                                     f".asf in {p.parent}), found {len(cands)}")
+            asf = cands[0]
+        return "asf_amc", asf
+    if ext == ".txt" and p.name.startswith("humanoid3d_"):
+        char = p.parent / "humanoid3d_character.json"
+        if not char.is_file():
+            raise FormatError(p, f"DeepMimic clip without {char.name} next to it")
+        return "deepmimic", char
+    if ext == ".txt":
+        sk = _find_upwards(p.parent, "cmu38_skeleton.json")
+        if sk is None:
+            raise FormatError(p, "CMU expmap file without cmu38_skeleton.json in its folder or "
+                                 "the two above it")
+        return "cmu_expmap", sk
+    raise FormatError(p, "unknown mocap format; expected .bvh, .amc, CMU expmap .txt or "
+                         "DeepMimic humanoid3d_*.txt")
+
+
+def read_mocap(path: str | Path) -> Motion:
+    """Read a mocap file of ``../shared/data/mocap`` by its extension and location (metres).
+
+    * ``*.bvh``: :func:`~posenet_hybrid.body.formats.read_bvh` with the CMU scale;
+    * ``*.amc``: :func:`~posenet_hybrid.body.formats.read_asf_amc` with the ``.asf``
+      of the same stem next to it (or the only ``.asf`` in its folder), CMU scale;
+    * ``humanoid3d_*.txt``: :func:`~posenet_hybrid.body.formats.read_deepmimic` with
+      ``humanoid3d_character.json`` next to it;
+    * other ``*.txt``: CMU expmap CSV
+      (:func:`~posenet_hybrid.body.formats.read_cmu_expmap`) with the
+      ``cmu38_skeleton.json`` found in its folder or up to two folders above
+      (``cmu38_expmap/train/<action>/file.txt``), CMU scale.
+
+    Raises:
+        FormatError: missing file, unknown format, no skeleton file beside it, or a
+            malformed file (from the reader).
+    """
+    from ..body.formats import read_asf_amc, read_bvh, read_cmu_expmap, read_deepmimic
+
+    p = Path(path)
+    kind, aux = _mocap_source(p)
+    if kind == "bvh":
+        return read_bvh(p, CMU_SCALE)
+    if kind == "asf_amc":
+        return read_asf_amc(aux, p, CMU_SCALE)
+    if kind == "deepmimic":
+        return read_deepmimic(p, aux)
+    return read_cmu_expmap(p, aux, CMU_SCALE)
+
+
+def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
+               frames: int | None = None, seed: int = 0, images: bool = False,
+               progress: bool = True) -> list[Path]:
+    """Write one sequence per mocap file to ``out_dir/<suite>_<file stem>`` (BENCHMARK.md).
+
+    File ``i`` gets seed ``seed + i`` (stored in its ``meta.json``); names that
+    would collide get the parent folder's name added.
+
+    Args:
+        paths: mocap files (see :func:`read_mocap`).
+        suite: ``"indoor"`` or ``"outdoor"``.
+        out_dir: output folder (created).
+        fps, frames, images: see :func:`make_sequence`.
+        seed: base seed.
+        progress: show a tqdm progress bar.
+
+    Returns:
+        The sequence directories, in input order.
+    """
+    from tqdm import tqdm
+
+    if suite not in SUITES:
+        raise ConfigError(f"suite must be one of {SUITES}, got {suite!r}")
+    paths = [Path(p) for p in ([paths] if isinstance(paths, (str, Path)) else paths)]
+    if not paths:
+        raise ConfigError("synthesize needs at least one mocap file")
+    for p in paths:  # fail before the first (slow) sequence, not in the middle of the run
+        _mocap_source(p)
+    out_dir = Path(out_dir)
+    names: list[str] = []
+    for p in paths:
+        n = f"{suite}_{p.stem}" if sum(q.stem == p.stem for q in paths) == 1 else (
+            f"{suite}_{p.parent.name}_{p.stem}")
+        base, k = n, 1
+        while n in names:
+            k += 1
+            n = f"{base}_{k}"
+        names.append(n)
+    out = []
+    for i, (p, n) in enumerate(tqdm(list(zip(paths, names, strict=True)), desc=f"synth {suite}",
+                                    unit="seq", disable=not progress)):
+        seq = make_sequence(read_mocap(p), suite, seed=seed + i, frames=frames, fps=fps,
+                            images=images, source=str(p))
+        out.append(seq.save(out_dir / n))
+    return out
+
+
+# --------------------------------------------------------------------------- CLI
+def _cmd_synth(args) -> int:
+    dirs = synthesize(args.mocap, args.suite, args.out, fps=args.fps, frames=args.frames,
+                      seed=args.seed, images=args.images)
+    for d in dirs:
+        print(d)
+    return 0
+
+
+def register_cli(subparsers) -> argparse.ArgumentParser:
+    """Add ``synth`` to the ``posenet-hybrid`` subcommands (an argparse subparsers object).
+
+    ``posenet-hybrid synth --suite indoor|outdoor --mocap FILE... --out DIR
+    [--fps 40] [--frames N] [--seed S] [--images]``; the handler is set as
+    ``func`` (returns the exit code).
+    """
+    p = subparsers.add_parser(
+        "synth", help="generate synthetic multi-view + IMU benchmark sequences from mocap",
+        description="Render the BENCHMARK.md indoor or outdoor suite from mocap files: one "
+                    "sequence directory per file.")
+    p.add_argument("--suite", choices=SUITES, required=True, help="benchmark suite")
+    p.add_argument("--mocap", nargs="+", type=Path, required=True, metavar="FILE",
+                   help=".bvh, .amc, CMU expmap .txt or DeepMimic humanoid3d_*.txt files")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    p.add_argument("--fps", type=float, default=40.0, help="frame rate (default 40)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="frames per sequence (default: the whole motion)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+    p.add_argument("--images", action="store_true", help="also write colour PNG frames")
+    p.set_defaults(func=_cmd_synth)
+    return p
