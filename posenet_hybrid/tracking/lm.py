@@ -101,7 +101,7 @@ def levenberg_marquardt(
     done = torch.zeros(B, dtype=torch.bool, device=x.device)
     history = []
     system = linearize(x)
-    c = system.cost()
+    c = cost(x)  # the objective itself; the linear system's weighted cost may differ (IRLS)
     for _ in range(max_iter):
         dx = solve_step(system, lam)
         dx = torch.where(done[:, None], torch.zeros_like(dx), dx)
