@@ -1,0 +1,36 @@
+"""Rendered posebit image sets: labels from the poses, joints inside the person box, splits."""
+
+import numpy as np
+import torch
+
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.posebits.definitions import THESIS_POOL, evaluate
+from posenet_hybrid.posebits.imageset import load_image_set
+from posenet_hybrid.posebits.render import render_posebit_images
+
+
+def test_render_set(tmp_path):
+    motions = [procedural_motion("walking", 1.0), procedural_motion("kicks", 1.0)]
+    out = render_posebit_images(motions, tmp_path / "set", per_motion=4, seed=3)
+    ds = load_image_set(out)
+    assert len(ds) == 8 and ds.names == [p.name for p in THESIS_POOL]
+    imgs = ds.read_images()
+    assert imgs.shape == (8, 128, 64, 3)
+    # labels equal the posebits of the rendered frames, recomputed from the motions
+    for i in range(8):
+        m = motions[[mm.name for mm in motions].index(ds.meta["sources"][i])]
+        j = KinematicChain(m.skeleton, torch.float64).joint_positions(
+            m.poses[ds.meta["frames"][i]][None])
+        assert torch.equal(ds.labels[i], evaluate(list(THESIS_POOL), j, m.skeleton)[0])
+    # joints lie in the image and the person fills its height (box crop, 10 % margin)
+    j2d = ds.joints2d.numpy()
+    assert (j2d[..., 0] > -1).all() and (j2d[..., 0] < 64).all()
+    assert (j2d[..., 1] > -1).all() and (j2d[..., 1] < 128).all()
+    span = j2d[..., 1].max(1) - j2d[..., 1].min(1)
+    assert (span > 0.6 * 128).all()
+    # pixels at the joints differ from the background corners more often than not (body drawn)
+    assert np.std(imgs.numpy().reshape(8, -1), axis=1).min() > 5
+    # deterministic from the seed
+    out2 = render_posebit_images(motions, tmp_path / "set2", per_motion=4, seed=3)
+    assert torch.equal(load_image_set(out2).read_images(), imgs)
