@@ -3,6 +3,11 @@
 Subcommands:
     demo    run the built-in demo on procedural motion (no external data needed)
     synth   generate indoor/outdoor synthetic multi-view + IMU sequences from mocap files
+    track   run a tracker (lht, video-local) on sequence directories
+    evaluate  metrics.json and error plots of a tracking result
+    render-posebits  render labelled person images (posebit training/test sets)
+    annotate  label images with posebits in a local web app (annotate export: labels CSV)
+    train-posebits   train the posebit classifier (the LightningCLI of trainers/posebits.py)
     bench   run every ``scripts/bench_*.py`` and rewrite ``BENCHMARKS.md``
 
 Run ``posenet-hybrid <command> --help`` for the options of each.
@@ -25,6 +30,104 @@ def _cmd_demo(args) -> int:
 
     report = run_demo(out=args.out, quick=args.quick, device=args.device, config=args.config)
     print(f"report: {report}")
+    return 0
+
+
+def _load_thesis31_motions(paths):
+    from .body.retarget import retarget
+    from .data.synth import read_mocap
+
+    out = []
+    for p in paths:
+        m = read_mocap(p)
+        out.append(m if m.skeleton.name.startswith("thesis31") else retarget(m).motion)
+    return out
+
+
+def _cmd_render_posebits(args) -> int:
+    from .posebits.render import render_posebit_images
+
+    files = [Path(p) for p in args.mocap]
+    tests = [Path(p) for p in args.test_mocap] if args.test_mocap else []
+    if not tests:  # split by source file so that test motions are unseen
+        n_test = max(1, len(files) // 4) if len(files) > 1 else 0
+        files, tests = files[: len(files) - n_test], files[len(files) - n_test:]
+    size = tuple(args.size)
+    render_posebit_images(_load_thesis31_motions(files), args.out / "train",
+                          per_motion=args.per_file, out_size=size, seed=args.seed)
+    if tests:
+        render_posebit_images(_load_thesis31_motions(tests), args.out / "test",
+                              per_motion=args.per_file, out_size=size, seed=args.seed + 1)
+    print(f"wrote {args.out / 'train'}" + (f" and {args.out / 'test'}" if tests else ""))
+    return 0
+
+
+def _cmd_train_posebits(args) -> int:
+    from .posebits.training import main as train_main
+
+    lightning_args = list(args.lightning_args)
+    if args.config is not None:
+        lightning_args = ["--config", str(args.config)] + lightning_args
+    train_main([args.subcommand, *lightning_args,
+                "--trainer.accelerator", "cpu" if args.device == "cpu" else "auto"])
+    return 0
+
+
+def _cmd_track(args) -> int:
+    import numpy as np
+
+    from .body.formats import write_bvh
+    from .body.motion import Motion
+    from .data import SyntheticSequence
+    from .tracking.registry import make_tracker
+
+    for k, d in enumerate(args.sequence):
+        seq = SyntheticSequence.load(d)
+        tracker = make_tracker(args.tracker, seq, args.config)
+        res = tracker.track(seq, frames=args.frames)
+        out = args.out if len(args.sequence) == 1 else args.out / Path(d).name
+        out.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(out / "poses.npz", poses=res.poses.numpy(), energy=res.energy.numpy(),
+                            iterations=res.iterations.numpy(), converged=res.converged.numpy(),
+                            flagged=res.flagged.numpy(), seconds=res.seconds.numpy(),
+                            fps=np.float64(res.fps), tracker=args.tracker)
+        write_bvh(Motion(seq.skeleton, res.poses, fps=seq.fps, name=args.tracker), out / "motion.bvh")
+        print(f"[{k + 1}/{len(args.sequence)}] {d}: {len(res.poses)} frames at {res.fps:.2f} fps -> {out}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    import json
+
+    import numpy as np
+    import torch
+
+    from .data import SyntheticSequence
+    from .errors import FormatError
+    from .evaluation.report import (
+        evaluate_sequence,
+        plot_error_curves,
+        plot_error_histogram,
+        sensor_errors,
+        write_metrics,
+    )
+
+    seq = SyntheticSequence.load(args.sequence)
+    path = args.result / "poses.npz"
+    if not path.is_file():
+        raise FormatError(path, "missing poses.npz (run posenet-hybrid track first)")
+    data = np.load(path, allow_pickle=False)
+    poses = torch.from_numpy(data["poses"])
+    if poses.ndim != 2 or poses.shape[1] != seq.skeleton.pose_dim:
+        raise FormatError(path, f"poses must be (T, {seq.skeleton.pose_dim}), got {tuple(poses.shape)}")
+    m = evaluate_sequence(seq, poses, float(data["fps"]) if "fps" in data else None)
+    name = str(data["tracker"]) if "tracker" in data else "tracker"
+    m["tracker"] = name
+    write_metrics(m, args.out)
+    e = sensor_errors(seq, poses)
+    plot_error_curves({name: e}, seq.rig.names("tracking"), args.out / "error_curves.png", seq.fps)
+    plot_error_histogram({name: e[1:]}, args.out / "error_histogram.png")
+    print(json.dumps({k: v for k, v in m.items() if not isinstance(v, dict)}, indent=1))
     return 0
 
 
@@ -56,6 +159,42 @@ def build_parser() -> argparse.ArgumentParser:
     from .data.synth import register_cli as register_synth
 
     register_synth(sub)
+    from .annotate.server import register_cli as register_annotate
+    from .tracking.registry import TRACKERS
+
+    register_annotate(sub)
+
+    p = sub.add_parser("track", help="track synthetic/real sequences (poses.npz, motion.bvh)")
+    p.add_argument("--tracker", choices=TRACKERS, default="lht")
+    p.add_argument("--sequence", nargs="+", required=True, type=Path, metavar="DIR")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--frames", type=int, default=None, help="track only the first N frames")
+    _add_common(p)
+    p.set_defaults(func=_cmd_track)
+    p = sub.add_parser("evaluate", help="errors of a tracking result against the ground truth")
+    p.add_argument("--sequence", type=Path, required=True, metavar="DIR")
+    p.add_argument("--result", type=Path, required=True, metavar="DIR", help="output of track")
+    p.add_argument("--out", type=Path, required=True)
+    _add_common(p)
+    p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("render-posebits", help="render labelled person images for posebit training")
+    p.add_argument("--mocap", nargs="+", required=True, metavar="FILE", help="training mocap files")
+    p.add_argument("--test-mocap", nargs="+", metavar="FILE",
+                   help="test mocap files (default: the last quarter of --mocap)")
+    p.add_argument("--out", type=Path, required=True, help="output directory (train/, test/)")
+    p.add_argument("--per-file", type=int, default=100, help="images per mocap file")
+    p.add_argument("--size", type=int, nargs=2, default=(128, 64), metavar=("H", "W"))
+    p.add_argument("--seed", type=int, default=0)
+    _add_common(p)
+    p.set_defaults(func=_cmd_render_posebits)
+    p = sub.add_parser("train-posebits", help="train the posebit classifier (LightningCLI)",
+                       description="Runs python -m trainers.posebits: e.g. "
+                       "posenet-hybrid train-posebits --config configs/posebits/train.yaml")
+    p.add_argument("subcommand", nargs="?", default="fit", choices=["fit", "validate", "predict"])
+    _add_common(p)
+    p.add_argument("lightning_args", nargs=argparse.REMAINDER,
+                   help="further LightningCLI arguments, e.g. --data.train_dir DIR")
+    p.set_defaults(func=_cmd_train_posebits)
     p = sub.add_parser("bench", help="run scripts/bench_*.py and rewrite BENCHMARKS.md")
     p.add_argument("--quick", action="store_true", help="fewer sizes")
     _add_common(p)

@@ -321,6 +321,10 @@ def read_mocap(path: str | Path) -> Motion:
       ``cmu38_skeleton.json`` found in its folder or up to two folders above
       (``cmu38_expmap/train/<action>/file.txt``), CMU scale.
 
+    Leading frames that are discontinuous with the rest are dropped (see
+    :func:`trim_leading_glitches`): every shared CMU expmap file starts with
+    one frame 0.2–0.3 m away from the next (an artefact of that export).
+
     Raises:
         FormatError: missing file, unknown format, no skeleton file beside it, or a
             malformed file (from the reader).
@@ -330,12 +334,32 @@ def read_mocap(path: str | Path) -> Motion:
     p = Path(path)
     kind, aux = _mocap_source(p)
     if kind == "bvh":
-        return read_bvh(p, CMU_SCALE)
-    if kind == "asf_amc":
-        return read_asf_amc(aux, p, CMU_SCALE)
-    if kind == "deepmimic":
-        return read_deepmimic(p, aux)
-    return read_cmu_expmap(p, aux, CMU_SCALE)
+        m = read_bvh(p, CMU_SCALE)
+    elif kind == "asf_amc":
+        m = read_asf_amc(aux, p, CMU_SCALE)
+    elif kind == "deepmimic":
+        m = read_deepmimic(p, aux)
+    else:
+        m = read_cmu_expmap(p, aux, CMU_SCALE)
+    return trim_leading_glitches(m)
+
+
+def trim_leading_glitches(motion: Motion, max_frames: int = 3, speed_limit: float = 8.0) -> Motion:
+    """Drop up to ``max_frames`` leading frames whose mean joint speed to the next exceeds
+    ``speed_limit`` m/s (no human moves all joints that fast) while the motion after them does not.
+    """
+    from ..body.kinematics import KinematicChain
+
+    n = min(len(motion), max_frames + 2)
+    if n < 3:
+        return motion
+    j = KinematicChain(motion.skeleton, torch.float64).joint_positions(
+        motion.poses[:n].to(torch.float64))
+    speed = (j[1:] - j[:-1]).norm(dim=-1).mean(-1) * motion.fps  # (n-1,) m/s
+    k = 0
+    while k < max_frames and k < len(speed) - 1 and speed[k] > speed_limit >= speed[k + 1]:
+        k += 1
+    return motion if k == 0 else motion.slice(k)
 
 
 def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
