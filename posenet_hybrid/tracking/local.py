@@ -1,0 +1,342 @@
+"""The local hybrid tracker (thesis ch. 4): silhouette contours + IMU orientations, Levenberg-Marquardt.
+
+Per frame, starting from the previous estimate:
+
+1. occluding-contour correspondences of the model with the image contours of
+   every camera (:class:`~posenet_hybrid.observations.correspondences.ContourMatcher`);
+2. the joint energy of Eq. (4.6)–(4.7), ``E = E_video + λ E_sens`` with λ = 0.5,
+   both terms normalised to ``[0, 1]``: ``E_video`` is the mean of the
+   Geman–McClure kernel ``d²/(d² + s²)`` of the point-to-line distances ``d``
+   (Eq. 4.3–4.5; the kernel makes each term lie in ``[0, 1)`` and down-weights
+   outlier correspondences), ``E_sens`` the mean over sensors of
+   ``‖R̂_TS(x) − R_TS(t)‖²_F / 8`` (Eq. 4.10, whose maximum is 8), with the 9
+   residuals per sensor of Eq. (4.25)–(4.28);
+3. Levenberg-Marquardt steps (Eq. 2.81, :func:`~.lm.levenberg_marquardt`) on
+   the stacked system of Eq. (4.8) (IRLS weights for the kernel), root updates
+   composed in the tangent space (``KinematicChain.retract``), joint limits by
+   projection (§2.7.1); then new correspondences (ICP-like) until the pose
+   stops changing.
+
+The Jacobians come from autograd (``torch.func.jacfwd`` of the residuals of
+``retract(x, dx)`` at ``dx = 0``) by default; ``jacobian="analytic"`` uses the
+twist Jacobians (Eq. 2.58, 4.26–4.28) — tests check both are equal on the
+tracker's real residuals. ``use_sensors=False`` is the video-only tracker of
+the thesis (``video-local``). A NaN sensor quaternion removes that sensor's
+rows for that frame; a frame without silhouettes keeps the prediction and is
+flagged. Several hypotheses ``x0 (B, D)`` run in one call through the same code.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import torch
+
+from ..body.kinematics import KinematicChain
+from ..body.mesh import BodyMesh
+from ..errors import ConfigError, ShapeError
+from ..geometry import quaternion
+from ..geometry.camera import CameraRig
+from ..observations.correspondences import ContourMatcher
+from ..sensors import imu as imu_mod
+from .lm import LinearSystem, levenberg_marquardt
+
+
+@dataclass
+class LHTConfig:
+    """Settings of :class:`LocalHybridTracker` (``configs/lht.yaml``).
+
+    Attributes:
+        lambda_sensor: λ of Eq. (4.6); 0.5 in the thesis.
+        use_sensors: False gives the video-only local tracker (``video-local``).
+        icp_rounds: correspondence searches per frame (maximum).
+        lm_iterations: Levenberg-Marquardt iterations per correspondence set.
+        samples: surface samples of the body model.
+        per_camera: occluding-contour points per camera.
+        max_distance_px: largest image distance of a contour match (pixels).
+        kernel_scale_m: ``s`` of the Geman–McClure kernel (metres).
+        jacobian: ``"autograd"`` (default) or ``"analytic"``.
+        damping: initial Levenberg-Marquardt damping.
+        pose_tol: stop the ICP rounds when the largest step is below this (rad / m).
+        seed: seed of the surface samples.
+    """
+
+    lambda_sensor: float = 0.5
+    use_sensors: bool = True
+    icp_rounds: int = 4
+    lm_iterations: int = 4
+    samples: int = 3000
+    per_camera: int = 150
+    max_distance_px: float = 25.0
+    kernel_scale_m: float = 0.05
+    jacobian: str = "autograd"
+    damping: float = 1e-3
+    pose_tol: float = 1e-3
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.jacobian not in ("autograd", "analytic"):
+            raise ConfigError(f"jacobian must be 'autograd' or 'analytic', got {self.jacobian!r}")
+        if self.lambda_sensor < 0 or self.icp_rounds < 1 or self.lm_iterations < 1:
+            raise ConfigError("need lambda_sensor ≥ 0, icp_rounds ≥ 1, lm_iterations ≥ 1")
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LHTConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown LHT settings {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**d)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> LHTConfig:
+        import yaml
+
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        return cls.from_dict(data.get("lht", data))
+
+
+@dataclass
+class TrackResult:
+    """Output of a tracker.
+
+    Attributes:
+        poses: ``(T, D)`` estimates (first hypothesis; all in ``poses_all``).
+        poses_all: ``(T, B, D)``.
+        energy: ``(T, B)`` final energy per frame.
+        iterations: ``(T, B)`` accepted LM steps per frame.
+        converged: ``(T, B)`` bool.
+        flagged: ``(T,)`` bool, frames without silhouettes (prediction kept).
+        seconds: ``(T,)`` wall-clock time per frame.
+        fps: frames per second (mean over the tracked frames).
+        info: free-form extra information (settings, offsets).
+    """
+
+    poses: torch.Tensor
+    poses_all: torch.Tensor
+    energy: torch.Tensor
+    iterations: torch.Tensor
+    converged: torch.Tensor
+    flagged: torch.Tensor
+    seconds: torch.Tensor
+    fps: float
+    info: dict = field(default_factory=dict)
+
+
+class LocalHybridTracker:
+    """Local tracking from silhouettes and IMU orientations (ch. 4).
+
+    Args:
+        body: the :class:`BodyMesh` of the subject (the tracker knows the body).
+        cameras: calibrated :class:`CameraRig`.
+        imu_rig: the :class:`~posenet_hybrid.sensors.imu.IMURig` of the tracking sensors
+            (``None`` for video only).
+        config: :class:`LHTConfig`.
+    """
+
+    def __init__(self, body: BodyMesh, cameras: CameraRig, imu_rig=None,
+                 config: LHTConfig | None = None):
+        self.cfg = config or LHTConfig()
+        self.body = body
+        self.skeleton = body.skeleton
+        self.chain = KinematicChain(self.skeleton, torch.float64)
+        self.cameras = cameras.double() if cameras.K.dtype != torch.float64 else cameras
+        self.matcher = ContourMatcher((self.chain, body.surface_samples(self.cfg.samples,
+                                                                        self.cfg.seed)),
+                                      self.cameras, per_camera=self.cfg.per_camera,
+                                      max_distance=self.cfg.max_distance_px)
+        self.imu_rig = imu_rig
+        self.sensor_bones = (imu_rig.bone_index(self.skeleton) if imu_rig is not None else None)
+        self.R_BS: torch.Tensor | None = None
+
+    # ----------------------------------------------------------------- energies
+    def _video_terms(self, x, sample, n, m, valid):
+        """Point-to-line residuals ``(B, M, 3)`` of fixed correspondences at poses ``x``."""
+        pts = self.matcher.points[sample.clamp_min(0)]  # (B, M, 3)
+        bone = self.matcher.bone_index[sample.clamp_min(0)]
+        G = self.chain(x)  # (B, n_bones, 4, 4)
+        Gs = G.gather(1, bone[..., None, None].expand(-1, -1, 4, 4))
+        p = (Gs[..., :3, :3] @ pts[..., None])[..., 0] + Gs[..., :3, 3]
+        e = torch.cross(p, n, dim=-1) - m
+        return e * valid[..., None]
+
+    def _sensor_terms(self, x, R_meas):
+        R_pred = imu_mod.sensor_orientations(self.chain, x, self.sensor_bones, self.R_BS)
+        return imu_mod.orientation_residual(R_pred, R_meas)  # (B, S, 9)
+
+    def _weights(self, d2_video, n_valid, sensor_ok):
+        """Row weights of the stacked system (IRLS for the kernel, Eq. 4.7 normalisation)."""
+        s2 = self.cfg.kernel_scale_m ** 2
+        wv = s2 * s2 / (d2_video + s2) ** 2 / (s2 * n_valid.clamp_min(1)[:, None])  # (B, M)
+        ws = None
+        if sensor_ok is not None:
+            S_ok = sensor_ok.sum().clamp_min(1)
+            ws = self.cfg.lambda_sensor * sensor_ok.double() / (8.0 * S_ok)  # (S,)
+        return wv, ws
+
+    def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
+        """``E = E_video + λ E_sens`` (Eq. 4.6–4.7, both in [0, 1]) at poses ``(B, D)``."""
+        sample, n, m, valid = corr
+        e = self._video_terms(x, sample, n, m, valid)
+        d2 = e.square().sum(-1)
+        s2 = self.cfg.kernel_scale_m ** 2
+        nv = valid.sum(-1).clamp_min(1)
+        E = (valid * d2 / (d2 + s2)).sum(-1) / nv
+        if sensor_ok is not None:
+            r = self._sensor_terms(x, R_meas)
+            E = E + self.cfg.lambda_sensor * (r.square().sum(-1) * sensor_ok).sum(-1) / (
+                8.0 * sensor_ok.sum().clamp_min(1))
+        return E
+
+    def _residuals_of_step(self, dx, x, corr, R_meas, use_sensors):
+        """Stacked residual vector at ``retract(x, dx)`` for one hypothesis (for autograd)."""
+        sample, n, m, valid = corr
+        y = self.chain.retract(x[None], dx[None])
+        parts = [self._video_terms(y, sample[None], n[None], m[None], valid[None]).reshape(-1)]
+        if use_sensors:
+            parts.append(self._sensor_terms(y, R_meas).reshape(-1))
+        return torch.cat(parts)
+
+    def linearize(self, x, corr, R_meas, sensor_ok) -> LinearSystem:
+        """Stacked system of Eq. (4.8) at ``x (B, D)`` with IRLS weights."""
+        sample, n, m, valid = corr
+        use_s = sensor_ok is not None
+        e_v = self._video_terms(x, sample, n, m, valid)
+        d2 = e_v.square().sum(-1)
+        wv, ws = self._weights(d2, valid.sum(-1), sensor_ok)
+        B, M = sample.shape
+        r = [e_v.reshape(B, -1)]
+        w = [(wv * valid)[..., None].expand(B, M, 3).reshape(B, -1)]
+        if use_s:
+            e_s = self._sensor_terms(x, R_meas)
+            r.append(e_s.reshape(B, -1))
+            w.append(ws[None, :, None].expand(B, -1, 9).reshape(B, -1))
+        r = torch.cat(r, 1)
+        if self.cfg.jacobian == "autograd":
+            f = torch.func.jacfwd(self._residuals_of_step)
+            J = torch.stack([f(torch.zeros_like(x[b]), x[b], (sample[b], n[b], m[b], valid[b]),
+                               R_meas, use_s) for b in range(B)])
+        else:
+            J = self.analytic_jacobian(x, corr, use_s)
+        return LinearSystem(r, J, torch.cat(w, 1))
+
+    def analytic_jacobian(self, x, corr, use_sensors: bool) -> torch.Tensor:
+        """Twist Jacobians: ``−n̂ J_p`` (Eq. 2.58, 4.4) and the sensor blocks (Eq. 4.26–4.28)."""
+        sample, n, m, valid = corr
+        B, M = sample.shape
+        idx = sample.clamp_min(0)
+        # pose Jacobian (Eq. 2.58) of the matched samples only, one hypothesis at a time
+        Jp = torch.cat([self.chain.pose_jacobian(x[b:b + 1], self.matcher.points[idx[b]],
+                                                 self.matcher.bone_index[idx[b]])
+                        for b in range(B)])  # (B, M, 3, D)
+        D = Jp.shape[-1]
+        from ..geometry import so3
+
+        Jv = -(so3.hat(n) @ Jp) * valid[..., None, None]
+        parts = [Jv.reshape(B, M * 3, D)]
+        if use_sensors:
+            Js = imu_mod.orientation_residual_jacobian(self.chain, x, self.sensor_bones, self.R_BS)
+            parts.append(Js.reshape(B, -1, D))
+        return torch.cat(parts, 1)
+
+    # ------------------------------------------------------------------- frames
+    def correspondences(self, x):
+        """Current contour correspondences as ``(sample, n, m, valid)`` tensors ``(B, M, …)``."""
+        c = self.matcher(x)
+        n, m = self._rays(c)
+        return c.sample, n, m, c.weights > 0
+
+    def _rays(self, c):
+        # each slot's ray is the one of its camera
+        C = len(self.cameras)
+        B, M = c.sample.shape
+        K = M // C
+        uv = c.image_uv.view(B, C, K, 2).transpose(0, 1).reshape(C, B * K, 2)
+        n, m = self.cameras.pixel_rays(uv)  # (C, B*K, 3)
+        n = n.view(C, B, K, 3).transpose(0, 1).reshape(B, M, 3)
+        m = m.view(C, B, K, 3).transpose(0, 1).reshape(B, M, 3)
+        return n, m
+
+    def track_frame(self, x: torch.Tensor, masks: torch.Tensor, sensor_quats: torch.Tensor | None):
+        """Refine poses ``x (B, D)`` for one frame; returns ``(x, energy, iterations, converged)``."""
+        self.matcher.set_masks(masks)
+        use_s = self.cfg.use_sensors and sensor_quats is not None and self.R_BS is not None
+        R_meas, ok = None, None
+        if use_s:
+            ok = ~torch.isnan(sensor_quats).any(-1)
+            q = torch.where(ok[:, None], sensor_quats, quaternion.identity(len(ok), dtype=x.dtype))
+            R_meas = quaternion.to_matrix(q.to(x.dtype))
+            if not bool(ok.any()):
+                use_s = False
+        iters = torch.zeros(x.shape[0], dtype=torch.long)
+        conv = torch.zeros(x.shape[0], dtype=torch.bool)
+        E = None
+        for _ in range(self.cfg.icp_rounds):
+            corr = self.correspondences(x)
+            sok = ok if use_s else None
+            res = levenberg_marquardt(
+                x, lambda y, c=corr, s=sok: self.linearize(y, c, R_meas, s),
+                lambda y, c=corr, s=sok: self.energy(y, c, R_meas, s),
+                self.chain.retract, self.skeleton.clamp_to_limits,
+                max_iter=self.cfg.lm_iterations, damping=self.cfg.damping)
+            step = (res.x - x).abs().amax(-1)
+            x, E = res.x, res.cost
+            iters += res.iterations
+            conv = step < self.cfg.pose_tol
+            if bool(conv.all()):
+                break
+        return x, E, iters, conv
+
+    def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
+              progress: bool = True) -> TrackResult:
+        """Track a :class:`~posenet_hybrid.data.SyntheticSequence` (or any object with
+        ``silhouettes (T, C, H, W)``, ``imu.quats (T, S, 4)`` (w, x, y, z) and
+        ``ground_truth.poses``).
+
+        Args:
+            x0: ``(D,)`` or ``(B, D)`` start poses for frame 0 (default: the ground truth
+                of frame 0, as the thesis initialised by hand).
+            frames: track only the first ``frames`` frames.
+        """
+        from tqdm import tqdm
+
+        sil = sequence.silhouettes
+        T = sil.shape[0] if frames is None else min(frames, sil.shape[0])
+        if x0 is None:
+            x0 = sequence.ground_truth.poses[0]
+        x = torch.as_tensor(x0, dtype=torch.float64).reshape(-1, self.skeleton.pose_dim)
+        quats = None
+        if self.cfg.use_sensors and self.imu_rig is not None:
+            quats = sequence.imu.quats.to(torch.float64)
+            if quats.shape[1] != len(self.sensor_bones):
+                raise ShapeError(f"the IMU stream has {quats.shape[1]} sensors, the rig "
+                                 f"{len(self.sensor_bones)}")
+            R_TB0 = self.chain.bone_rotations(x[:1])[0, self.sensor_bones]
+            self.R_BS = imu_mod.estimate_offsets(quats[0], R_TB0)  # Eq. 4.9 from frame 0
+        B, D = x.shape
+        out = torch.zeros(T, B, D, dtype=torch.float64)
+        energy = torch.zeros(T, B, dtype=torch.float64)
+        its = torch.zeros(T, B, dtype=torch.long)
+        conv = torch.zeros(T, B, dtype=torch.bool)
+        flagged = torch.zeros(T, dtype=torch.bool)
+        secs = torch.zeros(T, dtype=torch.float64)
+        for t in tqdm(range(T), desc="lht" if self.cfg.use_sensors else "video-local",
+                      disable=not progress, unit="frame"):
+            t0 = time.perf_counter()
+            masks = sil[t]
+            if t == 0:
+                out[0] = x
+            elif not bool(masks.any()):
+                flagged[t] = True
+                out[t] = x
+            else:
+                q = quats[t] if quats is not None else None
+                x, E, k, c = self.track_frame(x, masks, q)
+                out[t], energy[t], its[t], conv[t] = x, E, k, c
+            secs[t] = time.perf_counter() - t0
+        fps = float((T - 1) / secs[1:].sum()) if T > 1 else float("nan")
+        return TrackResult(out[:, 0], out, energy, its, conv, flagged, secs, fps,
+                           {"config": asdict(self.cfg),
+                            "R_BS": None if self.R_BS is None else self.R_BS.tolist()})

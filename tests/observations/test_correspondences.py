@@ -1,0 +1,228 @@
+"""Tests of posenet_hybrid.observations.correspondences (contour matching, Plücker residuals)."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.mesh import BodyMesh
+from posenet_hybrid.body.motion import Motion
+from posenet_hybrid.body.presets import thesis31
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.render import render_silhouettes
+from posenet_hybrid.data.rigs import indoor_rig
+from posenet_hybrid.data.synth import make_sequence, read_mocap
+from posenet_hybrid.errors import ShapeError
+from posenet_hybrid.observations.correspondences import (
+    ContourMatcher,
+    match_contour_points,
+    occluding_contour_score,
+    point_to_line_jacobian,
+)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """thesis31 body in a walking pose, rigidly posed and rendered in the indoor rig."""
+    sk = thesis31()
+    body, rig = BodyMesh(sk), indoor_rig(seed=2)
+    x = procedural_motion("walking", seconds=1.0).poses[12:13].float()
+    masks = render_silhouettes(body.posed_vertices(x, skinning=False)[0], body.faces, rig)
+    return body, rig, x, masks
+
+
+def _boundary_distance(uv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Distance (px) of points ``uv (N, 2)`` to the boundary pixels of ``mask`` (bilinear EDT)."""
+    boundary = mask & ~ndimage.binary_erosion(mask)
+    dt = ndimage.distance_transform_edt(~boundary)
+    return ndimage.map_coordinates(dt, [uv[:, 1], uv[:, 0]], order=1, mode="nearest")
+
+
+def test_occluding_contour_score_matches_numpy():
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(2, 50, 3, generator=g, dtype=torch.float64)
+    n = torch.nn.functional.normalize(torch.randn(2, 50, 3, generator=g, dtype=torch.float64), dim=-1)
+    c = torch.randn(4, 3, generator=g, dtype=torch.float64) * 5
+    s = occluding_contour_score(p, n, c).numpy()
+    P, N, Cc = p.numpy(), n.numpy(), c.numpy()
+    for b in range(2):
+        for k in range(4):
+            for i in range(50):
+                v = P[b, i] - Cc[k]
+                assert abs(s[b, k, i] - abs(N[b, i] @ v) / np.linalg.norm(v)) < 1e-12
+
+
+def test_contour_projects_onto_rendered_boundary(scene):
+    body, rig, x, masks = scene
+    cm = ContourMatcher(body, rig, masks)
+    _, valid, _, uv, _ = cm.contour(x)
+    for c in range(len(rig)):
+        d = _boundary_distance(uv[0, c][valid[0, c]].numpy(), masks[c].numpy())
+        assert valid[0, c].sum() >= 50 and np.median(d) <= 1.5
+
+
+def test_contour_on_mocap_sequence_boundary():
+    root = os.environ.get("POSENET_MOCAP_DIR")
+    if not root or not Path(root, "cmu_bvh", "walk").is_dir():
+        pytest.skip("POSENET_MOCAP_DIR is unset or has no cmu_bvh/walk (real mocap not available)")
+    m = read_mocap(sorted(Path(root, "cmu_bvh", "walk").glob("*.bvh"))[2])
+    seq = make_sequence(Motion(m.skeleton, m.poses[100:200], m.fps, m.name), "indoor", seed=1,
+                        frames=1)                                    # rendered with skinning
+    cm = ContourMatcher(BodyMesh(seq.skeleton), seq.cameras, seq.silhouettes[0])
+    _, valid, _, uv, _ = cm.contour(seq.ground_truth.poses[0:1].float())
+    for c in range(seq.n_cameras):
+        d = _boundary_distance(uv[0, c][valid[0, c]].numpy(), seq.silhouettes[0, c].numpy())
+        assert np.median(d) <= 1.5
+
+
+def test_residual_is_point_to_ray_distance(scene):
+    body, rig, x, masks = scene
+    cm = ContourMatcher(body, rig, masks)
+    cc = cm(x + 0.02)
+    ok = cc.weights > 0
+    assert int(ok.sum()) > 200
+    # distance of the posed sample to the ray through the matched pixel, from scratch
+    p = KinematicChain(body.skeleton).transform_points(
+        x + 0.02, cm.points[cc.sample[ok]], cm.bone_index[cc.sample[ok]])[0]
+    C = rig.centers[cc.camera[ok[0]]]
+    Kinv = torch.linalg.inv(rig.K[cc.camera[ok[0]]])
+    d = (rig.R[cc.camera[ok[0]]].mT @ Kinv @ torch.cat(
+        [cc.image_uv[ok], torch.ones(int(ok.sum()), 1)], 1)[..., None])[..., 0]
+    d = d / d.norm(dim=-1, keepdim=True)
+    v = p - C
+    dist = (v - (v * d).sum(-1, keepdim=True) * d).norm(dim=-1)
+    torch.testing.assert_close(cc.residuals[ok].norm(dim=-1), dist, atol=1e-5, rtol=1e-4)
+    assert bool((cc.residuals[~ok] == 0).all()) and bool((cc.jacobian[~ok] == 0).all())
+
+
+def test_jacobian_matches_autograd_and_finite_differences(scene):
+    body, rig, x, masks = scene
+    chain = KinematicChain(body.skeleton).double()
+    cm = ContourMatcher(body, rig, masks).double()
+    rig = cm.rig
+    x = x.double() + 0.03 * torch.randn(2, x.shape[1], generator=torch.Generator().manual_seed(1),
+                                        dtype=torch.float64)
+    cc = cm(x)
+    ok = cc.weights[0] > 0
+    idx = cc.sample[0, ok]
+    n_ray, m_ray = rig.pixel_rays(cc.image_uv[0, ok][None].expand(len(rig), -1, -1))
+    n_ray = n_ray[cc.camera[ok], torch.arange(int(ok.sum()))]
+    m_ray = m_ray[cc.camera[ok], torch.arange(int(ok.sum()))]
+
+    def e(dx):
+        p = chain.transform_points(chain.retract(x[0], dx)[None], cm.points[idx], cm.bone_index[idx])[0]
+        return torch.linalg.cross(p, n_ray, dim=-1) - m_ray
+
+    torch.testing.assert_close(e(torch.zeros(x.shape[1], dtype=torch.float64)), cc.residuals[0, ok])
+    J_auto = torch.func.jacfwd(e)(torch.zeros(x.shape[1], dtype=torch.float64))
+    torch.testing.assert_close(cc.jacobian[0, ok], J_auto, atol=1e-10, rtol=1e-9)
+    for i in (0, 4, 6, 6 + 14, 6 + 24):
+        h = torch.zeros(x.shape[1], dtype=torch.float64)
+        h[i] = 1e-6
+        fd = (e(h) - e(-h)) / 2e-6
+        torch.testing.assert_close(cc.jacobian[0, ok, :, i], fd, atol=1e-7, rtol=1e-6)
+
+
+def test_point_to_line_jacobian_is_minus_hat_n():
+    g = torch.Generator().manual_seed(3)
+    n = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    Jp = torch.randn(5, 3, 7, generator=g, dtype=torch.float64)
+    # e(p) = p × n is linear in p: its Jacobian applied to J_p column by column
+    ref = torch.stack([torch.linalg.cross(Jp[..., k], n, dim=-1) for k in range(7)], -1)
+    torch.testing.assert_close(point_to_line_jacobian(n, Jp), ref)
+
+
+def _brute_match(q, qn, valid, P, Pn, Pv, max_d, ang, k, mutual):
+    B, C, K = valid.shape
+    idx = np.zeros((B, C, K), int)
+    hit = np.zeros((B, C, K), bool)
+    for b in range(B):
+        for c in range(C):
+            real = np.nonzero(Pv[c])[0]
+            for i in range(K):
+                if not valid[b, c, i] or len(real) == 0:
+                    continue
+                d = np.linalg.norm(P[c, real] - q[b, c, i], axis=1)
+                for j in real[np.argsort(d, kind="stable")[:k]]:
+                    if (np.linalg.norm(P[c, j] - q[b, c, i]) <= max_d
+                            and Pn[c, j] @ qn[b, c, i] >= math.cos(ang)):
+                        if mutual:
+                            dm = np.where(valid[b, c], np.linalg.norm(q[b, c] - P[c, j], axis=1),
+                                          np.inf)
+                            if np.argmin(dm) != i:
+                                break
+                        idx[b, c, i], hit[b, c, i] = j, True
+                        break
+    return idx, hit
+
+
+@pytest.mark.parametrize("mutual", [False, True])
+def test_match_contour_points_equals_brute_force(mutual):
+    g = torch.Generator().manual_seed(4)
+    B, C, K, L = 3, 2, 40, 60
+    q = torch.rand(B, C, K, 2, generator=g, dtype=torch.float64) * 100
+    qn = torch.nn.functional.normalize(torch.randn(B, C, K, 2, generator=g, dtype=torch.float64), dim=-1)
+    valid = torch.rand(B, C, K, generator=g) > 0.2
+    P = torch.rand(C, L, 2, generator=g, dtype=torch.float64) * 100
+    Pn = torch.nn.functional.normalize(torch.randn(C, L, 2, generator=g, dtype=torch.float64), dim=-1)
+    Pv = torch.rand(C, L, generator=g) > 0.1
+    idx, hit = match_contour_points(q, qn, valid, P, Pn, Pv, 12.0, math.radians(70), 4, mutual)
+    ri, rh = _brute_match(q.numpy(), qn.numpy(), valid.numpy(), P.numpy(), Pn.numpy(), Pv.numpy(),
+                          12.0, math.radians(70), 4, mutual)
+    assert hit.sum() > 10
+    np.testing.assert_array_equal(hit.numpy(), rh)
+    np.testing.assert_array_equal(idx.numpy()[rh], ri[rh])
+
+
+def test_gauss_newton_steps_converge(scene):
+    body, rig, x_gt, masks = scene
+    chain = KinematicChain(body.skeleton)
+    cm = ContourMatcher(body, rig, masks)
+    x = x_gt.clone()
+    x[0, :3] += torch.tensor([0.03, -0.02, 0.01])
+    x[0, 6 + 13] += 0.15                                              # left shoulder flexion
+    err0 = float((chain.joint_positions(x) - chain.joint_positions(x_gt)).norm(dim=-1).mean())
+    for _ in range(8):
+        cc = cm(x)
+        J = cc.jacobian[0][cc.weights[0] > 0].reshape(-1, x.shape[1]).double()
+        r = cc.residuals[0][cc.weights[0] > 0].reshape(-1).double()
+        H = J.T @ J
+        step = torch.linalg.solve(H + 1e-3 * torch.diag(H.diagonal()) + 1e-9 * torch.eye(len(H)),
+                                  -J.T @ r)
+        x = chain.retract(x, step.float()[None])
+    err = float((chain.joint_positions(x) - chain.joint_positions(x_gt)).norm(dim=-1).mean())
+    assert err < 0.25 * err0 and err < 0.01
+
+
+def test_batched_over_hypotheses(scene):
+    body, rig, x, masks = scene
+    cm = ContourMatcher(body, rig, masks, per_camera=120)
+    xs = torch.cat([x, x + 0.01, x - 0.01])
+    cc = cm(xs)
+    M = len(rig) * 120
+    assert cc.residuals.shape == (3, M, 3) and cc.jacobian.shape == (3, M, 3, x.shape[1])
+    assert cc.weights.shape == (3, M) and cc.camera.shape == (M,)
+    single = cm(xs[1:2])
+    torch.testing.assert_close(cc.residuals[1:2], single.residuals)
+    torch.testing.assert_close(cc.jacobian[1:2], single.jacobian)
+
+
+def test_bad_input_raises(scene):
+    body, rig, x, masks = scene
+    with pytest.raises(ShapeError):
+        ContourMatcher(body, rig, masks[:2])
+    with pytest.raises(ShapeError):
+        ContourMatcher("body", rig, masks)
+    with pytest.raises(ShapeError):
+        ContourMatcher(body, rig, masks, threshold=0)
+    with pytest.raises(ShapeError):
+        ContourMatcher(body, rig)(x)
+    with pytest.raises(ShapeError):
+        occluding_contour_score(torch.zeros(4, 3), torch.zeros(5, 3), torch.zeros(2, 3))

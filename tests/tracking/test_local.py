@@ -1,0 +1,85 @@
+"""Local hybrid tracker: autograd == analytic Jacobians on its real residuals; it tracks a sequence."""
+
+import pytest
+import torch
+
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.mesh import BodyMesh
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.errors import ConfigError
+from posenet_hybrid.evaluation.metrics import mpjpe
+from posenet_hybrid.geometry import quaternion
+from posenet_hybrid.sensors import imu as imu_mod
+from posenet_hybrid.tracking.local import LHTConfig, LocalHybridTracker
+
+FAST = dict(samples=1500, per_camera=60, icp_rounds=3, lm_iterations=3)
+
+
+@pytest.fixture(scope="module")
+def seq():
+    return make_sequence(procedural_motion("walking", 0.35), suite="indoor", seed=1)
+
+
+def _tracker(seq, **kw):
+    return LocalHybridTracker(BodyMesh(seq.skeleton), seq.cameras, seq.rig, LHTConfig(**{**FAST, **kw}))
+
+
+def test_analytic_jacobian_equals_autograd_on_real_residuals(seq):
+    trk = _tracker(seq)
+    gt = seq.ground_truth.poses.double()
+    R_TB0 = trk.chain.bone_rotations(gt[:1])[0, trk.sensor_bones]
+    trk.R_BS = imu_mod.estimate_offsets(seq.imu.quats[0].double(), R_TB0)
+    trk.matcher.set_masks(seq.silhouettes[2])
+    x = torch.stack([gt[1], gt[1] + 0.01])  # two hypotheses
+    corr = trk.correspondences(x)
+    assert corr[3].sum() > 100
+    q = seq.imu.quats[2].double()
+    ok = torch.ones(q.shape[0], dtype=torch.bool)
+    R_meas = quaternion.to_matrix(q)
+    trk.cfg.jacobian = "autograd"
+    Ja = trk.linearize(x, corr, R_meas, ok)
+    trk.cfg.jacobian = "analytic"
+    Jn = trk.linearize(x, corr, R_meas, ok)
+    assert torch.allclose(Ja.residuals, Jn.residuals)
+    assert torch.allclose(Ja.jacobian, Jn.jacobian, atol=1e-10, rtol=1e-8)
+
+
+def test_tracks_a_walking_sequence_with_sensors(seq):
+    trk = _tracker(seq, jacobian="analytic")
+    res = trk.track(seq, frames=8, progress=False)
+    chain = KinematicChain(seq.skeleton, torch.float64)
+    gt = seq.ground_truth.poses[:8].double()
+    err = mpjpe(chain.joint_positions(res.poses), chain.joint_positions(gt))
+    hold = mpjpe(chain.joint_positions(gt[:1].expand(8, -1)), chain.joint_positions(gt))
+    assert err < 30.0 and err < 0.5 * hold  # far better than standing still
+    assert res.poses.shape == (8, 31) and torch.isfinite(res.poses).all()
+    lo, hi = seq.skeleton.limits()
+    assert (res.poses[:, 6:] >= lo[6:] - 1e-9).all() and (res.poses[:, 6:] <= hi[6:] + 1e-9).all()
+
+
+def test_missing_silhouettes_and_sensor_dropout(seq):
+    trk = _tracker(seq, jacobian="analytic")
+
+    class Broken:
+        silhouettes = seq.silhouettes.clone()
+        imu = seq.imu
+        ground_truth = seq.ground_truth
+
+    Broken.silhouettes[2] = False
+    Broken.imu = type(seq.imu)(seq.imu.quats.clone(), seq.imu.accel, seq.imu.fps, seq.imu.names,
+                               seq.imu.R_BS_true, seq.imu.truth)
+    Broken.imu.quats[1:, 0] = float("nan")  # one sensor lost after frame 0
+    res = trk.track(Broken, frames=4, progress=False)
+    assert res.flagged.tolist() == [False, False, True, False]
+    assert torch.equal(res.poses[2], res.poses[1])  # prediction kept
+    assert torch.isfinite(res.poses).all()
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(ConfigError):
+        LHTConfig(jacobian="numeric")
+    p = tmp_path / "c.yaml"
+    p.write_text("lht:\n  lambda_sensor: 0.5\n  bogus: 1\n")
+    with pytest.raises(ConfigError, match="bogus"):
+        LHTConfig.from_yaml(p)
