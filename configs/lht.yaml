@@ -2,13 +2,13 @@
 lht:
   lambda_sensor: 0.5      # λ of Eq. 4.6 (both terms normalised to [0, 1])
   use_sensors: true
-  icp_rounds: 4           # correspondence searches per frame
-  lm_iterations: 4        # Levenberg-Marquardt iterations per correspondence set
+  icp_rounds: 3           # correspondence searches per frame
+  lm_iterations: 3        # Levenberg-Marquardt iterations per correspondence set
   samples: 3000           # surface samples of the body model
-  per_camera: 150         # occluding-contour points per camera
+  per_camera: 80          # occluding-contour points per camera
   max_distance_px: 25.0
   kernel_scale_m: 0.05    # Geman-McClure scale of the point-to-line distances
-  jacobian: autograd      # autograd (torch.func) or analytic (twist Jacobians)
+  jacobian: analytic      # the faster route; autograd (torch.func, the library default) gives the same Jacobian
   damping: 0.001
   pose_tol: 0.001
   seed: 0

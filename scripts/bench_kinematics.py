@@ -26,7 +26,7 @@ from posenet_hybrid.body.presets import thesis31  # noqa: E402
 
 
 def timeit(fn, min_time: float = 0.3, max_reps: int = 200) -> float:
-    """Median seconds of one call (after a warm-up call)."""
+    """Median seconds of one call (after a warm-up call); ours and the peer alternate per size."""
     fn()
     times = []
     start = time.perf_counter()
@@ -42,7 +42,10 @@ def main(argv=None) -> str:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer batch sizes")
     ap.add_argument("--write", type=Path, help="update this BENCHMARKS.md section")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="torch threads (1: small batched ops on a shared 2-core box)")
     args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
 
     import pytorch_kinematics as pk
 
@@ -83,7 +86,8 @@ def main(argv=None) -> str:
                         f"| {1e3 * t_r:.3f} | {min(t_f, t_r) / t_a:.1f} |")
     jac_table = "\n".join(rows)
 
-    cmd = "python scripts/bench_kinematics.py" + (" --quick" if args.quick else "")
+    cmd = "python scripts/bench_kinematics.py" + (" --quick" if args.quick else "") + (
+        f" --threads {args.threads}")
     md = (f"Command: `{cmd}`\n\n"
           "Forward kinematics (all 25 bone transforms of thesis31), ratio < 1 means faster than "
           "pytorch_kinematics (goal at B ≥ 200: ≤ 0.33):\n\n" + fk_table +

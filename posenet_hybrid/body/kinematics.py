@@ -65,39 +65,61 @@ class KinematicChain(nn.Module):
         self.register_buffer("K", K)
         self.register_buffer("K2", K @ K)
         self.register_buffer("rest", skeleton.rest_positions.to(dtype))
-        # DoF slots per joint: slot k of joint j holds its (k+1)-th DoF; joints without a
-        # DoF point slot 0 at an identity rotation (index n).
-        per_joint: list[list[int]] = [[] for _ in range(J)]
+        # The recursion runs over the "moving" joints only: the root and the joints with DoFs.
+        # Every other joint (0-DoF joints, end sites) is rigid with its nearest moving ancestor
+        # (its anchor) and is placed in one batched step at the end.
+        moving = [0] + [j for j in range(1, J) if any(d.joint == j for d in skeleton.dofs)]
+        pos_of = {j: k for k, j in enumerate(moving)}
+        anchor = []
+        for j in range(J):
+            a_ = j
+            while a_ not in pos_of:
+                a_ = skeleton.parents[a_]
+            anchor.append(a_)
+        JA = len(moving)
+        self.register_buffer("_moving", torch.tensor(moving, dtype=torch.long))
+        self.register_buffer("_anchor_pos", torch.tensor([pos_of[a_] for a_ in anchor]))
+        self.register_buffer("_anchor_offset", skeleton.rest_positions.to(dtype)
+                             - skeleton.rest_positions.to(dtype)[anchor])
+        self._anchor = anchor
+        # DoF slots per moving joint: slot k holds its (k+1)-th DoF; the root's empty slot 0
+        # points at an identity rotation (index n).
+        per_joint: list[list[int]] = [[] for _ in range(JA)]
         for i, d in enumerate(skeleton.dofs):
-            per_joint[d.joint].append(i)
+            per_joint[pos_of[d.joint]].append(i)
         self.width = max([len(p) for p in per_joint] + [1])
         self.register_buffer("slot0", torch.tensor([p[0] if p else n for p in per_joint]))
         for k in range(1, self.width):
             sel = [j for j, p in enumerate(per_joint) if len(p) > k]
             self.register_buffer(f"_multi{k}", torch.tensor(sel, dtype=torch.long))
             self.register_buffer(f"_slot{k}", torch.tensor([per_joint[j][k] for j in sel]))
-        # Rotation applied before DoF i inside its joint: index into [I, P_1 (J), P_2 (J), ...]
+        # Rotation applied before DoF i inside its joint: index into [I, P_1 (JA), P_2 (JA), ...]
         pre = torch.zeros(n, dtype=torch.long)
         for j, p in enumerate(per_joint):
             for k, i in enumerate(p):
-                pre[i] = 0 if k == 0 else 1 + (k - 1) * J + j
+                pre[i] = 0 if k == 0 else 1 + (k - 1) * JA + j
         self.register_buffer("_pre_index", pre)
         self.register_buffer("dof_joint", torch.tensor(skeleton.dof_joints, dtype=torch.long))
-        # Tree levels: joints at each depth and the position of their parents in the level above.
-        depth = skeleton.depth()
-        levels = [[j for j in range(J) if depth[j] == d] for d in range(max(depth) + 1)]
+        self.register_buffer("_dof_moving", torch.tensor([pos_of[d.joint] for d in skeleton.dofs],
+                                                         dtype=torch.long))
+        # Levels of the reduced tree (moving joints, parent = anchor of the tree parent).
+        mparent = [-1] + [pos_of[anchor[skeleton.parents[j]]] for j in moving[1:]]
+        depth = [0] * JA
+        for k in range(1, JA):
+            depth[k] = depth[mparent[k]] + 1
+        levels = [[k for k in range(JA) if depth[k] == d] for d in range(max(depth) + 1)]
         self._n_levels = len(levels)
         for d, lev in enumerate(levels):
             self.register_buffer(f"_level{d}", torch.tensor(lev, dtype=torch.long))
             if d > 0:
-                prev = {j: k for k, j in enumerate(levels[d - 1])}
-                par = [prev[skeleton.parents[j]] for j in lev]
-                self.register_buffer(f"_parent_pos{d}", torch.tensor(par, dtype=torch.long))
-        parents0 = torch.tensor([max(p, 0) for p in skeleton.parents])
-        self._parents0 = parents0
-        self.register_buffer("offsets", skeleton.rest_positions.to(dtype)
-                             - skeleton.rest_positions.to(dtype)[parents0])
-        order = [j for lev in levels for j in lev]
+                prev = {k: i for i, k in enumerate(levels[d - 1])}
+                self.register_buffer(f"_parent_pos{d}",
+                                     torch.tensor([prev[mparent[k]] for k in lev], dtype=torch.long))
+        self._mparent = mparent
+        mp0 = [moving[max(m_, 0)] for m_ in mparent]
+        self.register_buffer("offsets", skeleton.rest_positions.to(dtype)[moving]
+                             - skeleton.rest_positions.to(dtype)[mp0])
+        order = [k for lev in levels for k in lev]
         self.register_buffer("_unsort", torch.argsort(torch.tensor(order)))
         # ancestor[j, i]: DoF i moves joint j's bone (its joint is j or an ancestor of j).
         anc = torch.zeros(J, n, dtype=torch.bool)
@@ -119,9 +141,12 @@ class KinematicChain(nn.Module):
         self.axes = axes.to(device, dtype)
         self.K = K.to(device, dtype)
         self.K2 = (K @ K).to(device, dtype)
-        self.rest = self.skeleton.rest_positions.to(device, dtype)
-        self.offsets = (self.skeleton.rest_positions
-                        - self.skeleton.rest_positions[self._parents0]).to(device, dtype)
+        rest = self.skeleton.rest_positions
+        self.rest = rest.to(device, dtype)
+        moving = self._moving.tolist()
+        mp0 = [moving[max(m_, 0)] for m_ in self._mparent]
+        self.offsets = (rest[moving] - rest[mp0]).to(device, dtype)
+        self._anchor_offset = (rest - rest[self._anchor]).to(device, dtype)
         return self
 
     # ------------------------------------------------------------ helpers
@@ -161,7 +186,7 @@ class KinematicChain(nn.Module):
         R_root, t_root = G0[:, :3, :3], G0[:, :3, 3]
         eye = torch.eye(3, dtype=x.dtype, device=x.device).expand(B, 1, 3, 3)
         Rd = torch.cat([self.dof_rotations(x[:, 6:]), eye], dim=1)  # identity slot at index n
-        R_local = Rd.index_select(1, self.slot0)
+        R_local = Rd.index_select(1, self.slot0)  # (B, JA, 3, 3) over the moving joints
         partial = [R_local]
         for k in range(1, self.width):
             sel = getattr(self, f"_multi{k}")
@@ -181,15 +206,18 @@ class KinematicChain(nn.Module):
             Rps.append(Rp)
             Rs.append(Rp @ R_local.index_select(1, lev))
             ps.append(pp)
-        R = torch.cat(Rs, 1).index_select(1, self._unsort)
-        positions = torch.cat(ps, 1).index_select(1, self._unsort)
+        RA = torch.cat(Rs, 1).index_select(1, self._unsort)
+        pA = torch.cat(ps, 1).index_select(1, self._unsort)
+        # every joint from its anchor: R_j = R_a, q'_j = R_a (q_j − q_a) + q'_a
+        R = RA.index_select(1, self._anchor_pos)
+        positions = (R @ self._anchor_offset[..., None])[..., 0] + pA.index_select(1, self._anchor_pos)
         w = None
         if axes:
             # ω'_i = R_parent(joint) · (rotations of the joint's earlier DoFs) · ω_i
             R_parent = torch.cat([r.expand(B, -1, 3, 3) for r in Rps], 1).index_select(
                 1, self._unsort)
             pre = torch.cat([eye] + partial[:-1], dim=1).index_select(1, self._pre_index)
-            M = R_parent.index_select(1, self.dof_joint) @ pre
+            M = R_parent.index_select(1, self._dof_moving) @ pre
             w = (M @ self.axes[..., None])[..., 0]
         return ChainState(R, positions, w, self.rest)
 

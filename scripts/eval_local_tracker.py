@@ -1,0 +1,119 @@
+"""Table 4.1 on the synthetic indoor suite: video-only (video-local) vs hybrid (lht) local tracking.
+
+    python scripts/eval_local_tracker.py --mocap FILE... --out DIR [--frames 120] [--write RESULTS.md]
+
+For every mocap file: the indoor sequence of ../shared/BENCHMARK.md (8 cameras,
+exact silhouettes, 5 IMUs at κ = 10,000), both trackers started from the true
+first frame, errors against the noise-free truth: d_ang of the five tracking
+sensors (Eq. 4.29) and MPJPE. Writes summary.md / summary.json, error curves
+per sequence and the normalised error histogram (Fig. 4.7, 4.11).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _benchlib import update_benchmarks_section  # noqa: E402
+
+from posenet_hybrid.data.synth import make_sequence, read_mocap  # noqa: E402
+from posenet_hybrid.evaluation.report import (  # noqa: E402
+    evaluate_sequence,
+    plot_error_curves,
+    plot_error_histogram,
+    sensor_errors,
+)
+from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+
+THESIS = {"video-local": {"mean_deg": 30.29, "std_deg": 37.08, "tau45_percent": 19.29},
+          "lht": {"mean_deg": 13.47, "std_deg": 12.28, "tau45_percent": 3.09}}
+TRACKERS = ("video-local", "lht")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mocap", nargs="+", required=True, type=Path)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--frames", type=int, default=120, help="frames per sequence (40 fps)")
+    ap.add_argument("--config", type=Path, default=Path("configs/lht.yaml"))
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="override tracker settings, e.g. per_camera=80")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest here)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--write", type=Path, help="update the section in this markdown file")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    import yaml
+
+    cfg = (yaml.safe_load(args.config.read_text()) or {}).get("lht", {})
+    for kv in args.set:
+        k, v = kv.split("=", 1)
+        cfg[k] = yaml.safe_load(v)
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows, all_err, summary = [], {t: [] for t in TRACKERS}, {"sequences": {}}
+    for i, path in enumerate(args.mocap):
+        seq = make_sequence(read_mocap(path), suite="indoor", seed=args.seed + i, frames=args.frames)
+        name = Path(path).stem
+        curves, per = {}, {}
+        for tname in TRACKERS:
+            tracker = make_tracker(tname, seq, cfg)
+            t0 = time.perf_counter()
+            res = tracker.track(seq, progress=True)
+            wall = time.perf_counter() - t0
+            m = evaluate_sequence(seq, res.poses, res.fps)
+            m["wall_s"] = wall
+            per[tname] = m
+            e = sensor_errors(seq, res.poses)
+            curves[tname] = e
+            all_err[tname].append(e[1:])
+        plot_error_curves(curves, seq.rig.names("tracking"), args.out / f"curves_{name}.png",
+                          seq.fps, title=f"{name}: video-only (red) vs hybrid (black)")
+        summary["sequences"][name] = {"file": str(path), "frames": len(seq.silhouettes), **per}
+        v, h = per["video-local"], per["lht"]
+        rows.append(f"| {name} | {len(seq.silhouettes)} | {v['mean_deg']:.2f} | {h['mean_deg']:.2f} | "
+                    f"{v['std_deg']:.2f} | {h['std_deg']:.2f} | {v['tau45_percent']:.2f} | "
+                    f"{h['tau45_percent']:.2f} | {v['mpjpe_mm']:.1f} | {h['mpjpe_mm']:.1f} | "
+                    f"{v['fps']:.2f} | {h['fps']:.2f} |")
+    plot_error_histogram({t: torch.cat(e) for t, e in all_err.items()}, args.out / "histogram.png")
+    avg = {t: {k: sum(s[t][k] for s in summary["sequences"].values()) / len(summary["sequences"])
+               for k in ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "fps")}
+           for t in TRACKERS}
+    summary["average"] = avg
+    summary["thesis_table_4_1_average"] = THESIS
+    summary["ratio_hybrid_over_video"] = avg["lht"]["mean_deg"] / avg["video-local"]["mean_deg"]
+    summary["settings"] = cfg
+    (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
+    v, h = avg["video-local"], avg["lht"]
+    rows.append(f"| **average** | | {v['mean_deg']:.2f} | {h['mean_deg']:.2f} | {v['std_deg']:.2f} | "
+                f"{h['std_deg']:.2f} | {v['tau45_percent']:.2f} | {h['tau45_percent']:.2f} | "
+                f"{v['mpjpe_mm']:.1f} | {h['mpjpe_mm']:.1f} | {v['fps']:.2f} | {h['fps']:.2f} |")
+    rows.append("| thesis Table 4.1 (MPI08, average) | | 30.29 | 13.47 | 37.08 | 12.28 | 19.29 | 3.09 "
+                "| – | – | – | – |")
+    files = " ".join(str(p) for p in args.mocap)
+    sets = "".join(f" {kv}" for kv in args.set)
+    cmd = (f"python scripts/eval_local_tracker.py --mocap {files} --out {args.out} "
+           f"--frames {args.frames}" + (f" --set{sets}" if sets else ""))
+    md = (f"Command: `{cmd}`\n\nIndoor suite (BENCHMARK.md v1), errors against the noise-free "
+          "truth: d_ang (Eq. 4.29) over the five tracking sensors, MPJPE over all joints; V = "
+          "video-only local tracker, H = hybrid (λ = 0.5). fps on the 2-core CPU, "
+          f"{args.threads} torch thread(s).\n\n"
+          "| sequence | frames | µV (deg) | µH (deg) | σV | σH | τV(45) % | τH(45) % | MPJPE V (mm) "
+          "| MPJPE H (mm) | fps V | fps H |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
+          + "\n".join(rows) + f"\n\nµH / µV = {summary['ratio_hybrid_over_video']:.2f} "
+          "(thesis 0.44). Figures: `curves_<sequence>.png`, `histogram.png` in the output folder.\n")
+    (args.out / "summary.md").write_text(md)
+    print(md)
+    if args.write:
+        update_benchmarks_section(args.write, "Local hybrid tracker (Table 4.1, indoor suite)", md,
+                                  record_machine=False)
+
+
+if __name__ == "__main__":
+    main()
