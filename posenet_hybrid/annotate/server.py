@@ -576,16 +576,9 @@ def register_cli(subparsers) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m posenet_hybrid.annotate.server annotate ...`` (same as the CLI subcommand)."""
-    import argparse
+    from ..cli import main as cli_main
 
-    ap = argparse.ArgumentParser(prog="posenet-hybrid")
-    register_cli(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(argv)
-    try:
-        return args.func(args)
-    except PosenetError as e:
-        print(f"posenet-hybrid: error: {e}", file=sys.stderr)
-        return 2
+    return cli_main(argv)
 
 
 if __name__ == "__main__":

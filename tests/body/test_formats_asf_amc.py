@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,15 +20,6 @@ from posenet_hybrid.errors import FormatError
 CMU_SCALE = 0.056444
 
 
-@pytest.fixture(scope="module")
-def mocap() -> Path:
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d:
-        pytest.skip("POSENET_MOCAP_DIR is not set (point it at shared/data/mocap)")
-    p = Path(d)
-    if not (p / "cmu_asfamc" / "test.asf").is_file():
-        pytest.skip(f"POSENET_MOCAP_DIR={d} has no cmu_asfamc/test.asf")
-    return p
 
 
 @pytest.fixture(scope="module")

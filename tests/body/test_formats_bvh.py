@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 from pathlib import Path
 
@@ -24,15 +23,6 @@ from posenet_hybrid.errors import FormatError
 CMU_SCALE = 0.056444
 
 
-@pytest.fixture(scope="module")
-def mocap() -> Path:
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d:
-        pytest.skip("POSENET_MOCAP_DIR is not set (point it at shared/data/mocap)")
-    p = Path(d)
-    if not (p / "cmu_bvh").is_dir():
-        pytest.skip(f"POSENET_MOCAP_DIR={d} has no cmu_bvh/ folder")
-    return p
 
 
 # ---------------------------------------------------------------- independent reference

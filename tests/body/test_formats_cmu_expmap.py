@@ -7,7 +7,6 @@ scipy from the README's row-vector convention of the format.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -22,13 +21,6 @@ from posenet_hybrid.errors import ConfigError, FormatError
 CMU_UNIT_M = 0.056444  # metres per CMU length unit (README)
 
 
-@pytest.fixture(scope="module")
-def mocap() -> Path:
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d or not (Path(d) / "cmu38_expmap" / "cmu38_skeleton.json").is_file():
-        pytest.skip("real mocap data not available: set POSENET_MOCAP_DIR to the "
-                    "shared data/mocap folder")
-    return Path(d)
 
 
 @pytest.fixture(scope="module")

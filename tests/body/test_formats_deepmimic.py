@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,15 +18,6 @@ from scipy.spatial.transform import Rotation
 from posenet_hybrid.body.formats.deepmimic import read_deepmimic
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.errors import FormatError
-
-
-@pytest.fixture(scope="module")
-def mocap() -> Path:
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d or not (Path(d) / "deepmimic" / "humanoid3d_character.json").is_file():
-        pytest.skip("real mocap data not available: set POSENET_MOCAP_DIR to the "
-                    "shared data/mocap folder")
-    return Path(d)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,5 @@
 """Retargeting real CMU and DeepMimic motion onto thesis31 (goal: ≤ 25 mm mean joint error)."""
 
-import os
-from pathlib import Path
 
 import pytest
 import torch
@@ -14,12 +12,6 @@ from posenet_hybrid.errors import ShapeError
 CMU = 0.056444
 
 
-@pytest.fixture(scope="module")
-def mocap():
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d or not Path(d).is_dir():
-        pytest.skip("POSENET_MOCAP_DIR is not set to the shared mocap directory")
-    return Path(d)
 
 
 # Source joint ↔ thesis31 joint pairs written out here independently of the module's tables.

@@ -4,7 +4,6 @@ sensor points), the BENCHMARK.md suite settings, determinism, the CLI and real m
 
 import argparse
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -253,12 +252,6 @@ def test_cli_parser():
 
 
 # --------------------------------------------------------------------------- real mocap
-@pytest.fixture(scope="module")
-def mocap():
-    d = os.environ.get("POSENET_MOCAP_DIR")
-    if not d or not Path(d).is_dir():
-        pytest.skip("POSENET_MOCAP_DIR is not set to the shared mocap directory")
-    return Path(d)
 
 
 def test_read_mocap_dispatch(mocap):

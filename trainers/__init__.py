@@ -1,0 +1,1 @@
+"""Lightning entry points (``python -m trainers.<name> fit --config configs/...``)."""
