@@ -1,0 +1,66 @@
+"""Speed of the local hybrid tracker: frames per second, and batched hypotheses vs a loop over them.
+
+    python scripts/bench_tracker.py [--frames 20] [--hypotheses 4] [--write BENCHMARKS.md]
+
+Indoor suite settings of ../shared/BENCHMARK.md (8 cameras, 320×240, 31 DoF) on
+a built-in procedural walk (no external data), configs/lht.yaml settings. The
+peer for the batched path is the same tracker called once per hypothesis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _benchlib import update_benchmarks_section  # noqa: E402
+
+from posenet_hybrid.data.procedural import procedural_motion  # noqa: E402
+from posenet_hybrid.data.synth import make_sequence  # noqa: E402
+from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--hypotheses", type=int, default=4)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--config", type=Path, default=Path("configs/lht.yaml"))
+    ap.add_argument("--write", type=Path)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.2), suite="indoor", seed=0)
+    rows = []
+    for name in ("video-local", "lht"):
+        trk = make_tracker(name, seq, args.config)
+        res = trk.track(seq, frames=args.frames, progress=False)
+        x0 = seq.ground_truth.poses[0].double().expand(args.hypotheses, -1).clone()
+        x0[1:, 6:] += 0.02 * torch.randn(args.hypotheses - 1, x0.shape[1] - 6,
+                                         generator=torch.Generator().manual_seed(0), dtype=x0.dtype)
+        t0 = time.perf_counter()
+        trk.track(seq, x0=x0, frames=args.frames, progress=False)
+        batched = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for b in range(args.hypotheses):
+            trk.track(seq, x0=x0[b], frames=args.frames, progress=False)
+        loop = time.perf_counter() - t0
+        rows.append(f"| {name} | {res.fps:.2f} | {1000 / res.fps:.0f} | {args.hypotheses} | "
+                    f"{batched:.1f} | {loop:.1f} | {loop / batched:.2f} |")
+    cmd = f"python scripts/bench_tracker.py --frames {args.frames} --hypotheses {args.hypotheses}"
+    md = (f"Command: `{cmd}`\n\nIndoor suite: 8 cameras, 320×240, 31 DoF, {args.frames} frames of a "
+          f"procedural walk, {args.threads} torch thread(s). Goal: ≥ 25 frames/s.\n\n"
+          "| tracker | frames/s (1 hypothesis) | ms/frame | hypotheses | batched (s) | loop over "
+          "hypotheses (s) | loop / batched |\n|---|---:|---:|---:|---:|---:|---:|\n"
+          + "\n".join(rows) + "\n")
+    print(md)
+    if args.write:
+        update_benchmarks_section(args.write, "Local hybrid tracker speed", md)
+
+
+if __name__ == "__main__":
+    main()
