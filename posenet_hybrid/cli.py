@@ -165,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     register_annotate(sub)
 
     p = sub.add_parser("track", help="track synthetic/real sequences (poses.npz, motion.bvh)")
-    p.add_argument("--tracker", choices=TRACKERS, default="lht")
+    p.add_argument("--tracker", choices=TRACKERS, default="lht",
+                   help="lht (LS), video-local (L), ikst (P), video-global (G)")
     p.add_argument("--sequence", nargs="+", required=True, type=Path, metavar="DIR")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--frames", type=int, default=None, help="track only the first N frames")

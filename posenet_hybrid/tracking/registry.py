@@ -1,6 +1,8 @@
 """Trackers by name, as ``posenet-hybrid track --tracker NAME`` selects them (thesis §5.5 names).
 
-Available: ``lht`` (LS, ch. 4) and ``video-local`` (L, the same tracker without sensors).
+Available: ``lht`` (LS, ch. 4), ``video-local`` (L, the same tracker without sensors),
+``ikst`` (P, the IK sampling tracker of ch. 5) and ``video-global`` (G, annealing without
+sensors). Not yet: ``global-sensor-cost`` (GS) and ``rejection`` (RS).
 """
 
 from __future__ import annotations
@@ -10,8 +12,9 @@ from pathlib import Path
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError
 from .local import LHTConfig, LocalHybridTracker
+from .sampling import IKSamplingTracker, IKSTConfig
 
-TRACKERS = ("lht", "video-local")
+TRACKERS = ("lht", "video-local", "ikst", "video-global")
 
 
 def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
@@ -20,10 +23,15 @@ def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
     Args:
         name: one of :data:`TRACKERS`.
         sequence: a loaded :class:`~posenet_hybrid.data.SyntheticSequence`.
-        config: YAML path or dict of settings (default ``configs/lht.yaml`` values).
+        config: YAML path or dict of settings (``configs/lht.yaml`` / ``configs/ikst.yaml``).
     """
     if name not in TRACKERS:
         raise ConfigError(f"unknown tracker {name!r}; available: {', '.join(TRACKERS)}")
+    if name in ("ikst", "video-global"):
+        icfg = (IKSTConfig.from_yaml(config) if isinstance(config, (str, Path))
+                else IKSTConfig.from_dict(dict(config or {})))
+        icfg.use_sensors = name == "ikst"
+        return IKSamplingTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, icfg)
     if isinstance(config, (str, Path)):
         cfg = LHTConfig.from_yaml(config)
     else:

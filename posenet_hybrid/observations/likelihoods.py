@@ -1,0 +1,737 @@
+"""Rendering-free silhouette and appearance likelihoods over particles (thesis §2.4.1, §5.4.4).
+
+The sampling tracker (ch. 5, Eq. 5.36) scores thousands of pose hypotheses per
+frame, so nothing here rasterises the body. :class:`SilhouetteCost` is the
+bidirectional silhouette term the thesis recommends after Eq. (2.66):
+
+* **model → image** (Eq. 2.66): surface samples of the posed body are
+  projected into every camera and looked up in the truncated distance
+  transform ``min(D, τ)/τ`` of the observed silhouette (``D`` = distance to the
+  nearest foreground pixel, 0 inside). Its (weighted) mean over the
+  samples is 0 when the whole model projects inside the silhouette.
+* **image → model**: the observed foreground pixels (or
+  :func:`~.silhouettes.silhouette_samples` of them) are binned once per frame
+  into coarse cells of ``cell`` px; per (particle, camera) the projected
+  model points are splatted into that occupancy grid and the term is the
+  share of foreground pixels whose cell holds no model point, averaged over
+  ``levels`` dilations of the grid (level ``l`` counts a pixel as explained
+  when a model point lies within ``l`` cells). This is a truncated chessboard
+  distance from each observed pixel to the projected model, in cell units,
+  normalised to [0, 1]. No nearest-neighbour search: one scatter per model
+  point and one gather per observed cell. It is piecewise constant in the
+  pose but averaged over ~10³ cells and several cameras its steps are
+  ~10⁻³, below the annealing noise; the gradient comes from the first term.
+
+The cost is ``w₀ E_model→image + w₁ E_image→model`` (weights normalised to sum
+1) averaged over the cameras whose silhouette is not empty, in ``[0, 1]``.
+
+Speed: particles are the innermost axis of every tensor. Samples come in
+*blocks* of ``k`` points moving with one bone (or one blend of bones, linear
+blend skinning, Eq. 2.60); per (particle, camera, block) only the block centre
+is projected exactly (Eq. 3.4) and the projection is linearised around it,
+``u(d) ≈ u_c + (M₀ − u_c M₂) d / z_c`` (the exact Jacobian of the perspective
+division; second-order error ``≈ f r²/z²``: for the default ~25 blocks on
+both benchmark rigs 0.05 px on average, 0.3 px at the 99th percentile, 0.6
+px at most). One batched GEMM then gives all ``grid_sample``
+coordinates, and one nearest lookup in a map storing ``cell id + ½·min(D, τ)/τ``
+gives the distance (fraction) and the occupancy cell (integer part).
+Forward kinematics use the same layout (:class:`FastKinematics`).
+
+Under autograd the model → image term uses bilinear lookups in the plain
+distance map (differentiable w.r.t. ``x``); the image → model term is then
+only a value (zero gradient).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..body.mesh import BodyMesh, SurfaceSamples
+from ..body.skeleton import Skeleton
+from ..errors import ShapeError
+from ..geometry import so3
+from ..geometry.camera import CameraRig
+from .silhouettes import distance_transform, silhouette_samples
+
+__all__ = ["FastKinematics", "SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
+           "SilhouetteCost", "AppearanceCost"]
+
+
+# --------------------------------------------------------------------------- kinematics
+def _mm3(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """Products of ``(m, 3, 3, P)`` matrix stacks (particles last)."""
+    C = A[:, :, 0, None] * B[:, None, 0]
+    C = C + A[:, :, 1, None] * B[:, None, 1]
+    return C + A[:, :, 2, None] * B[:, None, 2]
+
+
+def _mv3(A: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``(m, 3, 3, P) × (m, 3, P or 1) -> (m, 3, P)``."""
+    return A[:, :, 0] * v[:, None, 0] + A[:, :, 1] * v[:, None, 1] + A[:, :, 2] * v[:, None, 2]
+
+
+def _root_motion(xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``se3.exp`` of root twists ``xi (B, 6)`` (Eq. 2.19) as ``R (1, 3, 3, B)``, ``t (1, 3, B)``.
+
+    ``R = I + A ŵ + B ŵ²``, ``t = v + B (w × v) + C (w × (w × v))`` with the
+    coefficients (and their small-angle series) of :mod:`~posenet_hybrid.geometry.so3`.
+    """
+    v, w = xi[:, :3].t(), xi[:, 3:].t()                                   # (3, B)
+    A, Bc, Cc = so3._theta_coefficients((w * w).sum(0))
+    zero = torch.zeros_like(w[0])
+    W = torch.stack([torch.stack([zero, -w[2], w[1]]), torch.stack([w[2], zero, -w[0]]),
+                     torch.stack([-w[1], w[0], zero])])                   # (3, 3, B)
+    W2 = w[:, None] * w[None] - (w * w).sum(0) * torch.eye(3, dtype=w.dtype, device=w.device)[..., None]
+    R = torch.eye(3, dtype=w.dtype, device=w.device)[..., None] + A * W + Bc * W2
+    wv = torch.linalg.cross(w, v, dim=0)
+    t = v + Bc * wv + Cc * torch.linalg.cross(w, wv, dim=0)
+    return R[None], t[None]
+
+
+class FastKinematics(nn.Module):
+    """Product-of-exponentials forward kinematics (Eq. 2.50) with particles as the last axis.
+
+    The same map as :class:`~posenet_hybrid.body.kinematics.KinematicChain`
+    (root ``G = se3.exp(x[:6])``, revolute DoFs ``exp(θ_i ω̂_i)`` about their
+    joints, applied in listed order), evaluated level by level over the tree on
+    ``(joints, 3, 3, B)`` stacks so that every elementwise op is vectorised over
+    the particles. Differentiable.
+    """
+
+    def __init__(self, skeleton: Skeleton, dtype: torch.dtype | None = None):
+        super().__init__()
+        dtype = dtype or torch.get_default_dtype()
+        self.skeleton = skeleton
+        J, n = skeleton.n_joints, skeleton.n_dofs
+        K = so3.hat(skeleton.axes(torch.float64))
+        self.register_buffer("K", K.to(dtype)[..., None])                 # (n, 3, 3, 1)
+        self.register_buffer("K2", (K @ K).to(dtype)[..., None])
+        rest = skeleton.rest_positions.to(torch.float64)
+        self.register_buffer("rest", rest.to(dtype))
+        # moving joints (the root and joints with DoFs) are chained level by level; a rigid
+        # joint moves with its nearest moving ancestor (its anchor)
+        has = {d.joint for d in skeleton.dofs}
+        moving = [j for j in range(J) if j == 0 or j in has]
+        mpos = {j: i for i, j in enumerate(moving)}
+
+        def anchor(j):
+            a = skeleton.parents[j]
+            while a not in mpos:
+                a = skeleton.parents[a]
+            return a
+
+        per_joint = [[i for i, d in enumerate(skeleton.dofs) if d.joint == j] for j in moving]
+        self.width = max([len(p) for p in per_joint] + [1])
+        # slot k: moving joints with more than k DoFs and their (k+1)-th DoF (index n = identity)
+        for k in range(self.width):
+            sel = [i for i, p in enumerate(per_joint) if len(p) > k] if k else list(range(len(moving)))
+            dof = [per_joint[i][k] if len(per_joint[i]) > k else n for i in sel]
+            self.register_buffer(f"_sel{k}", torch.tensor(sel, dtype=torch.long))
+            self.register_buffer(f"_dof{k}", torch.tensor(dof, dtype=torch.long))
+        mdepth = {0: 0}
+        for j in moving[1:]:
+            mdepth[j] = mdepth[anchor(j)] + 1
+        levels = [[j for j in moving if mdepth[j] == d] for d in range(max(mdepth.values()) + 1)]
+        self._n_levels = len(levels)
+        for d, lev in enumerate(levels):
+            if d:
+                pos = {j: i for i, j in enumerate(levels[d - 1])}
+                par = [anchor(j) for j in lev]
+                self.register_buffer(f"_par{d}", torch.tensor([pos[q] for q in par]))
+                self.register_buffer(f"_off{d}", (rest[lev] - rest[par]).to(dtype)[..., None])
+            self.register_buffer(f"_lev{d}", torch.tensor([mpos[j] for j in lev]))
+        order = [j for lev in levels for j in lev]
+        bj = list(skeleton.bone_joints)
+        rigid = [j for j in bj if j not in mpos]
+        self.register_buffer("_anchor", torch.tensor([order.index(anchor(j)) for j in rigid],
+                                                     dtype=torch.long))
+        self.register_buffer("_rigid_off", (rest[rigid] - rest[[anchor(j) for j in rigid]]
+                                            ).to(dtype)[..., None] if rigid else torch.zeros(0, 3, 1))
+        out = order + rigid
+        self.register_buffer("_bone_pos", torch.tensor([out.index(j) for j in bj]))
+        self.register_buffer("bone_rest", rest[bj].to(dtype))
+        self.register_buffer("_root_rest", rest[0].to(dtype)[None, :, None])
+
+    def bone_frames(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotations ``(n_bones, 3, 3, B)`` and joint positions ``(n_bones, 3, B)`` of the
+        bones (``skeleton.bone_names`` order) for poses ``x (B, D)``."""
+        if x.dim() != 2 or x.shape[1] != self.skeleton.pose_dim:
+            raise ShapeError(f"pose must have shape (B, {self.skeleton.pose_dim}), got "
+                             f"{tuple(x.shape)}")
+        B = x.shape[0]
+        th = x[:, 6:].t().contiguous()
+        eye = torch.eye(3, dtype=x.dtype, device=x.device)[None, :, :, None]
+        Rd = eye + self.K * th.sin()[:, None, None] + self.K2 * (1 - th.cos())[:, None, None]
+        Rd = torch.cat([Rd, eye.expand(1, 3, 3, B)], 0)
+        Rl = Rd.index_select(0, self._dof0)                                # (moving, 3, 3, B)
+        for k in range(1, self.width):
+            sel = getattr(self, f"_sel{k}")
+            prod = _mm3(Rl.index_select(0, sel), Rd.index_select(0, getattr(self, f"_dof{k}")))
+            Rl.index_copy_(0, sel, prod)
+        R0, t0 = _root_motion(x[:, :6])
+        Rs, ps = [], []
+        for d in range(self._n_levels):
+            lev = getattr(self, f"_lev{d}")
+            if d == 0:
+                Rp, pp = R0, _mv3(R0, self._root_rest) + t0
+            else:
+                par = getattr(self, f"_par{d}")
+                Rp = Rs[-1].index_select(0, par)
+                pp = _mv3(Rp, getattr(self, f"_off{d}")) + ps[-1].index_select(0, par)
+            Rs.append(_mm3(Rp.expand(len(lev), 3, 3, B), Rl.index_select(0, lev)))
+            ps.append(pp)
+        R, p = torch.cat(Rs), torch.cat(ps)
+        Ra = R.index_select(0, self._anchor)
+        R = torch.cat([R, Ra])
+        p = torch.cat([p, _mv3(Ra, self._rigid_off) + p.index_select(0, self._anchor)])
+        return R.index_select(0, self._bone_pos), p.index_select(0, self._bone_pos)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Bone transforms ``[R | t]`` as ``(n_bones, 3, 4, B)`` (rest-pose world → posed world)."""
+        Rb, pb = self.bone_frames(x)
+        t = pb - _mv3(Rb, self.bone_rest[..., None])
+        return torch.cat([Rb, t[:, :, None]], 2)
+
+
+# --------------------------------------------------------------------------- sample blocks
+class SampleBlocks(nn.Module):
+    """Surface samples grouped into blocks of ``k`` points that move together.
+
+    Buffers: ``offsets (nblk, k, 4)`` rest-pose offsets from the block centre
+    (metres) with a homogeneous 1; ``centers (nblk, 4)`` rest-pose block
+    centres (homogeneous); ``blend (nblk, n_bones)``: a block moves with
+    ``Σ_b blend_b G_b`` (rigid: one-hot; linear blend skinning, Eq. 2.60: the
+    block's mean skin weights); ``weights (nblk·k,)`` sample weights (sum 1;
+    0 for padding). The first ``splat`` samples of each block are spread over
+    it (farthest-point order): they are splatted by the image → model term.
+    """
+
+    def __init__(self, offsets, centers, blend, weights):
+        super().__init__()
+        for name, t in (("offsets", offsets), ("centers", centers), ("blend", blend),
+                        ("weights", weights / weights.sum())):
+            self.register_buffer(name, t)
+
+    def points(self) -> torch.Tensor:
+        """Rest-pose sample points ``(nblk·k, 3)`` (metres)."""
+        return (self.offsets[..., :3] + self.centers[:, None, :3]).reshape(-1, 3)
+
+
+def _split(feat: torch.Tensor, m: int, k: int) -> list[torch.Tensor]:
+    """Indices of ``m·k`` points ``feat (m·k, f)`` in ``m`` groups of ``k`` by principal-axis bisection."""
+    if m == 1:
+        return [torch.arange(feat.shape[0])]
+    c = feat - feat.mean(0)
+    axis = torch.linalg.eigh(c.T @ c)[1][:, -1]
+    order = torch.argsort(c @ axis)
+    m1 = m // 2
+    lo, hi = order[:m1 * k], order[m1 * k:]
+    return ([lo[i] for i in _split(feat[lo], m1, k)] + [hi[i] for i in _split(feat[hi], m - m1, k)])
+
+
+def _farthest_first(p: torch.Tensor) -> torch.Tensor:
+    """Permutation of ``p (k, 3)`` in farthest-point order (starting at the point farthest out)."""
+    first = int(torch.argmax((p - p.mean(0)).norm(dim=1)))
+    order, dist = [first], (p - p[first]).norm(dim=1)
+    dist[first] = -1
+    for _ in range(p.shape[0] - 1):
+        i = int(torch.argmax(dist))
+        order.append(i)
+        dist = torch.minimum(dist, (p - p[i]).norm(dim=1))
+        dist[order] = -1                                   # each point once (ties, repeats)
+    return torch.tensor(order)
+
+
+def _assemble(groups, n_mix: int, dtype, n_bones: int) -> SampleBlocks:
+    """``groups``: list of ``(points (k, 3), weights (k,), bone weights (k, nb))`` per block."""
+    offs, cens, blend, ws = [], [], torch.zeros(len(groups), n_bones, dtype=torch.float64), []
+    for j, (pts, w, bw) in enumerate(groups):
+        if pts.shape[0] > 2:
+            order = _farthest_first(pts)
+            pts, w = pts[order], w[order]
+        c = pts.mean(0)
+        offs.append(torch.cat([pts - c, torch.ones(pts.shape[0], 1, dtype=pts.dtype)], 1))
+        cens.append(torch.cat([c, c.new_ones(1)]))
+        top = torch.topk(bw.mean(0), n_mix)                  # the block's main bones
+        blend[j, top.indices] = top.values / top.values.sum()
+        ws.append(w)
+    return SampleBlocks(torch.stack(offs).to(dtype), torch.stack(cens).to(dtype), blend.to(dtype),
+                        torch.cat(ws).to(dtype))
+
+
+def rigid_groups(skeleton: Skeleton) -> list[int]:
+    """Per bone, the first bone up the tree whose joint has a DoF (or the root bone).
+
+    Bones of one group always move together (a joint without DoFs is rigid).
+    """
+    has_dof = {d.joint for d in skeleton.dofs}
+    out = []
+    for j in skeleton.bone_joints:
+        while j not in has_dof and skeleton.parents[j] >= 0:
+            j = skeleton.parents[j]
+        out.append(skeleton.joint_bone[j])
+    return out
+
+
+def make_sample_blocks(body: BodyMesh, n: int = 500, block_size: int = 20, skinning: bool = True,
+                       generator: torch.Generator | int | None = None, n_mix: int = 3,
+                       area_power: float = 0.5, area_weighted: bool = False) -> SampleBlocks:
+    """About ``n`` surface samples of ``body`` in blocks of ``block_size`` that move together.
+
+    Samples are drawn per triangle by area. Bones that always move together
+    (:func:`rigid_groups`) are pooled; group ``g`` gets
+    ``max(1, round(n·A_g^a / (Σ A^a · k)))`` blocks (``A_g`` its surface area,
+    ``a = area_power``), formed by principal-axis bisection of (position,
+    5 cm × skin weights) into compact blocks. With ``skinning`` each block
+    moves with the blend of its ``n_mix`` largest mean group weights (Eq. 2.60),
+    else rigidly with its group (Eq. 2.50). Sample weights: equal, or the
+    share of the area each sample stands for (``area_weighted``).
+
+    The defaults (``a = ½``, equal weights) give hands, feet and forearms
+    relatively more samples than their area: a 5 cm move of a fingertip or toe
+    changes the silhouette of a small part only, and area weighting would
+    drown it in the torso's samples.
+    """
+    if n < 1 or block_size < 1:
+        raise ShapeError(f"n and block_size must be ≥ 1, got {n}, {block_size}")
+    if not isinstance(generator, torch.Generator):
+        generator = torch.Generator().manual_seed(0 if generator is None else int(generator))
+    V = body.vertices.detach().cpu().double()
+    faces = body.faces.cpu()
+    nb = body.skeleton.n_bones
+    group = torch.tensor(rigid_groups(body.skeleton))
+    onehot = torch.zeros(nb, nb, dtype=torch.float64)
+    onehot[torch.arange(nb), group] = 1
+    W = body.skin_weights.detach().cpu().double() @ onehot            # weights per group
+    fg = group[body.face_bone.cpu()]
+    tri = V[faces]
+    area = 0.5 * torch.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], dim=-1).norm(dim=-1)
+    A = torch.zeros(nb, dtype=area.dtype).index_add_(0, fg, area)
+    k = int(block_size)
+    groups = []
+    share = A ** area_power / (A ** area_power).sum()
+    for g in torch.nonzero(A > 0).squeeze(1).tolist():
+        m = max(1, int(round(float(share[g]) * n / k)))
+        fi = torch.multinomial(torch.where(fg == g, area, 0.0), m * k, replacement=True,
+                               generator=generator)
+        r = torch.rand(m * k, 2, generator=generator, dtype=torch.float64)
+        s = r[:, 0].sqrt()
+        bary = torch.stack([1 - s, s * (1 - r[:, 1]), s * r[:, 1]], -1)
+        pts = (bary[..., None] * tri[fi]).sum(1)
+        bw = (bary[..., None] * W[faces[fi]]).sum(1) if skinning else onehot[g].expand(m * k, nb)
+        wt = torch.full((k,), float(A[g] / A.sum()) / (m * k) if area_weighted else 1.0,
+                        dtype=torch.float64)
+        for idx in _split(torch.cat([pts, 0.05 * bw], 1), m, k):
+            groups.append((pts[idx], wt, bw[idx]))
+    return _assemble(groups, n_mix if skinning else 1, body.vertices.dtype, nb)
+
+
+def blocks_from_samples(points: torch.Tensor, bone_index: torch.Tensor, n_bones: int,
+                        block_size: int = 20) -> SampleBlocks:
+    """Rigid blocks of given rest-pose samples ``points (N, 3)`` on bones ``bone_index (N,)``.
+
+    Each bone's samples are split into ``ceil(N_b / k)`` compact blocks; the
+    last one is padded with repeats of weight 0. All real samples weigh ``1/N``.
+    """
+    if points.dim() != 2 or points.shape[1] != 3 or bone_index.shape != points.shape[:1]:
+        raise ShapeError(f"points must be (N, 3) with bone_index (N,), got {tuple(points.shape)} "
+                         f"and {tuple(bone_index.shape)}")
+    k = int(block_size)
+    p = points.detach().cpu().double()
+    groups = []
+    for b in torch.unique(bone_index.cpu()).tolist():
+        q = p[bone_index.cpu() == b]
+        m = -(-q.shape[0] // k)
+        w = torch.zeros(m * k, dtype=torch.float64)
+        w[:q.shape[0]] = 1.0
+        pad = torch.arange(m * k) % q.shape[0]
+        qq = q[pad]
+        bw = torch.zeros(m * k, n_bones, dtype=torch.float64)
+        bw[:, b] = 1
+        for idx in _split(qq + 1e-9 * torch.arange(m * k)[:, None], m, k):
+            groups.append((qq[idx], w[idx], bw[idx]))
+    return _assemble(groups, 1, points.dtype if points.is_floating_point() else torch.float32,
+                     n_bones)
+
+
+# --------------------------------------------------------------------------- per-frame maps
+def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, levels: int,
+                n_observed: int | None, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Lookup maps, normalised projections and observed cells of one frame (module docstring).
+
+    Every camera gets a region of interest (ROI) of one common size ``Hr × Wr``
+    around its silhouette, ``margin ≥ max(τ, (levels+1)·cell)`` px wider on
+    each side: everything outside it has the saturated distance ``τ`` and is
+    more than ``levels`` cells from any observed pixel.
+    """
+    C, H, W = masks.shape
+    m = int(math.ceil(max(tau, (levels + 1) * cell))) + 2
+    valid = masks.reshape(C, -1).any(1)
+    if not bool(valid.any()):
+        raise ShapeError("no camera has a foreground pixel: the silhouette cost is undefined")
+    boxes = []
+    for c in range(C):
+        ys, xs = torch.nonzero(masks[c], as_tuple=True) if valid[c] else (
+            torch.tensor([H // 2]), torch.tensor([W // 2]))
+        boxes.append((int(ys.min()), int(ys.max()), int(xs.min()), int(xs.max())))
+    Hr = max(b[1] - b[0] for b in boxes) + 1 + 2 * m
+    Wr = max(b[3] - b[2] for b in boxes) + 1 + 2 * m
+    Hc, Wc = -(-Hr // cell), -(-Wr // cell)
+    NC = (Hc + 2) * (Wc + 2)                     # cells per camera, with a border ring
+    if C * NC >= 1 << 17:
+        raise ShapeError(f"{C * NC} occupancy cells do not fit the map encoding; use a larger cell")
+    canvas = torch.zeros(C, H + 2 * m, W + 2 * m, dtype=torch.bool)   # image pixel (i, j) at
+    canvas[:, m:m + H, m:m + W] = masks                                # canvas (i + m, j + m)
+    dn = distance_transform(canvas, dtype=torch.float64).clamp_max(tau) / tau
+    local = ((torch.arange(Hr)[:, None] // cell + 1) * (Wc + 2)
+             + torch.arange(Wr)[None, :] // cell + 1).double()
+    dist = torch.ones(C, Hr, Wr, dtype=torch.float64)
+    proj, roi, obs_ids, obs_w = [], [], [], []
+    for c, (y_lo, y_hi, x_lo, x_hi) in enumerate(boxes):
+        y0 = y_lo - m - (Hr - (y_hi - y_lo + 1 + 2 * m)) // 2     # ROI origin (image pixels)
+        x0 = x_lo - m - (Wr - (x_hi - x_lo + 1 + 2 * m)) // 2
+        cy, cx = slice(max(0, y0 + m), min(H + 2 * m, y0 + m + Hr)), \
+            slice(max(0, x0 + m), min(W + 2 * m, x0 + m + Wr))
+        if valid[c]:
+            dist[c, cy.start - y0 - m:cy.stop - y0 - m, cx.start - x0 - m:cx.stop - x0 - m] = \
+                dn[c, cy, cx]
+        N = torch.tensor([[2 / (Wr - 1), 0, -2 * x0 / (Wr - 1) - 1],
+                          [0, 2 / (Hr - 1), -2 * y0 / (Hr - 1) - 1], [0, 0, 1]], dtype=torch.float64)
+        proj.append(N @ rig.projection_matrices[c].detach().cpu().double())
+        roi.append([x0, y0])
+        if n_observed is None:
+            ys, xs = torch.nonzero(masks[c], as_tuple=True)
+        else:
+            smp = silhouette_samples(masks[c], int(n_observed), generator, torch.float64).long()
+            xs, ys = smp[:, 0], smp[:, 1]
+        cnt = torch.bincount(((ys - y0) // cell + 1) * (Wc + 2) + (xs - x0) // cell + 1,
+                             minlength=NC)
+        keep = torch.nonzero(cnt).squeeze(1)
+        obs_ids.append(keep + c * NC)
+        obs_w.append(cnt[keep].double() / cnt.sum().clamp_min(1))
+    M = max(1, max(len(i) for i in obs_ids))
+    obs = torch.zeros(C, M, dtype=torch.long)                          # padding: cell 0 (empty)
+    w = torch.zeros(C, M, dtype=torch.float64)
+    for c in range(C):
+        obs[c, :len(obs_ids[c])], w[c, :len(obs_ids[c])] = obs_ids[c], obs_w[c]
+    code = local + torch.arange(C, dtype=torch.float64)[:, None, None] * NC + 0.5 * dist
+    return {"code": code[:, None], "dist": dist[:, None], "proj": torch.stack(proj),
+            "obs": obs.reshape(-1), "obs_w": w, "cam_w": valid.double() / valid.sum(),
+            "roi": torch.tensor(roi, dtype=torch.float64), "shape": torch.tensor([Hc, Wc, Hr, Wr])}
+
+
+# --------------------------------------------------------------------------- the cost
+class SilhouetteCost(nn.Module):
+    """Rendering-free bidirectional silhouette cost of pose particles (Eq. 2.66, §5.4.4).
+
+    See the module docstring for the two terms and the evaluation scheme.
+
+    Args:
+        body: a :class:`~posenet_hybrid.body.mesh.BodyMesh` (samples drawn from
+            its surface), or ``(skeleton_or_chain, samples)`` with ``samples`` a
+            :class:`SampleBlocks`, a :class:`~posenet_hybrid.body.mesh.SurfaceSamples`
+            or ``(points (N, 3), bone_index (N,))`` rest-pose samples (rigid).
+        rig: the :class:`~posenet_hybrid.geometry.camera.CameraRig` (``C`` cameras).
+        masks: ``(C, H, W)`` observed silhouettes (bool, or > 0.5 is foreground).
+        n_samples: surface samples per camera (about; rounded to whole blocks).
+        block_size: samples per block ``k`` (default ``n_samples / 25``: about 25 blocks
+            of at most ~19 cm radius whatever ``n_samples``).
+        skinning: blocks follow linear blend skinning (Eq. 2.60), as the
+            synthetic benchmark renders; else rigid bones (Eq. 2.50).
+        tau: distance (px) at which the model → image term saturates.
+        cell: occupancy cell size (px) of the image → model term.
+        levels: dilation levels of the image → model term (≥ 1).
+        weights: ``(w_model→image, w_image→model)``, normalised to sum 1.
+        n_observed: observed silhouette samples per camera
+            (:func:`~.silhouettes.silhouette_samples`); ``None``: every foreground pixel.
+        splat: samples per block splatted into the occupancy grid.
+        chunk_samples: projected samples per chunk (sets the particles per chunk).
+        seed: seeds the surface and silhouette sampling.
+
+    ``forward(x (B, D)) -> (B,)`` in ``[0, 1]``; :meth:`terms` gives both terms
+    per camera. :meth:`set_masks` swaps in the next frame's silhouettes.
+    """
+
+    def __init__(self, body, rig: CameraRig, masks, n_samples: int = 500, *,
+                 block_size: int | None = None, skinning: bool = True, tau: float = 16.0, cell: int = 8,
+                 levels: int = 2, weights=(0.7, 0.3), n_observed: int | None = None,
+                 splat: int = 5, chunk_samples: int = 1 << 20, seed: int = 0):
+        super().__init__()
+        if not isinstance(rig, CameraRig):
+            raise ShapeError(f"rig must be a CameraRig, got {type(rig).__name__}")
+        if not (tau > 0 and int(cell) >= 1 and int(levels) >= 1 and int(splat) >= 1):
+            raise ShapeError(f"need tau > 0, cell ≥ 1, levels ≥ 1, splat ≥ 1; got {tau}, {cell}, "
+                             f"{levels}, {splat}")
+        w = torch.as_tensor(weights, dtype=torch.float64)
+        if w.shape != (2,) or bool((w < 0).any()) or float(w.sum()) <= 0:
+            raise ShapeError(f"weights must be two non-negative numbers, not both 0, got {weights}")
+        dtype = rig.K.dtype
+        gen = torch.Generator().manual_seed(int(seed))
+        block_size = max(4, round(n_samples / 25)) if block_size is None else int(block_size)
+        if isinstance(body, BodyMesh):
+            skeleton = body.skeleton
+            blocks = make_sample_blocks(body, n_samples, block_size, skinning, gen)
+        else:
+            try:
+                source, samples = body
+            except (TypeError, ValueError):
+                raise ShapeError("body must be a BodyMesh or a (skeleton or chain, samples) pair"
+                                 ) from None
+            skeleton = getattr(source, "skeleton", source)
+            if not isinstance(skeleton, Skeleton):
+                raise ShapeError(f"expected a Skeleton or KinematicChain, got {type(source).__name__}")
+            if isinstance(samples, SampleBlocks):
+                blocks = samples
+            else:
+                pts, bone = ((samples.points, samples.bone_index)
+                             if isinstance(samples, SurfaceSamples) else samples)
+                blocks = blocks_from_samples(pts, bone, skeleton.n_bones, block_size)
+        self.skeleton = skeleton
+        self.fk = FastKinematics(skeleton, dtype)
+        self.blocks = blocks.to(dtype)
+        self.rig = copy.deepcopy(rig)          # .to()/.double() must not change the caller's rig
+        self.tau, self.cell, self.levels = float(tau), int(cell), int(levels)
+        self.splat = min(int(splat), self.blocks.offsets.shape[1])
+        self.n_observed = n_observed
+        self.chunk_samples = int(chunk_samples)
+        self.register_buffer("term_weights", (w / w.sum()).to(dtype))
+        self._gen = gen
+        self._ones = None
+        self.set_masks(masks)
+
+    @classmethod
+    def from_sequence(cls, sequence, frame: int, body: BodyMesh | None = None, **kwargs
+                      ) -> SilhouetteCost:
+        """The cost of frame ``frame`` of a :class:`~posenet_hybrid.data.sequence.SyntheticSequence`.
+
+        Uses the tracker's calibration ``sequence.cameras``, the frame's
+        silhouettes and ``BodyMesh(sequence.skeleton)`` (the subject's body),
+        with ``skinning`` as the sequence was rendered unless given.
+        """
+        if not -sequence.n_frames <= frame < sequence.n_frames:
+            raise ShapeError(f"frame {frame} out of range for {sequence.n_frames} frames")
+        body = BodyMesh(sequence.skeleton) if body is None else body
+        kwargs.setdefault("skinning", bool(sequence.meta.get("body", {}).get("skinning", True)))
+        return cls(body, sequence.cameras, sequence.silhouettes[frame], **kwargs)
+
+    def set_masks(self, masks) -> None:
+        """Use new observed silhouettes ``(C, H, W)`` (same rig), e.g. the next frame's."""
+        m, C = torch.as_tensor(masks), len(self.rig)
+        if m.shape != (C, self.rig.heights[0], self.rig.widths[0]) or len(set(self.rig.widths)) > 1:
+            raise ShapeError(f"masks must have shape ({C}, {self.rig.heights[0]}, "
+                             f"{self.rig.widths[0]}) (one image size), got {tuple(m.shape)}")
+        if m.is_floating_point() and not bool(torch.isfinite(m).all()):
+            raise ShapeError("masks have non-finite values")
+        m = (m if m.dtype == torch.bool else m > 0.5).cpu()
+        maps = _frame_maps(m, self.rig, self.tau, self.cell, self.levels, self.n_observed,
+                           self._gen)
+        dtype, dev = self.rig.K.dtype, self.rig.K.device
+        Hc, Wc, self.roi_height, self.roi_width = (int(v) for v in maps.pop("shape"))
+        self.grid_shape = (Hc, Wc)
+        for name, t in maps.items():
+            t = t.to(dev, dtype if t.is_floating_point() else t.dtype)
+            if name in self._buffers:
+                setattr(self, name, t)
+            else:
+                self.register_buffer(name, t)
+
+    # ------------------------------------------------------------------ evaluation
+    def _block_transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Block transforms ``(nblk, 3, 4, B)`` and posed block centres ``(nblk, 3, B)``."""
+        G = self.fk(x)
+        nb, B = G.shape[0], G.shape[-1]
+        Gb = (self.blocks.blend @ G.reshape(nb, -1)).view(-1, 3, 4, B)
+        c = self.blocks.centers[:, None, :3, None]
+        Xc = (Gb[:, :, :3] * c).sum(2) + Gb[:, :, 3]
+        return Gb, Xc
+
+    def _grid(self, Gb: torch.Tensor, Xc: torch.Tensor) -> torch.Tensor:
+        """``grid_sample`` coordinates ``(C, S, P, 2)`` of all samples (linearised projection)."""
+        C, (nblk, k) = self.proj.shape[0], self.blocks.offsets.shape[:2]
+        P = Gb.shape[-1]
+        P3 = self.proj[:, :, :3].reshape(C * 3, 3)
+        MR = (P3 @ Gb[:, :, :3].permute(1, 0, 2, 3).reshape(3, -1)).view(C, 3, nblk, 3, P)
+        h = (P3 @ Xc.permute(1, 0, 2).reshape(3, -1)).view(C, 3, nblk, P) + self.proj[:, :, 3, None, None]
+        ih = h[:, 2].clamp_min(0.05).reciprocal()
+        uc, vc = h[:, 0] * ih, h[:, 1] * ih
+        ihb = ih[:, :, None]
+        if torch.is_grad_enabled() and Gb.requires_grad:
+            a0 = torch.cat([MR[:, 0] * ihb - (uc * ih)[:, :, None] * MR[:, 2], uc[:, :, None]], 2)
+            a1 = torch.cat([MR[:, 1] * ihb - (vc * ih)[:, :, None] * MR[:, 2], vc[:, :, None]], 2)
+            A = torch.stack([a0, a1], -1)
+        else:
+            A = torch.empty(2, C, nblk, 4, P, dtype=Gb.dtype, device=Gb.device)
+            for r, c in ((0, uc), (1, vc)):
+                torch.mul(MR[:, r], ihb, out=A[r, :, :, :3])
+                A[r, :, :, :3].addcmul_((c * ih)[:, :, None], MR[:, 2], value=-1)
+                A[r, :, :, 3] = c
+            A = torch.view_as_real(torch.complex(A[0], A[1]))           # interleave (u, v)
+        return torch.matmul(self.blocks.offsets, A.view(C, nblk, 4, 2 * P)).view(C, nblk * k, P, 2)
+
+    def _coverage(self, code: torch.Tensor) -> torch.Tensor:
+        """Image → model term ``(C, P)`` from the looked-up codes ``(C, S, P)`` (no grad)."""
+        C, S, P = code.shape
+        nblk, k = self.blocks.offsets.shape[:2]
+        Hc, Wc = self.grid_shape
+        cells = code.view(C, nblk, k, P)[:, :, :self.splat].long().view(-1, P)
+        if self._ones is None or self._ones.shape != cells.shape or self._ones.device != cells.device:
+            self._ones = torch.ones(cells.shape, dtype=torch.uint8, device=code.device)
+        occ = torch.zeros(C * (Hc + 2) * (Wc + 2), P, dtype=torch.uint8, device=code.device)
+        occ.scatter_(0, cells, self._ones)
+        count = occ.index_select(0, self.obs)
+        o = occ.view(C, Hc + 2, Wc + 2, P)
+        for _ in range(1, self.levels):
+            row = torch.maximum(torch.maximum(o[:, :, :-2], o[:, :, 1:-1]), o[:, :, 2:])
+            o = torch.zeros_like(o)
+            torch.maximum(torch.maximum(row[:, :-2], row[:, 1:-1]), row[:, 2:],
+                          out=o[:, 1:-1, 1:-1])
+            count += o.view(-1, P).index_select(0, self.obs)
+        covered = torch.bmm(self.obs_w[:, None], count.view(C, -1, P).to(code.dtype))[:, 0]
+        return (1 - covered / self.levels).clamp_(0, 1)
+
+    def _chunk_terms(self, Gb: torch.Tensor, Xc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        grid = self._grid(Gb, Xc)
+        w = self.blocks.weights
+        if torch.is_grad_enabled() and grid.requires_grad:
+            d = F.grid_sample(self.dist, grid, mode="bilinear", padding_mode="border",
+                              align_corners=True)[:, 0]
+            m2i = torch.matmul(w, d)
+            with torch.no_grad():
+                code = F.grid_sample(self.code, grid.detach(), mode="nearest",
+                                     padding_mode="border", align_corners=True)[:, 0]
+                return m2i, self._coverage(code)
+        code = F.grid_sample(self.code, grid, mode="nearest", padding_mode="border",
+                             align_corners=True)[:, 0]
+        return (2 * torch.matmul(w, torch.frac(code))).clamp_(0, 1), self._coverage(code)
+
+    def _poses(self, x) -> torch.Tensor:
+        x = torch.as_tensor(x)
+        D = self.skeleton.pose_dim
+        if x.shape[-1:] != (D,) or x.dim() > 2:
+            raise ShapeError(f"x must have shape (B, {D}) or ({D},), got {tuple(x.shape)}")
+        if not bool(torch.isfinite(x.detach()).all()):
+            raise ShapeError("x has non-finite entries")
+        return x.reshape(-1, D).to(self.proj.dtype)
+
+    def project(self, x: torch.Tensor) -> torch.Tensor:
+        """Pixels ``(B, C, S, 2)`` of all surface samples as the cost sees them (linearised
+        projection of :meth:`_grid`), in image coordinates ``(u, v)``."""
+        Gb, Xc = self._block_transforms(self._poses(x))
+        g = self._grid(Gb, Xc).permute(2, 0, 1, 3)                             # (B, C, S, 2)
+        size = torch.tensor([self.roi_width - 1, self.roi_height - 1], dtype=g.dtype,
+                            device=g.device)
+        return (g + 1) / 2 * size + self.roi[:, None]
+
+    def terms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-camera terms ``(model→image (B, C), image→model (B, C))``, each in ``[0, 1]``.
+
+        Args:
+            x: ``(B, D)`` poses (root twist, joint angles; Eq. 2.54), or ``(D,)``.
+        """
+        x = self._poses(x)
+        B, C = x.shape[0], self.proj.shape[0]
+        S = self.blocks.offsets.shape[0] * self.blocks.offsets.shape[1]
+        P = max(1, self.chunk_samples // (C * S))
+        Gb, Xc = self._block_transforms(x)
+        parts = [self._chunk_terms(Gb[..., s:s + P], Xc[..., s:s + P]) for s in range(0, B, P)]
+        m2i = torch.cat([p[0] for p in parts], 1).t()
+        i2m = torch.cat([p[1] for p in parts], 1).t()
+        return m2i, i2m
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Cost ``(B,)`` in ``[0, 1]`` of poses ``x (B, D)`` (0: both silhouettes agree)."""
+        m2i, i2m = self.terms(x)
+        wm, wi = self.term_weights
+        return (wm * m2i + wi * i2m) @ self.cam_w
+
+
+# --------------------------------------------------------------------------- appearance
+class AppearanceCost(nn.Module):
+    """Per-part colour likelihood ratio of projected surface samples (Eq. 2.63–2.64, §5.4.4).
+
+    Foreground model: one colour ``μ_b`` per bone, the median of the reference
+    image colours at the bone's front-facing samples in the reference pose
+    (learnt "from pixels where the model projects in an initialization pose").
+    For a pose ``x`` every sample facing camera ``c`` (``n·(c − p) > 0``) and
+    inside its image reads the colour ``I`` there (bilinear) and scores
+    ``ρ = p_B / (p_F + p_B)``, ``p_F ∝ exp(−‖I − μ_b‖²/2σ²)``,
+    ``p_B ∝ exp(−‖I − B‖²/2σ_B²)`` with ``B`` the background image (without one,
+    ``p_B`` is the 3σ level ``exp(−4.5)``): the likelihood ratio of Eq. (2.64)
+    over the model's pixels, normalised. The cost is the mean ``ρ`` over the
+    visible samples, averaged over the cameras, in ``[0, 1]``. Self-occlusion
+    by other parts is not modelled.
+
+    Args:
+        body: the :class:`~posenet_hybrid.body.mesh.BodyMesh`; rig: the cameras.
+        images: ``(C, H, W, 3)`` colour frames (uint8, or floats in [0, 1]).
+        reference_pose: ``(D,)`` pose of ``reference_images`` (default ``images``).
+        background: optional ``(C, H, W, 3)`` background frames.
+        sigma, sigma_background: colour noise (in [0, 1] units).
+        chromaticity: compare ``rgb / (r + g + b)`` (invariant to the global
+            illumination gain of the outdoor suite).
+    """
+
+    def __init__(self, body: BodyMesh, rig: CameraRig, images, reference_pose, *,
+                 reference_images=None, background=None, n_samples: int = 1000,
+                 sigma: float = 0.1, sigma_background: float = 0.1, chromaticity: bool = False,
+                 skinning: bool = True, seed: int = 0):
+        super().__init__()
+        self.body, self.rig = copy.deepcopy(body), copy.deepcopy(rig)
+        self.skinning, self.chromaticity = bool(skinning), bool(chromaticity)
+        self.sigma, self.sigma_bg = float(sigma), float(sigma_background)
+        self.samples = body.surface_samples(n_samples, int(seed))
+        ref = self._frames(images if reference_images is None else reference_images)
+        col, vis = self._read(ref, torch.as_tensor(reference_pose, dtype=rig.K.dtype).reshape(1, -1))
+        mu = torch.full((body.skeleton.n_bones, 3), 0.5, dtype=ref.dtype)
+        for b in range(body.skeleton.n_bones):
+            sel = (self.samples.bone_index == b)[None, None] & vis
+            if bool(sel.any()):
+                mu[b] = col[sel].median(0).values
+        self.register_buffer("part_colours", mu)
+        self.set_images(images, background)
+
+    def _frames(self, images) -> torch.Tensor:
+        x = torch.as_tensor(images)
+        C, H, W = len(self.rig), self.rig.heights[0], self.rig.widths[0]
+        if x.shape != (C, H, W, 3):
+            raise ShapeError(f"images must have shape ({C}, {H}, {W}, 3), got {tuple(x.shape)}")
+        x = x.to(self.rig.K) / 255.0 if x.dtype == torch.uint8 else x.to(self.rig.K)
+        if self.chromaticity:
+            x = x / x.sum(-1, keepdim=True).clamp_min(1e-3)
+        return x.permute(0, 3, 1, 2).contiguous()                             # (C, 3, H, W)
+
+    def set_images(self, images, background=None) -> None:
+        """Use new colour frames ``(C, H, W, 3)`` (and optionally background frames)."""
+        img = self._frames(images)
+        self.images = img if background is None else torch.cat([img, self._frames(background)], 1)
+
+    def _read(self, img: torch.Tensor, x: torch.Tensor):
+        """Colours ``(B, C, N, ch)`` at the projected samples and their visibility ``(B, C, N)``."""
+        p, n = self.body.pose_samples(self.samples, x, skinning=self.skinning)
+        uv, z = self.rig.project_with_depth(p)                                  # (B, C, N, 2)
+        view = self.rig.centers[None, :, None] - p[:, None]
+        vis = ((n[:, None] * view).sum(-1) > 0) & (z > 0) & self.rig.in_image(uv)
+        half = torch.tensor([self.rig.widths[0] - 1, self.rig.heights[0] - 1]).to(uv) / 2
+        col = F.grid_sample(img, uv.transpose(0, 1) / half - 1, mode="bilinear",
+                            padding_mode="border", align_corners=True)          # (C, ch, B, N)
+        return col.permute(2, 0, 3, 1), vis
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Cost ``(B,)`` in ``[0, 1]`` of poses ``x (B, D)`` (or ``(D,)``)."""
+        x = torch.as_tensor(x, dtype=self.rig.K.dtype)
+        x = x.reshape(-1, x.shape[-1])
+        mu = self.part_colours[self.samples.bone_index]                          # (N, 3)
+        out = []
+        for s in range(0, x.shape[0], 64):
+            col, vis = self._read(self.images, x[s:s + 64])
+            lf = -((col[..., :3] - mu) ** 2).sum(-1) / (2 * self.sigma ** 2)
+            lb = (torch.full_like(lf, -4.5) if col.shape[-1] == 3 else
+                  -((col[..., :3] - col[..., 3:]) ** 2).sum(-1) / (2 * self.sigma_bg ** 2))
+            rho, visf = torch.sigmoid(lb - lf), vis.to(lf.dtype)                 # p_B/(p_F+p_B)
+            out.append(((rho * visf).sum(-1) / visf.sum(-1).clamp_min(1)).mean(-1))
+        return torch.cat(out)
