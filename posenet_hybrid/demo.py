@@ -1,9 +1,11 @@
 """The demo behind ``posenet-hybrid demo``: runs on built-in procedural motion, no external data.
 
-Current scope (Foundation): procedural motions of the thesis31 body → batched
-forward kinematics → checks (bone lengths, ground contact, analytic vs autograd
-Jacobian) → BVH per motion, a posed mesh (GLB and PLY), a PNG figure, and
-``report.md``. Later stages (synthetic scenes, trackers, posebits) extend it.
+Procedural motions of the thesis31 body → batched forward kinematics → checks
+(bone lengths, ground contact, analytic vs autograd Jacobian) → BVH per motion,
+a posed mesh (GLB and PLY), a PNG figure; then synthetic indoor and outdoor
+sequences of a procedural walk → the local hybrid tracker vs its video-only
+version and the IK sampling tracker vs the global video-only tracker → one
+``report.md`` with the tables and error curves. Posebits are not in the demo yet.
 """
 
 from __future__ import annotations
@@ -63,6 +65,50 @@ def _plot(motions, joints, skel, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
+    """Both trackers against their video-only baselines on procedural indoor/outdoor sequences."""
+    import torch as _torch
+
+    from .data.synth import make_sequence
+    from .evaluation.report import evaluate_sequence, plot_error_curves, sensor_errors
+    from .tracking.registry import make_tracker
+
+    threads = _torch.get_num_threads()
+    _torch.set_num_threads(1)  # small batched ops: one thread is fastest on a shared CPU
+    try:
+        frames = 12 if quick else 40
+        lines, rows = ["## Tracking (synthetic suites of BENCHMARK.md on a procedural walk)", "",
+                       "| suite | tracker | frames | error (deg) | MPJPE (mm) | frames/s |",
+                       "|---|---|---:|---:|---:|---:|"], {}
+        indoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "indoor", seed=0)
+        outdoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "outdoor", seed=1)
+        small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10}
+        curves = {}
+        for suite, seq, trackers in (("indoor", indoor, ("video-local", "lht")),
+                                     ("outdoor", outdoor, ("video-global", "ikst"))):
+            for name in trackers:
+                cfg = "configs/lht.yaml" if name in ("lht", "video-local") else small
+                if isinstance(cfg, str) and not Path(cfg).exists():
+                    cfg = {"jacobian": "analytic", "per_camera": 80, "icp_rounds": 3,
+                           "lm_iterations": 3}
+                res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
+                m = evaluate_sequence(seq, res.poses, res.fps)
+                err = m["validation_mean_deg"] if suite == "outdoor" else m["mean_deg"]
+                rows[f"{suite}/{name}"] = m
+                lines.append(f"| {suite} | {name} | {frames} | {err:.1f} | {m['mpjpe_mm']:.1f} | "
+                             f"{res.fps:.2f} |")
+                if suite == "indoor":
+                    curves[name] = sensor_errors(seq, res.poses)
+        plot_error_curves(curves, indoor.rig.names("tracking"), out / "error_curves.png", indoor.fps,
+                          title="indoor: video-only (red) vs hybrid (black)")
+        lines += ["", "Error: d_ang of the tracking sensors indoors (Eq. 4.29), d_quat of the "
+                  "validation sensors outdoors (Eq. 5.40), against the noise-free truth.", "",
+                  "![error curves](error_curves.png)", ""]
+        return lines, rows
+    finally:
+        _torch.set_num_threads(threads)
 
 
 def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "cpu",
@@ -129,6 +175,9 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
               "Files: " + ", ".join(f"`{m.name}.bvh`" for m in motions)
               + ", `posed_mesh.glb`, `posed_mesh.ply` (mid-frame of the first motion), "
               "`summary.json`.", ""]
+    track_lines, track_rows = _tracking(out, quick)
+    lines += track_lines
+    (out / "tracking.json").write_text(json.dumps(track_rows, indent=2))
     report = out / "report.md"
     report.write_text("\n".join(lines))
     return report

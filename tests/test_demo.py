@@ -27,3 +27,10 @@ def test_quick_demo(tmp_path):
     assert len(mesh.vertices) > 1000
     motion = read_bvh(out / "walking.bvh")
     assert len(motion) == rows[0]["frames"]
+    tracking = json.loads((out / "tracking.json").read_text())
+    assert set(tracking) == {"indoor/video-local", "indoor/lht", "outdoor/video-global",
+                             "outdoor/ikst"}
+    for m in tracking.values():
+        assert math.isfinite(m["mpjpe_mm"]) and math.isfinite(m["mean_deg"])
+    assert (out / "error_curves.png").stat().st_size > 10_000
+    assert "## Tracking" in report
