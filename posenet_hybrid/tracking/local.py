@@ -37,7 +37,7 @@ import torch
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
-from ..geometry import quaternion
+from ..geometry import quaternion, so3
 from ..geometry.camera import CameraRig
 from ..observations.correspondences import ContourMatcher
 from ..sensors import imu as imu_mod
@@ -232,8 +232,6 @@ class LocalHybridTracker:
                                                  self.matcher.bone_index[idx[b]])
                         for b in range(B)])  # (B, M, 3, D)
         D = Jp.shape[-1]
-        from ..geometry import so3
-
         Jv = -(so3.hat(n) @ Jp) * valid[..., None, None]
         parts = [Jv.reshape(B, M * 3, D)]
         if use_sensors:
