@@ -8,8 +8,10 @@ constant-velocity motion: joint-angle increments ``Δθ_t = θ_t − θ_{t−1}`
 body-frame root increments ``δ_t = log(G_{t−1}⁻¹ G_t)`` (twists, so root
 rotations near π are handled on SE(3)) are predicted as
 ``Δ_t = Σ_{i=1..p} a_i Δ_{t−i}`` with coefficients ``a`` shared by all
-dimensions and fit by least squares over a sliding window. ``Σ_pred`` is the
-per-dimension variance of the fit's residuals. Poses are ``(D,)`` vectors in
+dimensions and fit by least squares over a sliding window; the predicted step is
+bounded by the largest step in the window, so predictions fed back without
+observations cannot grow exponentially. ``Σ_pred`` is the per-dimension variance of the
+fit's residuals. Poses are ``(D,)`` vectors in
 this package's convention (root twist first).
 """
 
@@ -83,4 +85,8 @@ def predict(history: torch.Tensor, order: int = 3, window: int = 30, ridge: floa
     resid = y - (X @ a)
     var = resid.square().mean(0)
     recent = torch.stack([d[-1 - i] for i in range(order)], dim=-1)  # (D, p)
-    return Prediction(apply_increment(history[-1], recent @ a), var, a)
+    # Never predict a larger step than the largest one in the window: an explosive fit (to a
+    # noisy or lost track) cannot run away, while oscillations keep their AR shape.
+    bound = d.abs().amax(0)
+    step = torch.maximum(torch.minimum(recent @ a, bound), -bound)
+    return Prediction(apply_increment(history[-1], step), var, a)

@@ -49,3 +49,17 @@ def test_ar3_beats_holding_the_last_pose_on_smooth_motion():
         err_hold += (m.poses[t, 6:] - m.poses[t + 1, 6:]).square().sum().item()
     assert err_ar < 0.2 * err_hold
     assert math.isfinite(err_ar)
+
+
+def test_prediction_never_runs_away():
+    """A track whose steps grew (e.g. a tracker drifting off) must not give an explosive forecast."""
+    T, D = 25, 31
+    steps = 0.01 * 1.2 ** torch.arange(T, dtype=torch.float64)  # steps growing by 20 % per frame
+    hist = torch.zeros(T, D, dtype=torch.float64)
+    hist[:, 6:] = torch.cumsum(steps, 0)[:, None]
+    x = hist.clone()
+    for _ in range(100):  # predictions fed back, as for a tracker that sees nothing
+        x = torch.cat([x, predict(x[-31:]).mean[None]])
+    first = (hist[1:, 6:] - hist[:-1, 6:]).abs().max()
+    step = (x[1:, 6:] - x[:-1, 6:]).abs().max()
+    assert torch.isfinite(x).all() and step <= first + 1e-9  # steps never grow beyond the history
