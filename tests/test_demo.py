@@ -32,5 +32,6 @@ def test_quick_demo(tmp_path):
                              "outdoor/ikst"}
     for m in tracking.values():
         assert math.isfinite(m["mpjpe_mm"]) and math.isfinite(m["mean_deg"])
+        assert m["mpjpe_mm"] < 1000  # a tracker that ran away would be far off
     assert (out / "error_curves.png").stat().st_size > 10_000
     assert "## Tracking" in report

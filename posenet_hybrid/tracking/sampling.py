@@ -174,6 +174,8 @@ class IKSamplingTracker:
             search = self.manifold.g(start) if self.cfg.use_sensors else start
             res = anneal(fn, search, acfg, self.gen)
             est = res.estimate
+            if not bool(torch.isfinite(est).all()):  # never emit NaN/inf: keep the prediction
+                est, flagged[t] = pred.mean, True
             particles = res.poses
             out[t, 0], energy[t, 0] = est, float(res.energies.min())
             history.append(est)
