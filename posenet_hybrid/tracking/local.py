@@ -29,8 +29,8 @@ flagged. Several hypotheses ``x0 (B, D)`` run in one call through the same code.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
-from pathlib import Path
+from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 import torch
 
@@ -41,11 +41,12 @@ from ..geometry import quaternion, so3
 from ..geometry.camera import CameraRig
 from ..observations.correspondences import ContourMatcher
 from ..sensors import imu as imu_mod
+from ..settings import YAMLSettings
 from .lm import LinearSystem, levenberg_marquardt
 
 
 @dataclass
-class LHTConfig:
+class LHTConfig(YAMLSettings):
     """Settings of :class:`LocalHybridTracker` (``configs/lht.yaml``).
 
     Attributes:
@@ -62,6 +63,8 @@ class LHTConfig:
         pose_tol: stop the ICP rounds when the largest step is below this (rad / m).
         seed: seed of the surface samples.
     """
+
+    SECTION: ClassVar[str] = "lht"
 
     lambda_sensor: float = 0.5
     use_sensors: bool = True
@@ -81,21 +84,6 @@ class LHTConfig:
             raise ConfigError(f"jacobian must be 'autograd' or 'analytic', got {self.jacobian!r}")
         if self.lambda_sensor < 0 or self.icp_rounds < 1 or self.lm_iterations < 1:
             raise ConfigError("need lambda_sensor ≥ 0, icp_rounds ≥ 1, lm_iterations ≥ 1")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> LHTConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"unknown LHT settings {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
-
-    @classmethod
-    def from_yaml(cls, path: str | Path) -> LHTConfig:
-        import yaml
-
-        data = yaml.safe_load(Path(path).read_text()) or {}
-        return cls.from_dict(data.get("lht", data))
 
 
 @dataclass

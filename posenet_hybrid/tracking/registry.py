@@ -28,14 +28,10 @@ def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
     if name not in TRACKERS:
         raise ConfigError(f"unknown tracker {name!r}; available: {', '.join(TRACKERS)}")
     if name in ("ikst", "video-global"):
-        icfg = (IKSTConfig.from_yaml(config) if isinstance(config, (str, Path))
-                else IKSTConfig.from_dict(dict(config or {})))
+        icfg = IKSTConfig.load(config)
         icfg.use_sensors = name == "ikst"
         return IKSamplingTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, icfg)
-    if isinstance(config, (str, Path)):
-        cfg = LHTConfig.from_yaml(config)
-    else:
-        cfg = LHTConfig.from_dict(dict(config or {}))
+    cfg = LHTConfig.load(config)
     if name == "video-local":
         cfg.use_sensors = False
     return LocalHybridTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, cfg)

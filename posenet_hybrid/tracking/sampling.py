@@ -16,8 +16,8 @@ tracker G of §5.5 (annealing over all 31 parameters).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, fields
-from pathlib import Path
+from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import torch
 
@@ -27,6 +27,7 @@ from ..errors import ConfigError, ShapeError
 from ..geometry.camera import CameraRig
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors import imu as imu_mod
+from ..settings import YAMLSettings
 from .annealing import AnnealingConfig, anneal
 from .dynamics import predict
 from .local import TrackResult
@@ -34,7 +35,7 @@ from .manifold import ManifoldMap
 
 
 @dataclass
-class IKSTConfig:
+class IKSTConfig(YAMLSettings):
     """Settings of :class:`IKSamplingTracker` (``configs/ikst.yaml``).
 
     Attributes:
@@ -49,6 +50,8 @@ class IKSTConfig:
         samples: surface samples per camera of the silhouette cost.
         seed: seeds everything random.
     """
+
+    SECTION: ClassVar[str] = "ikst"
 
     use_sensors: bool = True
     n_particles: int = 200
@@ -68,21 +71,6 @@ class IKSTConfig:
     def __post_init__(self):
         if self.noise not in ("vmf", "gaussian", "none"):
             raise ConfigError(f"noise must be 'vmf', 'gaussian' or 'none', got {self.noise!r}")
-
-    @classmethod
-    def from_dict(cls, d: dict) -> IKSTConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ConfigError(f"unknown IKST settings {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
-
-    @classmethod
-    def from_yaml(cls, path: str | Path) -> IKSTConfig:
-        import yaml
-
-        data = yaml.safe_load(Path(path).read_text()) or {}
-        return cls.from_dict(data.get("ikst", data))
 
     def annealing(self) -> AnnealingConfig:
         return AnnealingConfig(n_particles=self.n_particles, n_layers=self.n_layers, alpha=self.alpha,
