@@ -1,15 +1,22 @@
-# Inverse-kinematics sampling tracker (thesis ch. 5). `video-global` is the same annealer over all
-# 31 parameters without sensors.
+# Global trackers of thesis ch. 5, one annealer (posenet_hybrid.tracking.sampling.IKSTConfig).
+# `posenet-hybrid track --tracker NAME` sets `method`: ikst (P), video-global (G),
+# global-sensor-cost (GS) or rejection (RS).
 ikst:
+  method: ikst
   n_particles: 200        # thesis: 200 particles x 15 layers
   n_layers: 15
   noise: vmf              # vmf (MFN), gaussian (GN) or none (NN): the sensor-noise ablation
   kappa: 1000.0           # vMF concentration of the sensor noise (Eq. 5.34)
-  alpha: 0.4              # diffusion scale alpha_Sigma (Eq. 5.37)
+  alpha: 0.1              # diffusion scale alpha_Sigma (Eq. 5.37)
   survival: 0.5           # adaptive annealing schedule: effective sample size / N
   resampling: interacting # Gall's interacting selection, or multinomial
   schedule: adaptive
-  spread: 0.02
-  prediction_noise: 1.0
+  spread: 0.02            # initial particle spread around the first pose (rad / m)
+  prediction_noise: 0.3   # scale of the AR(3) prediction std when moving particles to the next frame
   samples: 500            # surface samples per camera of the silhouette cost
+  sensor_weight: 0.5      # GS: mu2 of E = (1 - mu2) E_im + mu2 E2_sens
+  sensor_knee_deg: 10.0   # GS: penalty slope 1 up to here, sensor_slope above
+  sensor_slope: 5.0
+  rejection_tol_deg: 10.0 # RS: accept a particle when every tracking sensor is within this
+  rejection_budget_s: 2.0 # RS: time budget per frame for the rejection sampling
   seed: 0

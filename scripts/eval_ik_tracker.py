@@ -1,10 +1,11 @@
-"""Outdoor suite (ch. 5): L, LS, G and P per sequence (Fig. 5.14), P vs particles (Fig. 5.15a),
-sensor-noise models NN / GN / MFN (Fig. 5.16).
+"""Outdoor suite (ch. 5): L, LS, G, GS, RS and P per sequence (Fig. 5.14), P and GS vs particles
+(Fig. 5.15a), RS vs IK sampling time per constrained DoF (Fig. 5.15b), sensor-noise models NN / GN /
+MFN (Fig. 5.16).
 
     python scripts/eval_ik_tracker.py --mocap FILE... --out DIR [--frames 60] [--write RESULTS.md]
 
 Errors against the noise-free truth: d_quat of the five validation sensors (Eq. 5.40) and MPJPE.
-Not covered yet: GS and RS (Fig. 5.15a's GS curve, Fig. 5.15b).
+Writes fig5_14.png, fig5_15a.png, fig5_15b.png, fig5_16.png, summary.json and summary.md into DIR.
 """
 
 from __future__ import annotations
@@ -18,37 +19,90 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import bench_rejection  # noqa: E402
 from _benchlib import update_benchmarks_section  # noqa: E402
 
 from posenet_hybrid.data.synth import make_sequence, read_mocap  # noqa: E402
-from posenet_hybrid.evaluation.report import evaluate_sequence  # noqa: E402
+from posenet_hybrid.evaluation.report import evaluate_sequence, sensor_errors  # noqa: E402
+from posenet_hybrid.tracking.registry import LABELS as ALL_LABELS  # noqa: E402
 from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
 
-LABELS = {"video-local": "L", "lht": "LS", "video-global": "G", "ikst": "P"}
+ORDER = ("video-local", "lht", "video-global", "global-sensor-cost", "rejection", "ikst")
+LABELS = {t: ALL_LABELS[t] for t in ORDER}
 
 
 def run(name, seq, cfg, frames):
+    """Metrics of one tracker on one sequence, plus the per-frame validation errors and RS's stats."""
     res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
-    return evaluate_sequence(seq, res.poses, res.fps)
+    m = evaluate_sequence(seq, res.poses, res.fps)
+    m["validation_curve_deg"] = sensor_errors(seq, res.poses, "validation").tolist()
+    if "rejection" in res.info:
+        r = res.info["rejection"]
+        m["rejection"] = {"acceptance_rate": r["acceptance_rate"],
+                          "frames_budget_exhausted": r["frames_budget_exhausted"],
+                          "mean_sampling_seconds": sum(r["sampling_seconds_per_frame"])
+                          / max(1, len(r["sampling_seconds_per_frame"]))}
+    return m
 
 
-def bar_plot(per_seq: dict, path: Path):
+def _plt():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def bar_plot(per_seq: dict, path: Path):
+    """Fig. 5.14: mean validation error per sequence and tracker."""
+    plt = _plt()
     names = list(per_seq)
-    fig, ax = plt.subplots(figsize=(1.8 + 1.6 * len(names), 3.5))
+    n = len(LABELS)
+    fig, ax = plt.subplots(figsize=(2.0 + 2.0 * len(names), 3.5))
     for k, t in enumerate(LABELS):
         vals = [per_seq[s][t]["validation_mean_deg"] for s in names]
-        ax.bar([i + 0.2 * (k - 1.5) for i in range(len(names))], vals, width=0.2, label=LABELS[t])
+        ax.bar([i + 0.8 / n * (k - (n - 1) / 2) for i in range(len(names))], vals, width=0.8 / n,
+               label=LABELS[t], color="black" if t == "ikst" else f"C{k}")
     ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
     ax.set_ylabel("d_quat, validation sensors (deg)")
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def particles_plot(curves: dict, path: Path):
+    """Fig. 5.15a: validation error vs number of particles for GS and P."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(4.5, 3.3))
+    for name, color in (("global-sensor-cost", "tab:red"), ("ikst", "black")):
+        ns = sorted(curves[name])
+        ax.plot(ns, [curves[name][n] for n in ns], "o-", color=color, label=LABELS[name])
+    ax.set_xlabel("particles")
+    ax.set_ylabel("d_quat (deg)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def noise_plot(curves: dict, sensor: str, fps: float, path: Path):
+    """Fig. 5.16: per-frame error of one validation sensor under NN, GN and MFN."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for (name, c), color in zip(curves.items(), ("tab:red", "tab:blue", "black"), strict=False):
+        ax.plot([t / fps for t in range(len(c))], c, color=color, lw=1, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"{sensor} error (deg)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _table(per_seq: dict, key: str, fmt: str) -> list[str]:
+    return [f"| {s} | " + " | ".join(format(per_seq[s][t][key], fmt) for t in LABELS) + " |" for s in per_seq]
 
 
 def main(argv=None):
@@ -57,14 +111,19 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--particles", type=int, nargs="*", default=[25, 50, 100, 200])
+    ap.add_argument("--rs-draws", type=int, default=1_000_000,
+                    help="most proposals per row of Fig. 5.15b (scripts/bench_rejection.py)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    lht = "configs/lht.yaml"
-    ikst = "configs/ikst.yaml"
+    root = Path(__file__).resolve().parent.parent
+    lht, ikst = root / "configs/lht.yaml", root / "configs/ikst.yaml"
+    import yaml
+
+    base = yaml.safe_load(ikst.read_text())["ikst"]
     seqs = {Path(p).stem: make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i,
                                         frames=args.frames) for i, p in enumerate(args.mocap)}
     per_seq = {}
@@ -72,36 +131,69 @@ def main(argv=None):
         per_seq[name] = {t: run(t, seq, lht if t in ("lht", "video-local") else ikst, args.frames)
                          for t in LABELS}
     bar_plot(per_seq, args.out / "fig5_14.png")
-    first = next(iter(seqs.values()))
-    import yaml
+    first_name, first = next(iter(seqs.items()))
 
-    base = yaml.safe_load(Path(ikst).read_text())["ikst"]
-    sweep = {n: run("ikst", first, {**base, "n_particles": n}, args.frames)["validation_mean_deg"]
-             for n in args.particles}
-    noise = {m: run("ikst", first, {**base, "noise": m}, args.frames)["validation_mean_deg"]
-             for m in ("none", "gaussian", "vmf")}
-    summary = {"sequences": per_seq, "particles_P": sweep, "noise_models": noise,
-               "files": [str(p) for p in args.mocap], "frames": args.frames}
+    # Fig. 5.15a: GS and P vs particles (the 200-particle runs above are reused: same settings, same seed)
+    sweep = {}
+    for t in ("global-sensor-cost", "ikst"):
+        sweep[t] = {n: (per_seq[first_name][t] if n == base["n_particles"] else
+                        run(t, first, {**base, "n_particles": n}, args.frames))["validation_mean_deg"]
+                    for n in args.particles}
+    particles_plot(sweep, args.out / "fig5_15a.png")
+
+    # Fig. 5.15b: RS vs IK sampling per constrained DoF (image likelihood excluded)
+    rs_rows, ik_s = bench_rejection.run(max_draws=args.rs_draws, budget=20.0)
+    bench_rejection.plot(rs_rows, ik_s, args.out / "fig5_15b.png")
+
+    # Fig. 5.16: sensor-noise models on the first sequence
+    noise_runs = {m: (per_seq[first_name]["ikst"] if m == base["noise"] else
+                      run("ikst", first, {**base, "noise": m}, args.frames))
+                  for m in ("none", "gaussian", "vmf")}
+    noise = {m: r["validation_mean_deg"] for m, r in noise_runs.items()}
+    val_names = first.rig.names("validation")
+    hip = next((k for k, n in enumerate(val_names) if "left" in n and ("thigh" in n or "upper_leg" in n)), 0)
+    short = {"none": "NN", "gaussian": "GN", "vmf": "MFN"}
+    noise_plot({short[m]: [row[hip] for row in r["validation_curve_deg"]] for m, r in noise_runs.items()},
+               val_names[hip], first.fps, args.out / "fig5_16.png")
+
+    summary = {"sequences": per_seq, "particles": sweep, "noise_models": noise,
+               "rejection_vs_ik": {"rows": rs_rows, "ik_seconds_per_frame": ik_s},
+               "files": [str(p) for p in args.mocap], "frames": args.frames, "config": base}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
-    rows = [f"| {s} | " + " | ".join(f"{per_seq[s][t]['validation_mean_deg']:.1f}" for t in LABELS)
-            + " | " + " | ".join(f"{per_seq[s][t]['mpjpe_mm']:.0f}" for t in LABELS)
-            + f" | {per_seq[s]['ikst']['fps']:.2f} |" for s in per_seq]
+
     avg = {t: sum(per_seq[s][t]["validation_mean_deg"] for s in per_seq) / len(per_seq) for t in LABELS}
-    rows.append("| **average** | " + " | ".join(f"{avg[t]:.1f}" for t in LABELS) + " | | | | | |")
+    cols = " | ".join(LABELS.values())
+    sep = "|---|" + "---:|" * len(LABELS)
     files = " ".join(str(p) for p in args.mocap)
+    rs15 = [r for r in rs_rows if r["constrained_dof"] == 15]
     md = (f"Command: `python scripts/eval_ik_tracker.py --mocap {files} --out {args.out} "
-          f"--frames {args.frames}`\n\nOutdoor suite (BENCHMARK.md v1: 4 cameras, noisy silhouettes, "
-          "perturbed calibration, IMU κ = 1000, 25 ms latency, 5° heading offset, 1-frame desync). "
-          "d_quat (Eq. 5.40) of the validation sensors in degrees, MPJPE in mm; L = video-local, "
-          "LS = lht, G = video-global, P = ikst (200 particles × 15 layers).\n\n"
-          "| sequence | L | LS | G | P | MPJPE L | MPJPE LS | MPJPE G | MPJPE P | fps P |\n"
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n" + "\n".join(rows)
-          + "\n\nThesis (Fig. 5.14, their outdoor recordings): P 10.78° ± 8.5° average, below L, LS "
-          "and G.\n\nP vs number of particles (first sequence): "
-          + ", ".join(f"{n}: {v:.1f}°" for n, v in sweep.items())
-          + ".\n\nSensor-noise models for P (first sequence): "
+          f"--frames {args.frames}` ({args.frames} frames per sequence at 40 fps)\n\n"
+          "Outdoor suite (BENCHMARK.md v1: 4 cameras, noisy silhouettes, perturbed calibration, "
+          "IMU κ = 1000, 25 ms latency, 5° heading offset, 1-frame desync). "
+          "Trackers: L = video-local, LS = lht, "
+          "G = video-global, GS = global-sensor-cost, RS = rejection, P = ikst; the global ones with "
+          f"{base['n_particles']} particles × {base['n_layers']} layers (`configs/ikst.yaml`).\n\n"
+          f"d_quat (Eq. 5.40) of the five validation sensors, degrees (Fig. 5.14):\n\n| sequence | {cols} |\n"
+          f"{sep}\n" + "\n".join(_table(per_seq, "validation_mean_deg", ".1f"))
+          + "\n| **average** | " + " | ".join(f"**{avg[t]:.1f}**" for t in LABELS) + " |\n\n"
+          f"MPJPE, mm:\n\n| sequence | {cols} |\n{sep}\n" + "\n".join(_table(per_seq, "mpjpe_mm", ".0f"))
+          + f"\n\nFrames/s (1 thread):\n\n| sequence | {cols} |\n{sep}\n"
+          + "\n".join(_table(per_seq, "fps", ".2f"))
+          + "\n\nRS per frame: " + "; ".join(
+              f"{s}: acceptance {per_seq[s]['rejection']['rejection']['acceptance_rate']:.3g}, budget "
+              f"({base['rejection_budget_s']} s) exhausted in "
+              f"{per_seq[s]['rejection']['rejection']['frames_budget_exhausted']} frames" for s in per_seq)
+          + ".\n\nThesis (Fig. 5.14, their outdoor recordings): P 10.78° ± 8.5° average, below L, LS and G."
+          f"\n\nFig. 5.15a ({first_name}), d_quat vs particles: GS "
+          + ", ".join(f"{n}: {v:.1f}°" for n, v in sweep["global-sensor-cost"].items())
+          + "; P " + ", ".join(f"{n}: {v:.1f}°" for n, v in sweep["ikst"].items())
+          + ".\n\nFig. 5.15b: RS at 15 constrained DoF "
+          + ", ".join(f"σ = {r['sigma']:g} rad: {bench_rejection._fmt_s(r['seconds_per_frame'])} per frame "
+                      f"({r['kind']})" for r in rs15)
+          + f"; IK sampling {ik_s * 1e3:.1f} ms (thesis: up to 100 min vs 0.016 s); table in BENCHMARKS.md."
+          f"\n\nFig. 5.16 ({first_name}), sensor-noise models for P: "
           + ", ".join(f"{m}: {v:.1f}°" for m, v in noise.items())
-          + " (thesis: NN 26.8° > GN 13° > MFN 7.3°). GS and RS are not implemented yet.\n")
+          + " (thesis: NN 26.8° > GN 13° > MFN 7.3°).\n")
     (args.out / "summary.md").write_text(md)
     print(md)
     if args.write:

@@ -158,7 +158,9 @@ def diffuse(particles: torch.Tensor, cov: torch.Tensor, generator: torch.Generat
 
 
 def anneal(cost: CostFn, particles: torch.Tensor, config: AnnealingConfig | None = None,
-           generator: torch.Generator | None = None) -> AnnealingResult:
+           generator: torch.Generator | None = None,
+           diffusion: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
+           ) -> AnnealingResult:
     """Minimise ``cost`` by interacting simulated annealing (Alg. 1 / Alg. 2 of the thesis).
 
     Args:
@@ -166,6 +168,9 @@ def anneal(cost: CostFn, particles: torch.Tensor, config: AnnealingConfig | None
         particles: ``(N, d)`` initial particles (e.g. the predicted particle set).
         config: :class:`AnnealingConfig`.
         generator: source of randomness (required for reproducible runs).
+        diffusion: ``(particles (N, d), Σ (d, d)) -> (N, d)`` replacing :func:`diffuse`
+            (the rejection-sampling baseline RS redraws diffusions that break the sensor
+            constraints, :mod:`.baselines`).
 
     Returns:
         :class:`AnnealingResult` with the weighted-mean estimate of the last layer.
@@ -192,6 +197,7 @@ def anneal(cost: CostFn, particles: torch.Tensor, config: AnnealingConfig | None
             return AnnealingResult(estimate, x, poses, w, E, history)
         idx = resample(w, cfg.resampling, generator)
         x = x[idx]
-        x = diffuse(x, diffusion_covariance(x, alpha, cfg.rho), generator)
+        cov = diffusion_covariance(x, alpha, cfg.rho)
+        x = diffuse(x, cov, generator) if diffusion is None else diffusion(x, cov)
         alpha *= cfg.alpha_decay
     raise AssertionError("unreachable")

@@ -1,8 +1,9 @@
 """Trackers by name, as ``posenet-hybrid track --tracker NAME`` selects them (thesis §5.5 names).
 
 Available: ``lht`` (LS, ch. 4), ``video-local`` (L, the same tracker without sensors),
-``ikst`` (P, the IK sampling tracker of ch. 5) and ``video-global`` (G, annealing without
-sensors). Not yet: ``global-sensor-cost`` (GS) and ``rejection`` (RS).
+``ikst`` (P, the IK sampling tracker of ch. 5), ``video-global`` (G, annealing without
+sensors), ``global-sensor-cost`` (GS, annealing with the sensor term in the energy) and
+``rejection`` (RS, annealing over particles rejection-sampled within 10° of the sensors).
 """
 
 from __future__ import annotations
@@ -12,9 +13,12 @@ from pathlib import Path
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError
 from .local import LHTConfig, LocalHybridTracker
-from .sampling import IKSamplingTracker, IKSTConfig
+from .sampling import METHODS, IKSamplingTracker, IKSTConfig
 
-TRACKERS = ("lht", "video-local", "ikst", "video-global")
+TRACKERS = ("lht", "video-local", "ikst", "video-global", "global-sensor-cost", "rejection")
+#: the thesis' short names (§5.5)
+LABELS = {"video-local": "L", "lht": "LS", "video-global": "G", "ikst": "P",
+          "global-sensor-cost": "GS", "rejection": "RS"}
 
 
 def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
@@ -27,9 +31,9 @@ def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
     """
     if name not in TRACKERS:
         raise ConfigError(f"unknown tracker {name!r}; available: {', '.join(TRACKERS)}")
-    if name in ("ikst", "video-global"):
+    if name in METHODS:
         icfg = IKSTConfig.load(config)
-        icfg.use_sensors = name == "ikst"
+        icfg.method = name
         return IKSamplingTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, icfg)
     cfg = LHTConfig.load(config)
     if name == "video-local":

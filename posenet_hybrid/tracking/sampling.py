@@ -9,8 +9,13 @@ sample of the sensor noise (von Mises-Fisher, Eq. 5.34, or the ``gaussian`` /
 ``none`` ablations) and ``g⁻¹`` (Paden-Kahan IK, Eq. 5.9–5.32), and weighted
 by the rendering-free silhouette cost (:class:`~posenet_hybrid.observations.
 likelihoods.SilhouetteCost`, the ``λ1 E_silh`` term of Eq. 5.36; the optional
-appearance term is not used). ``use_sensors=False`` is the global video-only
-tracker G of §5.5 (annealing over all 31 parameters).
+appearance term is not used).
+
+The same annealer gives the global baselines of §5.5 (``method``): ``video-global``
+(G, all 31 parameters, image term only), ``global-sensor-cost`` (GS, all 31
+parameters, the piecewise-linear sensor term added to the energy) and
+``rejection`` (RS, all 31 parameters, every particle redrawn until each tracking
+sensor is within 10°, with a time budget per frame); see :mod:`.baselines`.
 """
 
 from __future__ import annotations
@@ -28,10 +33,13 @@ from ..geometry.camera import CameraRig
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors import imu as imu_mod
 from ..settings import YAMLSettings
-from .annealing import AnnealingConfig, anneal
+from .annealing import AnnealingConfig, anneal, diffuse
+from .baselines import accept_within, global_sensor_energy, rejection_sample, sensor_angle_errors
 from .dynamics import predict
 from .local import TrackResult
 from .manifold import ManifoldMap
+
+METHODS = ("ikst", "video-global", "global-sensor-cost", "rejection")
 
 
 @dataclass
@@ -39,7 +47,8 @@ class IKSTConfig(YAMLSettings):
     """Settings of :class:`IKSamplingTracker` (``configs/ikst.yaml``).
 
     Attributes:
-        use_sensors: False gives the global video-only baseline (G).
+        method: one of :data:`METHODS`: ``ikst`` (P), ``video-global`` (G),
+            ``global-sensor-cost`` (GS) or ``rejection`` (RS).
         n_particles, n_layers: 200 × 15 in the thesis.
         noise: sensor-noise model ``"vmf"`` (MFN), ``"gaussian"`` (GN) or ``"none"`` (NN).
         kappa: vMF concentration of the sensor noise (Eq. 5.34).
@@ -48,29 +57,50 @@ class IKSTConfig(YAMLSettings):
         spread: std of the initial particle spread around the first pose (rad / m).
         prediction_noise: scale of the AR(3) prediction variance when diffusing the particles.
         samples: surface samples per camera of the silhouette cost.
+        sensor_weight: µ2 of GS (the image term gets µ1 = 1 − µ2).
+        sensor_knee_deg, sensor_slope: GS's piecewise-linear penalty (10°, ×5 above).
+        rejection_tol_deg: RS accepts a particle when every tracking sensor is within this angle.
+        rejection_budget_s: RS's time budget per frame (seconds) for all its rejection
+            sampling; particles still rejected then are kept (``TrackResult.info["rejection"]``).
         seed: seeds everything random.
     """
 
     SECTION: ClassVar[str] = "ikst"
 
-    use_sensors: bool = True
+    method: str = "ikst"
     n_particles: int = 200
     n_layers: int = 15
     noise: str = "vmf"
     kappa: float = 1000.0
     sigma: float | None = None
-    alpha: float = 0.4
+    alpha: float = 0.1
     survival: float = 0.5
     resampling: str = "interacting"
     schedule: str = "adaptive"
     spread: float = 0.02
-    prediction_noise: float = 1.0
+    prediction_noise: float = 0.3
     samples: int = 500
+    sensor_weight: float = 0.5
+    sensor_knee_deg: float = 10.0
+    sensor_slope: float = 5.0
+    rejection_tol_deg: float = 10.0
+    rejection_budget_s: float = 2.0
     seed: int = 0
 
     def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.noise not in ("vmf", "gaussian", "none"):
             raise ConfigError(f"noise must be 'vmf', 'gaussian' or 'none', got {self.noise!r}")
+        if not 0 <= self.sensor_weight <= 1:
+            raise ConfigError(f"sensor_weight must be in [0, 1], got {self.sensor_weight}")
+        if not (self.rejection_tol_deg > 0 and self.rejection_budget_s > 0):
+            raise ConfigError("rejection_tol_deg and rejection_budget_s must be > 0")
+
+    @property
+    def use_sensors(self) -> bool:
+        """Whether the method reads the IMUs (all but G)."""
+        return self.method != "video-global"
 
     def annealing(self) -> AnnealingConfig:
         return AnnealingConfig(n_particles=self.n_particles, n_layers=self.n_layers, alpha=self.alpha,
@@ -92,11 +122,15 @@ class IKSamplingTracker:
                  config: IKSTConfig | None = None):
         self.cfg = config or IKSTConfig()
         if self.cfg.use_sensors and imu_rig is None:
-            raise ConfigError("the IK sampling tracker needs an IMU rig (use_sensors=False for G)")
+            raise ConfigError(f"method {self.cfg.method!r} needs an IMU rig (video-global does not)")
         self.body, self.skeleton, self.cameras, self.imu_rig = body, body.skeleton, cameras, imu_rig
         self.manifold: ManifoldMap | None = None
         self.cost: SilhouetteCost | None = None
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
+
+    def _angles(self, x, quats):
+        """Angles ``(B, S)`` between the poses' and the measured tracking sensors (GS, RS)."""
+        return sensor_angle_errors(self.chain, x, self.bones, self.R_BS, quats)
 
     def _energy_fn(self, quats):
         """``particles -> (energies, full poses)`` for the annealer."""
@@ -106,13 +140,41 @@ class IKSamplingTracker:
             x = self.skeleton.clamp_to_limits(x)
             return self.cost(x.float()).double(), x
 
+        def sensor_cost(x):  # GS: µ1 E_im + µ2 E2_sens
+            x = self.skeleton.clamp_to_limits(x)
+            e_sens = global_sensor_energy(self._angles(x, quats), cfg.sensor_knee_deg, cfg.sensor_slope)
+            return (1 - cfg.sensor_weight) * self.cost(x.float()).double() + cfg.sensor_weight * e_sens, x
+
         def manifold_space(xa):
             x = self.manifold.sample_manifold(xa, quats, model=cfg.noise, kappa=cfg.kappa,
                                               sigma=cfg.sigma, generator=self.gen, limits=True)
             x = torch.nan_to_num(x.double())
             return self.cost(x.float()).double(), x
 
-        return manifold_space if cfg.use_sensors else full_space
+        return {"ikst": manifold_space, "global-sensor-cost": sensor_cost}.get(cfg.method, full_space)
+
+    def _rejection(self, quats, stats: list):
+        """RS: ``propose -> constrained proposals`` and the diffusion that redraws rejected ones.
+
+        All rejection sampling of one frame shares ``rejection_budget_s``; once it is spent,
+        every later call proposes once and keeps what it gets.
+        """
+        cfg = self.cfg
+        deadline = time.perf_counter() + cfg.rejection_budget_s
+
+        def accept(x):
+            return accept_within(self._angles(self.skeleton.clamp_to_limits(x), quats), cfg.rejection_tol_deg)
+
+        def constrained(propose, x):
+            left = max(deadline - time.perf_counter(), 1e-9)
+            out, _, st = rejection_sample(propose, accept, x, left, generator=self.gen)
+            stats.append(st)
+            return out
+
+        def diffusion(x, cov):
+            return constrained(lambda s: diffuse(s, cov, self.gen), x)
+
+        return constrained, diffusion
 
     def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
               progress: bool = True) -> TrackResult:
@@ -125,12 +187,14 @@ class IKSamplingTracker:
         if x.dim() != 1:
             raise ShapeError("the sampling tracker takes one start pose (D,)")
         quats = None
-        if self.cfg.use_sensors:
+        cfg = self.cfg
+        if cfg.use_sensors:
             quats = sequence.imu.quats.double()
-            chain = KinematicChain(self.skeleton, torch.float64)
-            bones = self.imu_rig.bone_index(self.skeleton)
-            R_BS = imu_mod.estimate_offsets(quats[0], chain.bone_rotations(x[None])[0, bones])
-            self.manifold = ManifoldMap(self.skeleton, self.imu_rig, R_BS, dtype=torch.float64)
+            self.chain = KinematicChain(self.skeleton, torch.float64)
+            self.bones = self.imu_rig.bone_index(self.skeleton)
+            self.R_BS = imu_mod.estimate_offsets(quats[0], self.chain.bone_rotations(x[None])[0, self.bones])
+            if cfg.method == "ikst":
+                self.manifold = ManifoldMap(self.skeleton, self.imu_rig, self.R_BS, dtype=torch.float64)
         self.cost = SilhouetteCost(self.body, self.cameras, sil[0], n_samples=self.cfg.samples,
                                    seed=self.cfg.seed)
         N, D = self.cfg.n_particles, self.skeleton.pose_dim
@@ -143,7 +207,8 @@ class IKSamplingTracker:
         out[0, 0] = x
         history = [x]
         acfg = self.cfg.annealing()
-        name = "ikst" if self.cfg.use_sensors else "video-global"
+        name = cfg.method
+        rs_stats: list[list] = [[] for _ in range(T)]
         for t in tqdm(range(1, T), desc=name, disable=not progress, unit="frame"):
             t0 = time.perf_counter()
             if not bool(sil[t].any()):
@@ -155,12 +220,21 @@ class IKSamplingTracker:
             pred = predict(torch.stack(history[-31:]))
             # drift the particles to the prediction, diffuse with the prediction uncertainty
             drift = pred.mean - history[-1]
-            noise = torch.randn(N, D, generator=self.gen, dtype=torch.float64) * (
-                self.cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3))
-            start = particles + drift + noise
-            fn = self._energy_fn(quats[t] if quats is not None else None)
-            search = self.manifold.g(start) if self.cfg.use_sensors else start
-            res = anneal(fn, search, acfg, self.gen)
+            sd = self.cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3)
+
+            def propose(p, drift=drift, sd=sd):
+                return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)
+
+            q_t = quats[t] if quats is not None else None
+            fn = self._energy_fn(q_t)
+            diffusion = None
+            if cfg.method == "rejection":
+                constrained, diffusion = self._rejection(q_t, rs_stats[t])
+                start = constrained(propose, particles)
+            else:
+                start = propose(particles)
+            search = self.manifold.g(start) if cfg.method == "ikst" else start
+            res = anneal(fn, search, acfg, self.gen, diffusion=diffusion)
             est = res.estimate
             if not bool(torch.isfinite(est).all()):  # never emit NaN/inf: keep the prediction
                 est, flagged[t] = pred.mean, True
@@ -170,5 +244,18 @@ class IKSamplingTracker:
             secs[t] = time.perf_counter() - t0
         fps = float((T - 1) / secs[1:].sum()) if T > 1 else float("nan")
         its = torch.full((T, 1), self.cfg.n_layers, dtype=torch.long)
+        info = {"config": asdict(self.cfg)}
+        if cfg.method == "rejection":
+            info["rejection"] = _rejection_summary(rs_stats[1:T])
         return TrackResult(out[:, 0], out, energy, its, torch.ones(T, 1, dtype=torch.bool), flagged,
-                           secs, fps, {"config": asdict(self.cfg)})
+                           secs, fps, info)
+
+
+def _rejection_summary(per_frame: list[list]) -> dict:
+    """RS's bookkeeping: proposals, acceptance, sampling seconds, frames where the budget ran out."""
+    prop = [sum(s.proposed for s in f) for f in per_frame]
+    acc = [sum(s.accepted for s in f) for f in per_frame]
+    secs = [sum(s.seconds for s in f) for f in per_frame]
+    return {"proposed_per_frame": prop, "accepted_per_frame": acc, "sampling_seconds_per_frame": secs,
+            "frames_budget_exhausted": int(sum(any(s.exhausted for s in f) for f in per_frame)),
+            "acceptance_rate": (sum(acc) / sum(prop)) if sum(prop) else 0.0}
