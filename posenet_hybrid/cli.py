@@ -19,10 +19,62 @@ import argparse
 import sys
 from pathlib import Path
 
+#: commands whose --config is a settings file of their own (tracker, demo, LightningCLI)
+_OWN_CONFIG = ("demo", "track", "train-posebits")
+#: commands that compute on the CPU whatever --device says (they say so)
+_CPU_ONLY = ("synth", "annotate", "render-posebits", "evaluate", "bench")
+
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
-    p.add_argument("--config", type=Path, default=None, help="YAML configuration file")
+    p.add_argument("--config", type=Path, default=None,
+                   help="YAML configuration file (for most commands: defaults of the options "
+                        "above, keys as the option names, optionally under a section named "
+                        "after the command)")
+
+
+def _prescan(argv: list[str]) -> tuple[str | None, str | None]:
+    """The subcommand and the ``--config`` value of ``argv``, before argparse checks anything."""
+    command = next((a for a in argv if not a.startswith("-")), None)
+    config = None
+    for i, a in enumerate(argv):
+        if a == "--config" and i + 1 < len(argv):
+            config = argv[i + 1]
+        elif a.startswith("--config="):
+            config = a.split("=", 1)[1]
+    return command, config
+
+
+def _option_config(parser: argparse.ArgumentParser, sub: argparse.ArgumentParser, command: str,
+                   path: Path) -> None:
+    """Set ``sub``'s option defaults from the YAML file ``path`` (see ``_add_common``)."""
+    import yaml
+
+    from .errors import ConfigError, FormatError
+
+    if not Path(path).is_file():
+        raise ConfigError(f"--config {path}: no such file")
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except yaml.YAMLError as e:
+        raise FormatError(path, f"not valid YAML: {e}") from None
+    if isinstance(data, dict) and isinstance(data.get(command), dict):
+        data = data[command]
+    if not isinstance(data, dict):
+        raise FormatError(path, f"expected a mapping of option names to values, got {type(data).__name__}")
+    actions = {a.dest: a for a in sub._actions if a.dest not in ("help", "config")}
+    defaults = {}
+    for key, value in data.items():
+        dest = str(key).replace("-", "_")
+        if dest not in actions:
+            raise ConfigError(f"{path}: unknown option {key!r} for '{command}'; known: "
+                              + ", ".join(sorted(d for d in actions if not d.startswith("func"))))
+        a = actions[dest]
+        if callable(a.type) and value is not None:
+            value = [a.type(str(v)) for v in value] if isinstance(value, list) else a.type(str(value))
+        a.required = False
+        defaults[dest] = value
+    sub.set_defaults(**defaults)
 
 
 def _cmd_demo(args) -> int:
@@ -74,25 +126,16 @@ def _cmd_train_posebits(args) -> int:
 
 
 def _cmd_track(args) -> int:
-    import numpy as np
+    from .data.real import find_sequences
+    from .tracking.batch import track_many
 
-    from .body.formats import write_bvh
-    from .body.motion import Motion
-    from .data import SyntheticSequence
-    from .tracking.registry import make_tracker
-
-    for k, d in enumerate(args.sequence):
-        seq = SyntheticSequence.load(d)
-        tracker = make_tracker(args.tracker, seq, args.config)
-        res = tracker.track(seq, frames=args.frames)
-        out = args.out if len(args.sequence) == 1 else args.out / Path(d).name
-        out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out / "poses.npz", poses=res.poses.numpy(), energy=res.energy.numpy(),
-                            iterations=res.iterations.numpy(), converged=res.converged.numpy(),
-                            flagged=res.flagged.numpy(), seconds=res.seconds.numpy(),
-                            fps=np.float64(res.fps), tracker=args.tracker)
-        write_bvh(Motion(seq.skeleton, res.poses, fps=seq.fps, name=args.tracker), out / "motion.bvh")
-        print(f"[{k + 1}/{len(args.sequence)}] {d}: {len(res.poses)} frames at {res.fps:.2f} fps -> {out}")
+    seqs = find_sequences(args.sequence)
+    load_kwargs = {"fps": args.fps} if args.fps is not None else None
+    items = track_many(seqs, args.tracker, args.out, config=args.config, frames=args.frames,
+                       workers=args.workers, threads=args.threads, load_kwargs=load_kwargs,
+                       progress=True)
+    for k, it in enumerate(items):
+        print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frames at {it.fps:.2f} fps -> {it.out}")
     return 0
 
 
@@ -163,13 +206,27 @@ def build_parser() -> argparse.ArgumentParser:
     from .tracking.registry import TRACKERS
 
     register_annotate(sub)
+    for name in ("synth", "annotate"):
+        _add_common(sub.choices[name])
 
-    p = sub.add_parser("track", help="track synthetic/real sequences (poses.npz, motion.bvh)")
+    p = sub.add_parser("track", help="track synthetic/real sequences (poses.npz, motion.bvh)",
+                       description="Track synthetic benchmark sequences (meta.json) or your own "
+                       "recordings (cameras.json or calibration/; see README 'Tracking your own "
+                       "recordings'). Several sequences go to OUT/<name>/, spread over --workers "
+                       "CPU processes by lightning.Trainer.predict (same results as one process).")
     p.add_argument("--tracker", choices=TRACKERS, default="lht",
-                   help="lht (LS), video-local (L), ikst (P), video-global (G)")
-    p.add_argument("--sequence", nargs="+", required=True, type=Path, metavar="DIR")
+                   help="lht (LS), video-local (L), ikst (P), video-global (G), "
+                        "global-sensor-cost (GS), rejection (RS); settings: --config configs/*.yaml")
+    p.add_argument("--sequence", nargs="+", required=True, type=Path, metavar="DIR",
+                   help="sequence folders, or folders whose sub-folders are sequences")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--frames", type=int, default=None, help="track only the first N frames")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for several sequences (Lightning ddp_spawn on the CPU; default 1)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="torch threads per process (default: CPU cores / workers)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="video frame rate of recordings without imu.json (which holds it)")
     _add_common(p)
     p.set_defaults(func=_cmd_track)
     p = sub.add_parser("evaluate", help="errors of a tracking result against the ground truth")
@@ -204,10 +261,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run ``posenet-hybrid``; returns the exit code (2 with a message for bad input)."""
     from .errors import PosenetError
 
+    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        command, config = _prescan(argv)
+        choices = parser._subparsers._group_actions[0].choices
+        if config is not None and command in choices and command not in _OWN_CONFIG:
+            _option_config(parser, choices[command], command, Path(config))
+        args = parser.parse_args(argv)
+        if args.command in _CPU_ONLY and getattr(args, "device", "cpu") != "cpu":
+            print(f"posenet-hybrid: note: '{args.command}' computes on the CPU; --device "
+                  f"{args.device} has no effect", file=sys.stderr)
         return args.func(args)
     except PosenetError as e:
         print(f"posenet-hybrid: error: {e}", file=sys.stderr)

@@ -5,7 +5,9 @@ Procedural motions of the thesis31 body → batched forward kinematics → check
 a posed mesh (GLB and PLY), a PNG figure; then synthetic indoor and outdoor
 sequences of a procedural walk → the local hybrid tracker vs its video-only
 version and the IK sampling tracker vs the global video-only tracker → one
-``report.md`` with the tables and error curves. Posebits are not in the demo yet.
+``report.md`` (and ``report.html`` with the figures inline) with the tables and error
+curves, the tracked motions as BVH and overlay videos (MP4) of the tracked body on
+the silhouettes.
 """
 
 from __future__ import annotations
@@ -85,7 +87,7 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
         indoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "indoor", seed=0)
         outdoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "outdoor", seed=1)
         small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10}
-        curves = {}
+        curves, results = {}, {}
         for suite, seq, trackers in (("indoor", indoor, ("video-local", "lht")),
                                      ("outdoor", outdoor, ("video-global", "ikst"))):
             for name in trackers:
@@ -95,6 +97,7 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
                            "lm_iterations": 3}
                 res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
                 m = evaluate_sequence(seq, res.poses, res.fps)
+                results[(suite, name)] = (seq, res.poses)
                 err = m["validation_mean_deg"] if suite == "outdoor" else m["mean_deg"]
                 rows[f"{suite}/{name}"] = m
                 lines.append(f"| {suite} | {name} | {frames} | {err:.1f} | {m['mpjpe_mm']:.1f} | "
@@ -106,9 +109,29 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
         lines += ["", "Error: d_ang of the tracking sensors indoors (Eq. 4.29), d_quat of the "
                   "validation sensors outdoors (Eq. 5.40), against the noise-free truth.", "",
                   "![error curves](error_curves.png)", ""]
+        lines += _tracked_outputs(out, results)
         return lines, rows
     finally:
         _torch.set_num_threads(threads)
+
+
+def _tracked_outputs(out: Path, results: dict) -> list[str]:
+    """The hybrid trackers' motions as BVH and overlay videos of the tracked body on the silhouettes."""
+    from .body.motion import Motion
+    from .evaluation.media import overlay_frames, render_tracked, write_overlay_video
+
+    files = []
+    for (suite, name), (seq, poses) in results.items():
+        if name not in ("lht", "ikst"):
+            continue
+        stem = f"tracked_{suite}_{name}"
+        write_bvh(Motion(seq.skeleton, poses, fps=seq.fps, name=stem), out / f"{stem}.bvh")
+        model = render_tracked(seq, poses)
+        write_overlay_video(out / f"{stem}.mp4", overlay_frames(seq.silhouettes[:len(poses)], model), seq.fps)
+        files += [f"`{stem}.bvh`", f"`{stem}.mp4`"]
+    return ["Tracked motions and overlay videos (observed silhouettes grey; the tracked body green where "
+            "it covers them, red where it covers background; the first four cameras): "
+            + ", ".join(files) + ".", ""]
 
 
 def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "cpu",
@@ -180,4 +203,7 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
     (out / "tracking.json").write_text(json.dumps(track_rows, indent=2))
     report = out / "report.md"
     report.write_text("\n".join(lines))
+    from .evaluation.media import write_html_report
+
+    write_html_report(report)
     return report

@@ -35,3 +35,12 @@ def test_quick_demo(tmp_path):
         assert m["mpjpe_mm"] < 1000  # a tracker that ran away would be far off
     assert (out / "error_curves.png").stat().st_size > 10_000
     assert "## Tracking" in report
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "<table>" in html
+    import cv2
+
+    for stem in ("tracked_indoor_lht", "tracked_outdoor_ikst"):
+        tracked = read_bvh(out / f"{stem}.bvh")
+        assert len(tracked) == tracking[stem.replace("tracked_", "").replace("_", "/")]["frames"]
+        cap = cv2.VideoCapture(str(out / f"{stem}.mp4"))
+        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(tracked)

@@ -110,7 +110,7 @@ class RejectionStats:
 def rejection_sample(propose: Callable[[torch.Tensor], torch.Tensor],
                      accept: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor,
                      budget_s: float = float("inf"), max_rounds: int = 100_000,
-                     max_batch: int = 65536, generator: torch.Generator | None = None
+                     max_batch: int = 16384, generator: torch.Generator | None = None
                      ) -> tuple[torch.Tensor, torch.Tensor, RejectionStats]:
     """Redraw every rejected particle until all are accepted or the budget is spent (RS, §5.5).
 
