@@ -40,6 +40,10 @@ class ConfigError(PosenetError, ValueError):
     """A configuration value is missing or invalid."""
 
 
+class PosenetWarning(UserWarning):
+    """Input that was usable only after a repair (e.g. quaternions renormalised); the message says what."""
+
+
 def check_last_dims(name: str, tensor, dims: tuple[int, ...]) -> None:
     """Raise :class:`ShapeError` unless ``tensor.shape[-len(dims):] == dims``.
 

@@ -40,6 +40,9 @@ import cv2
 import numpy as np
 import torch
 
+from .._paths import safe_join
+from ..errors import FormatError
+
 VERSION = 3
 #: Margin by which a chosen pose's feature should clear the threshold: fraction of body
 #: height for distance and relative posebits, radians for angle posebits (halved, down
@@ -230,11 +233,12 @@ def helper_pictures(posebits: Sequence, cache_dir: str | Path, seed: int = 0,
         try:
             index = json.loads(index_path.read_text())
             files = [f for v in index.values() for f in (v["yes"], v["no"]) if f]
-            if set(index) == {p.name for p in posebits} and all((folder / f).is_file()
-                                                                for f in files):
+            if set(index) == {p.name for p in posebits} and all(
+                    safe_join(folder, f, source=index_path).is_file() for f in files):
                 return folder, index
-        except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
-            pass  # a damaged cache is rebuilt
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, AttributeError,
+                FormatError):
+            pass  # a damaged cache (or one naming files outside its folder) is rebuilt
     skel = thesis31()
     x = candidate_poses(skel, n_random, seed)
     J = KinematicChain(skel, dtype=torch.float64).joint_positions(x)

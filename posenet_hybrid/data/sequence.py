@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import math
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,6 +42,7 @@ import cv2
 import numpy as np
 import torch
 
+from .._npz import load_npz
 from ..body.presets import thesis31
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, FormatError, PosenetError, ShapeError
@@ -73,13 +73,7 @@ def read_json(path: Path):
 
 def read_npz(path: Path) -> dict[str, np.ndarray]:
     """All arrays of an ``.npz`` (no pickles); FormatError naming it when missing or unreadable."""
-    if not path.is_file():
-        raise FormatError(path, "missing file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise FormatError(path, f"not a readable .npz file: {e}") from None
+    return load_npz(path)
 
 
 def _field(path: Path, data: dict, name: str, shape: tuple, kind: str, finite: bool = True

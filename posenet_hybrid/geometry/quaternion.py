@@ -8,9 +8,12 @@ component. All functions take any leading batch shape ``...``.
 
 from __future__ import annotations
 
+import warnings
+from pathlib import Path
+
 import torch
 
-from ..errors import check_last_dims
+from ..errors import FormatError, PosenetWarning, ShapeError, check_last_dims
 from ._safe import eps_for, safe_norm
 
 
@@ -50,8 +53,8 @@ def conjugate(q: torch.Tensor) -> torch.Tensor:
 def normalize(q: torch.Tensor) -> torch.Tensor:
     """Scale ``(..., 4)`` quaternions to unit length; a zero quaternion becomes the identity.
 
-    Gradients stay finite at zero. (Input validation with warnings lives in
-    :func:`posenet_hybrid.sensors` readers, not here.)
+    Gradients stay finite at zero. (User input is checked, with warnings and
+    errors, by :func:`validate_unit`, not here.)
     """
     check_last_dims("q", q, (4,))
     n = safe_norm(q, keepdim=True)
@@ -177,3 +180,74 @@ def slerp(q0: torch.Tensor, q1: torch.Tensor, t: torch.Tensor | float) -> torch.
     a = torch.where(small, 1 - t, torch.sin((1 - t) * omega) / s)
     b = torch.where(small, t, torch.sin(t * omega) / s)
     return normalize(a * q0 + b * q1)
+
+
+def validate_unit(q, *, name: str, tol: float = 1e-3, allow_nan_rows: bool = False,
+                  path: str | Path | None = None, dims: tuple[str, ...] | None = None,
+                  labels=None, stacklevel: int = 2) -> torch.Tensor:
+    """Check and normalise (w, x, y, z) quaternions that come from a user (files, sensors, arguments).
+
+    * A zero-length row (norm ≤ 1e-6) or one with a non-finite component is an
+      error naming ``name`` and the first bad row — except, with
+      ``allow_nan_rows=True``, rows whose four components are all NaN, which are
+      kept as NaN ("sample missing", the :class:`~posenet_hybrid.sensors.imu.IMUData`
+      dropout contract). A partly NaN row is always an error.
+    * Every other row is divided by its norm; if some norm differs from 1 by more
+      than ``tol`` a :class:`~posenet_hybrid.errors.PosenetWarning` says by how much.
+      Rows already unit to within 4 ulps are returned bit-identical, so validating
+      twice changes nothing.
+
+    Args:
+        q: ``(..., 4)`` floating-point tensor or array-like (converted with ``torch.as_tensor``).
+        name: the field or argument, used in messages (e.g. ``"quats"``).
+        tol: allowed ``|‖q‖ − 1|`` before the warning.
+        allow_nan_rows: accept all-NaN rows as missing samples.
+        path: the file ``q`` was read from; errors are then :class:`FormatError` naming it
+            (else :class:`ShapeError`).
+        dims: optional names of the leading axes for the messages, e.g. ``("frame", "sensor")``.
+        labels: optional names of the entries of the last leading axis (e.g. sensor names),
+            used with ``dims``.
+        stacklevel: passed to :func:`warnings.warn` (2: the caller's line).
+
+    Returns:
+        ``(..., 4)`` tensor of ``q``'s dtype: unit rows, NaN rows kept.
+
+    Raises:
+        ShapeError / FormatError: wrong shape or dtype, zero-length, infinite or partly NaN rows.
+    """
+    def fail(msg: str):
+        return FormatError(path, msg) if path is not None else ShapeError(msg)
+
+    t = torch.as_tensor(q)
+    if t.dim() < 1 or t.shape[-1] != 4 or not t.is_floating_point():
+        raise fail(f"{name} must be floating-point (..., 4) (w, x, y, z) quaternions, got "
+                   f"{t.dtype} {tuple(t.shape)}")
+    nan_row = torch.isnan(t).all(-1) if allow_nan_rows else torch.zeros(t.shape[:-1], dtype=torch.bool)
+    clean = torch.where(nan_row[..., None], torch.ones_like(t), t)
+    finite = torch.isfinite(clean).all(-1)
+    clean = torch.where(finite[..., None], clean, torch.zeros_like(clean))
+    scale = clean.abs().amax(-1, keepdim=True)  # scaled norm: no overflow for huge components
+    norm = scale[..., 0] * torch.linalg.vector_norm(
+        clean / torch.where(scale > 0, scale, torch.ones_like(scale)), dim=-1)
+    bad = ~finite | (norm <= 1e-6)
+    if bool(bad.any()):
+        idx = tuple(int(i) for i in torch.nonzero(bad)[0])
+        if dims is not None and len(dims) == len(idx):
+            parts = [f"{d} {i}" for d, i in zip(dims, idx, strict=True)]
+            if labels is not None:
+                parts[-1] = f"{dims[-1]} {labels[idx[-1]]!r}"
+            where = ", ".join(parts)
+        else:
+            where = f"index {idx}" if idx else "the only row"
+        what = "zero-length" if bool(finite[idx]) else "non-finite"
+        hint = " (only whole NaN rows mark missing samples)" if allow_nan_rows else ""
+        raise fail(f"{name}: {what} quaternion {t[idx].tolist()} at {where}{hint}")
+    norm = torch.where(nan_row, torch.ones_like(norm), norm)
+    off = (norm - 1).abs()
+    worst = float(off.max()) if off.numel() else 0.0
+    if worst > tol:
+        src = f"{path}: " if path is not None else ""
+        warnings.warn(PosenetWarning(f"{src}{name}: quaternion norms off by up to {worst:.3g} "
+                                     f"(> {tol:g}); renormalised"), stacklevel=stacklevel)
+    keep = off <= 4 * torch.finfo(t.dtype).eps
+    return torch.where(keep[..., None], t, t / norm[..., None])

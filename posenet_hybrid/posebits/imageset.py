@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .._paths import safe_join
 from ..errors import FormatError
 
 
@@ -100,6 +101,7 @@ def load_image_set(root: str | Path) -> ImageSet:
         bad = [c for c in vals if c not in ("0", "1", "")]
         if bad:
             raise FormatError(path, f"labels must be 1, 0 or empty, got {bad[0]!r}", line=i)
+        safe_join(root, row[0], source=path, line=i, field="image")  # names stay inside root
         files.append(row[0])
         labels.append([c == "1" for c in vals])
         known.append([c != "" for c in vals])

@@ -12,14 +12,13 @@ Quaternions are (w, x, y, z); rotations act on column vectors; SI units.
 from __future__ import annotations
 
 import math
-import warnings
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from .._npz import load_npz
 from ..body.kinematics import KinematicChain
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, FormatError, ShapeError
@@ -379,6 +378,9 @@ class IMUData:
 
     Attributes:
         quats: ``(T, S, 4)`` (w, x, y, z) measured orientations; NaN rows are dropouts.
+            Checked and normalised on construction by
+            :func:`~posenet_hybrid.geometry.quaternion.validate_unit` (a zero, infinite or
+            partly NaN row raises :class:`ShapeError`; norms off by > 1e-3 warn).
         accel: ``(T, S, 3)`` specific force in the sensor frame, m/s² (gravity included,
             ``R_TSᵀ (a_T − g)``; (0, 0, +9.81) rotated into the sensor frame at rest).
         fps: samples per second.
@@ -401,6 +403,10 @@ class IMUData:
             raise ShapeError(f"IMUData needs quats (T, S, 4), accel (T, S, 3) and S names; got "
                              f"{tuple(self.quats.shape)}, {tuple(self.accel.shape)}, "
                              f"{len(self.names)} names")
+        # unit quaternions, whole-NaN rows = dropouts (zero / partly NaN rows raise ShapeError)
+        self.quats = quaternion.validate_unit(self.quats, name="IMUData.quats", tol=QUAT_TOLERANCE,
+                                              allow_nan_rows=True, dims=("frame", "sensor"),
+                                              labels=self.names, stacklevel=4)
 
     @property
     def valid(self) -> torch.Tensor:
@@ -446,14 +452,12 @@ class IMUData:
         Validation: FormatError naming the file and field for a missing field or
         wrong shape, for zero, infinite or partly-NaN quaternions, or non-finite
         accelerations outside dropout rows (all four components NaN). Quaternions
-        are renormalised, with a warning if a norm is off by more than 1e-3.
+        are renormalised by :func:`~posenet_hybrid.geometry.quaternion.validate_unit`,
+        with a :class:`~posenet_hybrid.errors.PosenetWarning` if a norm is off by more
+        than 1e-3.
         ``fps`` overrides / supplies the rate.
         """
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile) as exc:
-            raise FormatError(path, f"not a readable .npz file ({exc})") from exc
+        data = load_npz(path)
         for k in ("quats", "accel", "names"):
             if k not in data:
                 raise FormatError(path, f"missing field {k!r} (have {sorted(data)})")
@@ -469,31 +473,27 @@ class IMUData:
         if fps is None:
             if "fps" not in data:
                 raise FormatError(path, "missing field 'fps' (or pass fps=)")
-            fps = float(data["fps"])
+            f = data["fps"]
+            if f.shape not in ((), (1,)) or f.dtype.kind not in "iuf":
+                raise FormatError(path, f"field 'fps' must be one number (samples per second), "
+                                        f"got {f.dtype} {f.shape}")
+            fps = float(f.reshape(()))
         if not (math.isfinite(fps) and fps > 0):
             raise FormatError(path, f"field 'fps' must be positive, got {fps}")
         drop = np.isnan(q).all(-1)
-        norm = np.where(drop, 1.0, np.linalg.norm(np.where(drop[..., None], 0.5, q), axis=-1))
-        bad = ~drop & ~(np.isfinite(norm) & (norm > 1e-6))
-        if bad.any():
-            t, s = np.argwhere(bad)[0]
-            raise FormatError(path, f"field 'quats': zero or non-finite quaternion at frame {t}, "
-                                    f"sensor {names[s]!r} (only whole NaN rows mark dropouts)")
+        qt = quaternion.validate_unit(torch.from_numpy(q), name="field 'quats'", path=path,
+                                      tol=QUAT_TOLERANCE, allow_nan_rows=True,
+                                      dims=("frame", "sensor"), labels=names.tolist(), stacklevel=3)
         if not np.isfinite(a[~drop]).all():
             raise FormatError(path, "field 'accel': non-finite values outside dropout rows")
-        off = np.abs(norm - 1).max(initial=0.0)
-        if off > QUAT_TOLERANCE:
-            warnings.warn(f"{path}: field 'quats' has norms off by up to {off:.3g} "
-                          f"(> {QUAT_TOLERANCE}); renormalised", stacklevel=2)
-        q = q / norm[..., None]
         opt = {}
         for k, shape in (("truth", (T, S, 4)), ("R_BS_true", (S, 3, 3))):
             if k in data:
-                if data[k].shape != shape:
-                    raise FormatError(path, f"field {k!r} must be {shape}, got {data[k].shape}")
+                if data[k].shape != shape or not np.issubdtype(data[k].dtype, np.floating):
+                    raise FormatError(path, f"field {k!r} must be float {shape}, got "
+                                            f"{data[k].dtype} {data[k].shape}")
                 opt[k] = torch.from_numpy(data[k])
-        return cls(torch.from_numpy(q), torch.from_numpy(a), fps, tuple(str(n) for n in names),
-                   **opt)
+        return cls(qt, torch.from_numpy(a), fps, tuple(str(n) for n in names), **opt)
 
 
 # --------------------------------------------------------------------------- simulation

@@ -2,9 +2,39 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import torch
 
+from ...errors import FormatError
 from ...geometry import se3
+
+
+def require_finite(path: str | Path, values, what: str, labels=None, lines=None) -> None:
+    """FormatError naming the first row of ``values`` with a non-finite entry.
+
+    Readers call this on what they computed (rest positions, poses, frame rate): finite
+    numbers in a file can still overflow after unit conversion or composition (e.g. a
+    bone length of 1e308, an angle of −1e308 rad, a Frame Time of 1e-320 s).
+
+    Args:
+        path: the file the values came from.
+        values: ``(N, ...)`` array or tensor (rows: joints, frames, ...).
+        what: the kind of row, e.g. ``"frame"`` or ``"joint"``.
+        labels: optional ``N`` names of the rows (joint names); else the 0-based index.
+        lines: optional ``N`` 1-based line numbers of the rows in ``path``.
+    """
+    v = np.asarray(values.detach().cpu() if isinstance(values, torch.Tensor) else values,
+                   dtype=np.float64)
+    v = v.reshape(v.shape[0] if v.ndim else 1, -1)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        label = repr(labels[i]) if labels is not None else str(i)
+        raise FormatError(path, f"{what} {label}: a value is too large or too small: the result "
+                                f"in metres/radians is not finite (expected values a float64 "
+                                f"holds after unit conversion)", None if lines is None else lines[i])
 
 
 def root_twist(R: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:

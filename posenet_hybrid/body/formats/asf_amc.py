@@ -35,7 +35,7 @@ import torch
 from ...errors import FormatError
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, root_twist
+from ._common import ball_dofs, require_finite, root_twist
 
 __all__ = ["read_asf_amc", "euler_matrix"]
 
@@ -383,6 +383,9 @@ def read_asf_amc(asf: str | Path, amc: str | Path, scale: float = 1.0,
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise FormatError(asf, f"duplicate joint name {dup!r} (a bone named like an end site)")
+    bone_line = {b.name: b.line for b in bones}
+    require_finite(asf, np.stack(rest), "joint", names,
+                   [bone_line.get(n, bone_line.get(n.removesuffix("_end"))) for n in names])
     skeleton = Skeleton(names, parents, np.stack(rest), dofs, name=asf.stem)
 
     counts = {b.name: len(b.dofs) for b in bones}
@@ -408,6 +411,7 @@ def read_asf_amc(asf: str | Path, amc: str | Path, scale: float = 1.0,
     for i, (bone, k) in enumerate(dof_src):
         angles[:, i] = aconv(values[bone][:, k])
     poses = torch.cat([twist, torch.from_numpy(angles)], dim=1)
+    require_finite(amc, poses, "frame (0-based)")
     rate = fps if fps is not None else (amc_fps if amc_fps is not None else 120.0)
     return Motion(skeleton, poses, rate, amc.stem)
 

@@ -31,7 +31,7 @@ from ...errors import FormatError
 from ...geometry import se3, so3
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, root_twist
+from ._common import ball_dofs, require_finite, root_twist
 
 __all__ = ["read_bvh", "write_bvh", "CHANNEL_NAMES"]
 
@@ -210,7 +210,7 @@ def _parse_hierarchy(path: Path, lines: list[str], end: int) -> list[_Joint]:
 
 
 def _parse_motion(path: Path, lines: list[str], start: int, n_channels: int):
-    """``(T, n_channels)`` channel values and fps from the lines after ``MOTION``."""
+    """``(T, n_channels)`` channel values, fps and the frames' line numbers (after ``MOTION``)."""
     k = start
     header: dict[str, tuple[str, int]] = {}
     for key, rx in (("frames", _FRAMES_RE), ("time", _FRAME_TIME_RE)):
@@ -234,8 +234,9 @@ def _parse_motion(path: Path, lines: list[str], start: int, n_channels: int):
         raise FormatError(path, f"Frames: negative count {n_frames}", ln)
     tok, ln = header["time"]
     dt = _parse_float(path, tok, ln, "Frame Time")
-    if not dt > 0:
-        raise FormatError(path, f"Frame Time must be positive, got {tok!r}", ln)
+    if not (dt > 0 and math.isfinite(1.0 / dt)):
+        raise FormatError(path, f"Frame Time must be positive seconds with a finite rate, "
+                                f"got {tok!r}", ln)
     rows, line_no = [], []
     for n in range(k, len(lines)):
         r = lines[n].split()
@@ -246,7 +247,7 @@ def _parse_motion(path: Path, lines: list[str], start: int, n_channels: int):
         raise FormatError(path, f"frame count mismatch: header says {n_frames} frames, the file "
                                 f"has {len(rows)} frame lines", header["frames"][1])
     if n_channels == 0:
-        return np.zeros((n_frames, 0)), 1.0 / dt
+        return np.zeros((n_frames, 0)), 1.0 / dt, line_no
     lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
     bad = np.flatnonzero(lengths != n_channels)
     if bad.size:
@@ -262,7 +263,7 @@ def _parse_motion(path: Path, lines: list[str], start: int, n_channels: int):
             for t in r:
                 _parse_float(path, t, n, "frame value")
         raise FormatError(path, "invalid frame values")  # pragma: no cover - found above
-    return data.reshape(n_frames, n_channels), 1.0 / dt
+    return data.reshape(n_frames, n_channels), 1.0 / dt, line_no
 
 
 def _axis_rotations(axis: int, deg: np.ndarray) -> np.ndarray:
@@ -313,7 +314,7 @@ def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
                 raise FormatError(path, f"unsupported: translation channel {c} on non-root joint "
                                         f"{j.name!r} (only the root may translate)", j.line)
     n_ch = sum(len(j.channels) for j in joints)
-    data, fps = _parse_motion(path, lines, motion_idx + 1, n_ch)
+    data, fps, frame_lines = _parse_motion(path, lines, motion_idx + 1, n_ch)
     T = data.shape[0]
 
     offsets = np.stack([j.offset for j in joints]) * scale
@@ -321,6 +322,7 @@ def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
     for k, j in enumerate(joints):
         if j.parent >= 0:
             rest[k] = rest[j.parent] + offsets[k]
+    require_finite(path, rest, "joint", [j.name for j in joints], [j.line for j in joints])
     dofs, cols, col = [], [], 0
     root_cols: list[tuple[str, int]] = []
     for k, j in enumerate(joints):
@@ -346,6 +348,7 @@ def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
     twist = root_twist(torch.from_numpy(R), torch.from_numpy(p), torch.from_numpy(rest[0]))
     angles = torch.from_numpy(np.radians(data[:, cols]))
     poses = torch.cat([twist, angles], dim=1)
+    require_finite(path, poses, "frame", lines=frame_lines)
     return Motion(skeleton, poses, fps, path.stem)
 
 

@@ -29,7 +29,7 @@ from ...errors import ConfigError, FormatError, ShapeError
 from ...geometry import so3
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, root_twist
+from ._common import ball_dofs, require_finite, root_twist
 
 __all__ = ["read_cmu_expmap", "cmu38_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -102,6 +102,7 @@ def cmu38_skeleton(skeleton_json: str | Path, scale: float = 1.0) -> Skeleton:
     rest = np.zeros_like(off)
     for j, p in enumerate(parents):
         rest[j] = off[j] if p < 0 else rest[p] + off[j]
+    require_finite(path, rest * float(scale), "joint", names)
     dofs = []
     for j, name in enumerate(names):
         if j == 0 or name.endswith("_end"):
@@ -113,8 +114,9 @@ def cmu38_skeleton(skeleton_json: str | Path, scale: float = 1.0) -> Skeleton:
         raise FormatError(path, str(e)) from None
 
 
-def _parse_csv(path: Path, n_cols: int) -> np.ndarray:
-    """``(T, n_cols)`` float64 values of a comma-separated file, blank lines skipped."""
+def _parse_csv(path: Path, n_cols: int) -> tuple[np.ndarray, list[int]]:
+    """``(T, n_cols)`` float64 values of a comma-separated file (blank lines skipped) and the
+    1-based line number of each row."""
     try:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
@@ -145,7 +147,7 @@ def _parse_csv(path: Path, n_cols: int) -> np.ndarray:
     if not finite.all():
         r, c = np.argwhere(~finite)[0]
         raise FormatError(path, f"column {c + 1}: non-finite value {values[r, c]}", rows[r][0])
-    return values
+    return values, [n for n, _ in rows]
 
 
 def read_cmu_expmap(path: str | Path, skeleton_json: str | Path, scale: float = 1.0,
@@ -184,7 +186,8 @@ def read_cmu_expmap(path: str | Path, skeleton_json: str | Path, scale: float = 
     path = Path(path)
     skeleton = cmu38_skeleton(skeleton_json, scale)
     J = skeleton.n_joints
-    values = torch.from_numpy(_parse_csv(path, 3 + 3 * J))
+    values, lines = _parse_csv(path, 3 + 3 * J)
+    values = torch.from_numpy(values)
     T = values.shape[0]
     ball_joints = sorted({d.joint for d in skeleton.dofs})  # DoF order: joint order, then x, y, z
     used = [0] + ball_joints  # end sites' rotations move nothing
@@ -196,4 +199,5 @@ def read_cmu_expmap(path: str | Path, skeleton_json: str | Path, scale: float = 
     axes = torch.tensor(BALL_AXES, dtype=torch.float64)
     angles = so3.euler_angles(local[:, 1:], axes).reshape(T, -1)
     poses = torch.cat([twist, angles], dim=1)
+    require_finite(path, poses, "frame", lines=lines)
     return Motion(skeleton, poses, float(fps), path.stem)

@@ -29,7 +29,7 @@ from ...errors import FormatError, ShapeError
 from ...geometry import quaternion, so3
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, root_twist
+from ._common import ball_dofs, require_finite, root_twist
 
 __all__ = ["read_deepmimic", "deepmimic_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -167,6 +167,7 @@ def _character(path: Path) -> tuple[Skeleton, list[str]]:
     rest = np.zeros((len(names), 3))
     for j, p in enumerate(parents):
         rest[j] = offsets[j] if p < 0 else rest[p] + np.asarray(offsets[j])
+    require_finite(path, rest, "joint", names)
     rest_list = list(rest)
     bodies = data.get("BodyDefs") if isinstance(data, dict) else None
     if isinstance(bodies, list):
@@ -245,6 +246,9 @@ def read_deepmimic(clip: str | Path, character: str | Path) -> Motion:
         i = int(torch.nonzero(bad)[0])
         raise FormatError(path, f"frame {i}: duration must be positive, got {float(dt[i])}")
     fps = 1.0 / float(dt[:-1].mean() if T > 1 else dt[0])
+    if not math.isfinite(fps) or fps <= 0:
+        raise FormatError(path, f"frame durations (Frames[i][0], seconds) give no finite "
+                                f"positive frame rate (1 / mean = {fps})")
 
     cols, blocks = 8, []
     for t in types[1:]:
@@ -265,4 +269,6 @@ def read_deepmimic(clip: str | Path, character: str | Path) -> Motion:
             parts.append(so3.euler_angles(quaternion.to_matrix(b), axes))
         elif t == "revolute":
             parts.append(b)
-    return Motion(skeleton, torch.cat(parts, dim=1), fps, path.stem)
+    poses = torch.cat(parts, dim=1)
+    require_finite(path, poses, "frame")
+    return Motion(skeleton, poses, fps, path.stem)
