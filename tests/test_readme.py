@@ -22,3 +22,19 @@ def test_quick_start_has_demo_then_tests():
 def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert quick_start_commands()[1] in ci.splitlines()
+
+
+def test_readme_python_examples_run():
+    """Every ```python block of the README runs as written (in order, one namespace)."""
+    import torch
+
+    text = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert len(blocks) >= 2
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for code in blocks:
+            exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+    finally:
+        torch.set_num_threads(threads)

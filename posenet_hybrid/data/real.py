@@ -1,0 +1,345 @@
+"""Tracking a user's own recording: the on-disk layout, its loader and a worked example.
+
+One folder per recording (``C`` calibrated cameras, ``T`` video frames, IMUs optional)::
+
+    cameras.json          list of {name?, K (3x3 px), R (3x3), t (3, m), width, height, dist?}
+      or calibration/     one OpenCV FileStorage file per camera (<name>.yml|.yaml|.xml)
+    silhouettes/<name>/*.png          binary masks, one per frame (natural order)
+      or images/<name>/*.png|jpg      raw frames + background/<name>.png (background subtraction)
+    imu.json + imu.csv    optional: the sensor table (fps, bone and role of each sensor)
+                          and the samples (frame or time_s, sensor, qw, qx, qy, qz[, ax, ay, az])
+    start_pose.npy | start_pose.json | start_pose.bvh      the pose at frame 0
+    body.json             optional: the subject's height, bone lengths or rest positions
+
+The details of each part and their checks are in :mod:`.real_cameras`,
+:mod:`.real_frames`, :mod:`.real_imu` and :mod:`.real_body`. Conventions as in the
+rest of the package: OpenCV world→camera cameras ``p_c = R p_w + t`` (metres,
+pixels), the calibration's world frame is the tracker's (z up, as thesis31),
+quaternions (w, x, y, z), radians.
+
+:func:`load_real_sequence` returns a :class:`RealSequence` with the attributes the
+trackers read (``skeleton``, ``cameras``, ``rig``, ``silhouettes``, ``imu``, ``fps``;
+no ground truth — pass ``x0=seq.start_pose`` to ``track``). :func:`load_sequence`
+reads either kind of folder (``meta.json``: a synthetic benchmark sequence).
+:func:`write_real_example` writes a small recording in this layout from a
+procedural synthetic sequence; :func:`export_real` writes any
+:class:`~.sequence.SyntheticSequence` in it; ``python -m posenet_hybrid.data.real DIR``
+runs :func:`write_real_example` from the shell (:func:`main`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body.skeleton import Skeleton
+from ..errors import ConfigError, FormatError
+from ..geometry.camera import CameraRig
+from ..sensors.imu import IMUData, IMURig
+from .real_body import read_body, read_start_pose, write_body_json
+from .real_cameras import (
+    CALIBRATION_DIR,
+    CameraCalibration,
+    read_calibration,
+    write_cameras_json,
+    write_opencv_calibration,
+)
+from .real_frames import BackgroundSettings, frame_size, list_frames, read_silhouettes, write_masks
+from .real_imu import read_imu_csv, read_imu_table, write_imu_files
+from .sequence import ImageStack, SyntheticSequence
+
+__all__ = ["RealSequence", "load_real_sequence", "load_sequence", "sequence_kind",
+           "find_sequences", "export_real", "write_real_example", "BackgroundSettings"]
+
+
+@dataclass
+class RealSequence:
+    """A user's recording, as the trackers read it (no ground truth).
+
+    Attributes:
+        cameras: the calibration (:class:`CameraRig`, float32), ``C`` cameras.
+        silhouettes: ``(T, C, H, W)`` bool masks (undistorted where a camera has distortion).
+        images: :class:`ImageStack` of the raw (undistorted) colour frames, or None.
+        imu: tracking sensors (:class:`IMUData`: ``quats (T, S, 4)`` (w, x, y, z) ``R_TS``,
+            NaN rows for dropouts; ``accel (T, S, 3)`` m/s², NaN where not recorded), or None.
+        validation_imu: validation sensors, same layout, or None.
+        rig: :class:`IMURig` (bones of the sensors), or None without IMUs.
+        skeleton: the subject's thesis31 skeleton.
+        start_pose: ``(D,)`` float64 pose of frame 0 (root twist, joint angles).
+        fps: video frame rate (Hz).
+        camera_names: ``C`` names (the frame folders).
+        distortion: per camera the OpenCV distortion coefficients that were removed, or None.
+        meta: where each part came from, the IMU offset, ...
+        path: the folder.
+        ground_truth: always None (a recording has none).
+    """
+
+    cameras: CameraRig
+    silhouettes: torch.Tensor
+    images: ImageStack | None
+    imu: IMUData | None
+    validation_imu: IMUData | None
+    rig: IMURig | None
+    skeleton: Skeleton
+    start_pose: torch.Tensor
+    fps: float
+    camera_names: tuple[str, ...]
+    distortion: tuple[np.ndarray | None, ...]
+    meta: dict = field(default_factory=dict)
+    path: Path | None = None
+    ground_truth: None = None
+
+    @property
+    def n_frames(self) -> int:
+        return self.silhouettes.shape[0]
+
+    @property
+    def n_cameras(self) -> int:
+        return self.silhouettes.shape[1]
+
+    @property
+    def camera_imu_offset(self) -> int:
+        """``imu[t]`` was measured at video frame ``t − offset`` (from ``imu.json``; default 0)."""
+        return int(self.meta.get("camera_imu_offset_frames", 0))
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+
+def _frame_sizes(d: Path) -> dict[str, tuple[int, int]]:
+    """``{camera name: (width, height)}`` of the first frame in each frame folder (for OpenCV
+    calibration files without an image size)."""
+    out = {}
+    for sub in ("silhouettes", "images"):
+        root = d / sub
+        if root.is_dir():
+            for cam in sorted(p for p in root.iterdir() if p.is_dir()):
+                try:
+                    out.setdefault(cam.name, frame_size(list_frames(cam, (".png", ".jpg", ".jpeg"))[0]))
+                except FormatError:
+                    continue
+    return out
+
+
+def load_real_sequence(directory: str | Path, *, fps: float | None = None, bvh_frame: int = 0,
+                       bvh_scale: float = 1.0, background: BackgroundSettings | None = None
+                       ) -> RealSequence:
+    """Read and validate a recording folder (layout in the module docstring).
+
+    Args:
+        directory: the recording.
+        fps: video frame rate; needed only without ``imu.json`` (which holds it) and must
+            agree with it otherwise.
+        bvh_frame: frame of ``start_pose.bvh`` used as the start pose.
+        bvh_scale: metres per BVH unit (retargeted non-thesis31 BVH files; CMU: 0.056444).
+        background: settings of the background subtraction of ``images/``.
+
+    Returns:
+        A :class:`RealSequence`.
+
+    Raises:
+        FormatError: naming the file, the camera/sensor/line/field and what was expected,
+            for every missing or malformed part.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise FormatError(d, "not a recording folder")
+    calib: CameraCalibration = read_calibration(d, _frame_sizes(d))
+    sil, images, source = read_silhouettes(d, calib, background)
+    T = sil.shape[0]
+    skeleton = read_body(d, bvh_scale)
+    start = read_start_pose(d, skeleton, bvh_frame, bvh_scale)
+    imu = val = rig = None
+    meta = {"kind": "real", "calibration": calib.source.name, "silhouettes": source,
+            "camera_imu_offset_frames": 0, "frames": T, "n_cameras": len(calib.names),
+            "image_size": [calib.rig.widths[0], calib.rig.heights[0]], "body": {"skinning": True}}
+    if (d / "imu.json").is_file() or (d / "imu.csv").is_file():
+        table = read_imu_table(d / "imu.json", skeleton)
+        if fps is not None and abs(fps - table.fps) > 1e-9 * table.fps:
+            raise FormatError(d / "imu.json", f"field 'fps' is {table.fps}, but fps={fps} was given")
+        imu, val = read_imu_csv(d / "imu.csv", table, T)
+        rig, fps = table.rig, table.fps
+        meta["camera_imu_offset_frames"] = table.camera_imu_offset_frames
+    elif fps is None:
+        raise ConfigError(f"{d}: no imu.json to take the frame rate from; pass fps= "
+                          f"(posenet-hybrid track --fps)")
+    elif not (np.isfinite(fps) and fps > 0):
+        raise ConfigError(f"fps must be positive, got {fps}")
+    meta["fps"] = float(fps)
+    return RealSequence(calib.rig, sil, images, imu, val, rig, skeleton, start, float(fps),
+                        calib.names, calib.dist, meta, d)
+
+
+def sequence_kind(directory: str | Path) -> str | None:
+    """``"synthetic"`` (``meta.json``), ``"real"`` (``cameras.json`` or ``calibration/``) or None."""
+    d = Path(directory)
+    if (d / "meta.json").is_file():
+        return "synthetic"
+    if (d / "cameras.json").is_file() or (d / CALIBRATION_DIR).is_dir():
+        return "real"
+    return None
+
+
+def load_sequence(directory: str | Path, **kwargs) -> SyntheticSequence | RealSequence:
+    """A synthetic benchmark sequence or a recording, by what the folder holds.
+
+    ``kwargs`` go to :func:`load_real_sequence` (ignored for synthetic sequences).
+    """
+    kind = sequence_kind(directory)
+    if kind == "synthetic":
+        return SyntheticSequence.load(directory)
+    if kind == "real":
+        return load_real_sequence(directory, **kwargs)
+    raise FormatError(directory, "not a sequence folder: expected meta.json (synthetic) or "
+                                 "cameras.json / calibration/ (a recording)")
+
+
+def find_sequences(paths) -> list[Path]:
+    """Sequence folders of ``paths``: each is a sequence, or a folder whose sub-folders are.
+
+    A folder that is neither is a FormatError; sub-folders are taken in sorted order.
+    """
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if sequence_kind(p) is not None:
+            out.append(p)
+            continue
+        if not p.is_dir():
+            raise FormatError(p, "no such sequence folder")
+        subs = sorted(s for s in p.iterdir() if s.is_dir() and sequence_kind(s) is not None)
+        if not subs:
+            raise FormatError(p, "is neither a sequence (meta.json, cameras.json or calibration/) "
+                                 "nor a folder of sequences")
+        out += subs
+    return out
+
+
+# --------------------------------------------------------------------------- writing
+def export_real(seq: SyntheticSequence, directory: str | Path, *, images: bool = False,
+                calibration: str = "json", imu_column: str = "frame", start_pose: str = "json",
+                frames: int | None = None) -> Path:
+    """Write a synthetic sequence in the recording layout (what a user would hand in).
+
+    Cameras are the calibration given to the tracker (``seq.cameras``), the IMU
+    streams the tracker's (no truth), the start pose the ground truth of frame 0 and
+    the body the subject's rest positions.
+
+    Args:
+        seq: the source sequence.
+        directory: output folder (created).
+        images: write ``images/`` + ``background/`` (the sequence must have images; the
+            backgrounds are re-rendered from the sequence's seed) instead of ``silhouettes/``.
+        calibration: ``"json"`` (``cameras.json``) or ``"opencv"`` (``calibration/*.yml``).
+        imu_column: ``"frame"`` or ``"time_s"`` in ``imu.csv``.
+        start_pose: ``"json"``, ``"npy"`` or ``"bvh"``.
+        frames: write only the first ``frames`` frames.
+    """
+    if calibration not in ("json", "opencv") or start_pose not in ("json", "npy", "bvh"):
+        raise ConfigError("calibration must be 'json' or 'opencv', start_pose 'json', 'npy' or 'bvh'")
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    T = seq.n_frames if frames is None else min(int(frames), seq.n_frames)
+    names = [f"cam{i:02d}" for i in range(seq.n_cameras)]
+    if calibration == "json":
+        write_cameras_json(d / "cameras.json", seq.cameras, names)
+    else:
+        write_opencv_calibration(d / CALIBRATION_DIR, seq.cameras, names)
+    if images:
+        if seq.images is None:
+            raise ConfigError("export_real(images=True) needs a sequence made with images=True")
+        from .render import make_background
+
+        W, H = seq.meta["image_size"]
+        bg = make_background((W, H), seq.meta["seeds"]["background"], seq.n_cameras)
+        import cv2
+
+        (d / "background").mkdir(exist_ok=True)
+        for c, n in enumerate(names):
+            (d / "images" / n).mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(d / "background" / f"{n}.png"), np.ascontiguousarray(bg[c][..., ::-1]))
+        for t in range(T):
+            frame = seq.images[t]
+            for c, n in enumerate(names):
+                cv2.imwrite(str(d / "images" / n / f"{t:06d}.png"),
+                            np.ascontiguousarray(frame[c][..., ::-1]))
+    else:
+        write_masks(d / "silhouettes", seq.silhouettes[:T], names)
+    cut = lambda s: None if s is None else IMUData(s.quats[:T], s.accel[:T], s.fps, s.names)
+    write_imu_files(d, cut(seq.imu), cut(seq.validation_imu), seq.rig, seq.fps, imu_column,
+                    camera_imu_offset_frames=seq.camera_imu_offset)
+    write_body_json(d / "body.json", seq.skeleton)
+    x0 = seq.ground_truth.poses[0].double()
+    if start_pose == "json":
+        (d / "start_pose.json").write_text(json.dumps({"pose": x0.tolist()}) + "\n")
+    elif start_pose == "npy":
+        np.save(d / "start_pose.npy", x0.numpy())
+    else:
+        from ..body.formats import write_bvh
+        from ..body.motion import Motion
+
+        write_bvh(Motion(seq.skeleton, x0[None], fps=seq.fps, name="start"), d / "start_pose.bvh")
+    return d
+
+
+def write_real_example(directory: str | Path, *, motion: str = "walking", frames: int = 12,
+                       suite: str = "indoor", seed: int = 0, images: bool = False,
+                       calibration: str = "json", imu_column: str = "frame",
+                       start_pose: str = "json") -> SyntheticSequence:
+    """Write a small worked example of the recording layout and return its source sequence.
+
+    A procedural ``motion`` (:data:`~.procedural.MOTIONS`) rendered as a synthetic
+    ``suite`` sequence (:func:`~.synth.make_sequence`, 40 fps) of ``frames`` frames,
+    exported with :func:`export_real` (see it for the other arguments). Compare what
+    :func:`load_real_sequence` reads with the returned sequence's arrays; its colour
+    images are rendered when read, so ``export_real(seq, other, images=True)`` can
+    write the raw-image variant of the same recording.
+    """
+    from .procedural import procedural_motion
+    from .synth import make_sequence
+
+    if not (isinstance(frames, int) and frames >= 1):
+        raise ConfigError(f"frames must be a positive integer, got {frames!r}")
+    fps = 40.0
+    seq = make_sequence(procedural_motion(motion, (frames + 2) / fps, fps), suite, seed=seed,
+                        frames=frames, fps=fps, images=True, source=f"procedural:{motion}")
+    export_real(seq, directory, images=images, calibration=calibration, imu_column=imu_column,
+                start_pose=start_pose)
+    return seq
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m posenet_hybrid.data.real DIR [--motion walking] [--frames 12] [--suite indoor]
+    [--seed 0] [--images] [--calibration json|opencv] [--imu-column frame|time_s]
+    [--start-pose json|npy|bvh]``: write the worked example (:func:`write_real_example`)."""
+    import argparse
+
+    from .procedural import MOTIONS
+
+    ap = argparse.ArgumentParser(prog="python -m posenet_hybrid.data.real",
+                                 description="Write a worked example of the recording layout.")
+    ap.add_argument("out", type=Path, help="output folder (the recording)")
+    ap.add_argument("--motion", choices=MOTIONS, default="walking")
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--suite", choices=("indoor", "outdoor"), default="indoor")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--images", action="store_true",
+                    help="raw images + background instead of silhouette masks")
+    ap.add_argument("--calibration", choices=("json", "opencv"), default="json")
+    ap.add_argument("--imu-column", choices=("frame", "time_s"), default="frame")
+    ap.add_argument("--start-pose", choices=("json", "npy", "bvh"), default="json")
+    a = ap.parse_args(argv)
+    write_real_example(a.out, motion=a.motion, frames=a.frames, suite=a.suite, seed=a.seed,
+                       images=a.images, calibration=a.calibration, imu_column=a.imu_column,
+                       start_pose=a.start_pose)
+    print(a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())
