@@ -145,6 +145,7 @@ def _cmd_evaluate(args) -> int:
     import numpy as np
     import torch
 
+    from ._npz import load_npz
     from .data import SyntheticSequence
     from .errors import FormatError
     from .evaluation.report import (
@@ -159,10 +160,14 @@ def _cmd_evaluate(args) -> int:
     path = args.result / "poses.npz"
     if not path.is_file():
         raise FormatError(path, "missing poses.npz (run posenet-hybrid track first)")
-    data = np.load(path, allow_pickle=False)
-    poses = torch.from_numpy(data["poses"])
+    data = load_npz(path)
+    if "poses" not in data:
+        raise FormatError(path, "missing field 'poses' (T, D) — not a posenet-hybrid track result")
+    poses = torch.from_numpy(np.asarray(data["poses"], dtype=np.float64))
     if poses.ndim != 2 or poses.shape[1] != seq.skeleton.pose_dim:
         raise FormatError(path, f"poses must be (T, {seq.skeleton.pose_dim}), got {tuple(poses.shape)}")
+    if not bool(torch.isfinite(poses).all()):
+        raise FormatError(path, "poses hold NaN or inf")
     m = evaluate_sequence(seq, poses, float(data["fps"]) if "fps" in data else None)
     name = str(data["tracker"]) if "tracker" in data else "tracker"
     m["tracker"] = name

@@ -134,6 +134,27 @@ def _tracked_outputs(out: Path, results: dict) -> list[str]:
             + ", ".join(files) + ".", ""]
 
 
+def _read_settings(path: Path, defaults: dict) -> dict:
+    """The demo's YAML settings (keys of ``defaults`` only), with errors naming the file."""
+    import yaml
+
+    from .errors import ConfigError
+
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: cannot read the demo settings: {e}") from None
+    if not isinstance(data, dict) or set(data) - set(defaults):
+        raise ConfigError(f"{path}: expected a mapping with keys from {sorted(defaults)}, got "
+                          f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+    if "motions" in data and (not isinstance(data["motions"], list)
+                              or set(data["motions"]) - set(MOTIONS)):
+        raise ConfigError(f"{path}: motions must be a list from {list(MOTIONS)}")
+    if "seconds" in data and not (isinstance(data["seconds"], (int, float)) and data["seconds"] > 0):
+        raise ConfigError(f"{path}: seconds must be a positive number")
+    return data
+
+
 def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "cpu",
              config=None) -> Path:
     """Run the demo and return the path of ``report.md``.
@@ -151,9 +172,7 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
     settings = {"seconds": 2.0 if quick else 4.0,
                 "motions": list(MOTIONS[:3] if quick else MOTIONS)}
     if config is not None:
-        import yaml
-
-        settings.update(yaml.safe_load(Path(config).read_text()) or {})
+        settings.update(_read_settings(Path(config), settings))
     skel = thesis31()
     chain = KinematicChain(skel, dtype=torch.float64).to(device)
     rows, motions, joints = [], [], []

@@ -44,3 +44,30 @@ def test_unknown_config_key_is_an_error(tmp_path, capsys):
     cfg.write_text("[1, 2\n")
     assert main(["synth", "--config", str(cfg), "--suite", "indoor", "--mocap", "x", "--out", "y"]) == 2
     assert "YAML" in capsys.readouterr().err
+
+
+def test_demo_settings_are_checked(tmp_path, capsys):
+    cfg = tmp_path / "demo.yaml"
+    cfg.write_text("secnds: 2\n")
+    assert main(["demo", "--quick", "--config", str(cfg), "--out", str(tmp_path / "d")]) == 2
+    assert "secnds" in capsys.readouterr().err
+    cfg.write_text("motions: [moonwalk]\n")
+    assert main(["demo", "--quick", "--config", str(cfg), "--out", str(tmp_path / "d")]) == 2
+
+
+def test_evaluate_rejects_a_foreign_npz(tmp_path, capsys):
+    import numpy as np
+
+    from posenet_hybrid.data.procedural import procedural_motion
+    from posenet_hybrid.data.synth import make_sequence
+
+    seq_dir = make_sequence(procedural_motion("walking", 0.2), "indoor", seed=0).save(tmp_path / "seq")
+    res = tmp_path / "res"
+    res.mkdir()
+    np.savez(res / "poses.npz", other=np.zeros(3))
+    assert main(["evaluate", "--sequence", str(seq_dir), "--result", str(res),
+                 "--out", str(tmp_path / "e")]) == 2
+    assert "poses" in capsys.readouterr().err
+    np.savez(res / "poses.npz", poses=np.full((3, 31), np.nan))
+    assert main(["evaluate", "--sequence", str(seq_dir), "--result", str(res),
+                 "--out", str(tmp_path / "e")]) == 2
