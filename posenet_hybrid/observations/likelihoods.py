@@ -101,7 +101,9 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
         raise ShapeError(f"{C * NC} occupancy cells do not fit the map encoding; use a larger cell")
     canvas = torch.zeros(C, H + 2 * m, W + 2 * m, dtype=torch.bool)   # image pixel (i, j) at
     canvas[:, m:m + H, m:m + W] = masks                                # canvas (i + m, j + m)
-    dn = distance_transform(canvas, dtype=torch.float64).clamp_max(tau) / tau
+    # exact EDT; float32 lets it run through OpenCV on the CPU (~100× faster than the torch
+    # algorithm here), and distances saturate at τ anyway
+    dn = distance_transform(canvas, dtype=torch.float32).double().clamp_max(tau) / tau
     local = ((torch.arange(Hr)[:, None] // cell + 1) * (Wc + 2)
              + torch.arange(Wr)[None, :] // cell + 1).double()
     dist = torch.ones(C, Hr, Wr, dtype=torch.float64)

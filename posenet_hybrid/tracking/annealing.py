@@ -105,22 +105,38 @@ def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     return 1.0 / weights.square().sum()
 
 
-def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 40) -> torch.Tensor:
-    """β with effective sample size ``survival · N`` (bisection on log β; Deutscher et al.)."""
+def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid: int = 33) -> torch.Tensor:
+    """β with effective sample size ``survival · N`` (Deutscher et al.).
+
+    The ESS falls monotonically with β; it is searched on log β ∈ [−12, 12] (β in units
+    of 1 / mean energy spread) by ``iters`` rounds of a ``grid``-point bracket, each
+    round one batched softmax over all grid points: a bracket of 24 / 32³ ≈ 7·10⁻⁴ in
+    log β with the defaults.
+    """
     N = len(energies)
-    E = energies[torch.isfinite(energies)]
-    spread = (E - E.min()).clamp_min(0)
+    E = torch.where(torch.isfinite(energies), energies, torch.full_like(energies, float("inf")))
+    fin = E[torch.isfinite(E)]
+    if fin.numel() == 0:
+        return torch.ones((), dtype=energies.dtype)
+    spread = (fin - fin.min()).clamp_min(0)
     scale = spread.mean().clamp_min(torch.finfo(energies.dtype).tiny)
-    lo, hi = torch.tensor(-12.0, dtype=energies.dtype), torch.tensor(12.0, dtype=energies.dtype)
+    dE = (E - fin.min()) / scale                                   # (N,), inf for non-finite
     target = survival * N
+    lo, hi = -12.0, 12.0
     for _ in range(iters):
-        mid = 0.5 * (lo + hi)
-        ess = effective_sample_size(normalized_weights(energies, torch.exp(mid) / scale))
-        if ess > target:
-            lo = mid
-        else:
-            hi = mid
-    return torch.exp(0.5 * (lo + hi)) / scale
+        logb = torch.linspace(lo, hi, grid, dtype=energies.dtype)
+        w = torch.softmax(-torch.exp(logb)[:, None] * dE[None], dim=1)   # (grid, N)
+        ess = 1.0 / w.square().sum(1)
+        above = ess > target                                       # True for small β
+        k = int(above.sum()) - 1                                   # last grid point above target
+        if k < 0:
+            lo, hi = float(logb[0]) - (hi - lo), float(logb[0])
+            break
+        if k >= grid - 1:
+            lo = hi = float(logb[-1])
+            break
+        lo, hi = float(logb[k]), float(logb[k + 1])
+    return torch.exp(torch.tensor(0.5 * (lo + hi), dtype=energies.dtype)) / scale
 
 
 def resample(weights: torch.Tensor, method: str, generator: torch.Generator | None = None
