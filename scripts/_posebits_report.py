@@ -1,0 +1,257 @@
+"""Plots (Fig. 6.9–6.12) and the markdown report of ``scripts/eval_posebits.py`` (not part of the package).
+
+``plots(summary, out)`` writes ``fig6_9.png`` … ``fig6_12.png``; ``markdown(summary, argv, cpu)``
+returns the ``summary.md`` / RESULTS.md section. ``summary`` is the dict that the evaluation
+writes to ``summary.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _ranked(summary) -> list[str]:
+    """Pool posebits: the selection's ranking first, then the others in pool order."""
+    sel = summary["selected"]
+    return sel + [n for n in summary["accuracy_per_posebit"] if n not in sel]
+
+
+def plots(summary: dict, out: Path) -> None:
+    """fig6_9.png … fig6_12.png (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cat = summary["error_mm_by_category"]
+    groups = list(cat["selected10"])
+    series = [("selected10", "10 selected (SSVM)", "tab:red"),
+              ("selected10_one_bit", "10 selected (one-bit SVMs)", "salmon"),
+              ("random10_mean", f"random 10 (one-bit SVMs, mean of {len(summary['random_subsets'])})",
+               "tab:green"),
+              ("gt10", "true posebits of the 10 selected", "tab:blue"),
+              ("no_posebits", "no posebits (whole database)", "0.6")]
+    fig, ax = plt.subplots(figsize=(1.5 + 1.2 * len(groups), 4.0))
+    w = 0.8 / len(series)
+    for k, (key, label, colour) in enumerate(series):
+        ax.bar([i - 0.4 + w * (k + 0.5) for i in range(len(groups))], [cat[key][g] for g in groups],
+               width=w, label=label, color=colour)
+    top = max(cat[key][g] for key, _, _ in series for g in groups)
+    ax.set_ylim(0, 1.3 * top)
+    ax.set_xticks(range(len(groups)), groups, rotation=20, fontsize=8)
+    ax.set_ylabel("3D error (mm)")
+    ax.set_title("Fig. 6.9: posebit selection", fontsize=9)
+    ax.legend(fontsize=7, ncol=3, loc="upper center")
+    fig.tight_layout()
+    fig.savefig(out / "fig6_9.png", dpi=90)
+    plt.close(fig)
+
+    acc = summary["accuracy_by_category_selected10_per_posebit"]
+    cats = list(acc)
+    bits = summary["selected"][:summary["settings"]["n_selected"]]
+    fig, ax = plt.subplots(figsize=(1.5 + 1.3 * len(cats), 3.6))
+    w = 0.8 / len(bits)
+    for k, b in enumerate(bits):
+        ax.bar([i - 0.4 + w * (k + 0.5) for i in range(len(cats))], [100 * acc[c][b] for c in cats],
+               width=w, label=f"{k + 1} {b}")
+    for i, c in enumerate(cats):
+        ax.hlines(100 * summary["accuracy_selected10_by_category"][c], i - 0.4, i + 0.4, colors="k")
+    ax.set_xticks(range(len(cats)), cats, rotation=20, fontsize=8)
+    ax.set_ylim(40, 100)
+    ax.set_ylabel("accuracy (%)")
+    ax.set_title("Fig. 6.10: top 10 posebits on the test images (black: mean)", fontsize=9)
+    ax.legend(fontsize=5, ncol=2)
+    fig.tight_layout()
+    fig.savefig(out / "fig6_10.png", dpi=90)
+    plt.close(fig)
+
+    ranked = _ranked(summary)
+    fig, ax = plt.subplots(figsize=(7, 0.22 * len(ranked) + 1))
+    y = list(range(len(ranked)))[::-1]
+    ax.barh(y, [100 * summary["accuracy_per_posebit"][n] for n in ranked],
+            color=["tab:red" if n in bits else "tab:gray" for n in ranked])
+    ax.scatter([100 * summary["accuracy_constant_baseline"][n] for n in ranked], y, marker="|", c="k",
+               s=80, label="constant (training majority)")
+    ax.set_yticks(y, [f"{i + 1} {n}" for i, n in enumerate(ranked)], fontsize=6)
+    ax.set_xlim(40, 100)
+    ax.set_xlabel("test accuracy (%)")
+    ax.set_title("Fig. 6.11: posebit accuracies (red: 10 selected)", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.subplots_adjust(left=0.42, right=0.97, top=0.95, bottom=0.08)
+    fig.savefig(out / "fig6_11.png", dpi=90)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    curve, gt = summary["error_mm_by_num_posebits"], summary["error_mm_gt_by_num_posebits"]
+    ax.plot(range(len(curve)), curve, "o-", label="inferred posebits", color="tab:red")
+    ax.plot(range(len(gt)), gt, "s--", label="true posebits", color="tab:blue")
+    ax.axhline(summary["error_mm_uniform40"], color="0.5", ls=":",
+               label=f"0 posebits, {summary['settings']['n_mix'] * summary['settings']['k_codes']} "
+               "uniform database poses")
+    ax.set_xlabel("number of posebits")
+    ax.set_ylabel("mean 3D error (mm)")
+    ax.set_title("Fig. 6.12: error vs number of posebits", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "fig6_12.png", dpi=90)
+    plt.close(fig)
+
+
+def _verdict(ok: bool) -> str:
+    return "**met**" if ok else "**not met**"
+
+
+def _reading(s: dict) -> list[str]:
+    """A paragraph that reads the diagnostics table (empty if a row is missing)."""
+    d = s["diagnostics"]
+    keys = ("10 selected, SSVM", "true posebits of the 10 selected", "no posebits, whole database",
+            "ideal orthographic 2D joints: 10 selected, SSVM",
+            "ideal orthographic 2D joints: true posebits of the 10 selected",
+            "ideal orthographic 2D joints: no posebits, whole database")
+    if any(k not in d for k in keys):
+        return []
+    sel, gt, db, osel, ogt, odb = (d[k] for k in keys)
+    return [
+        f"Reading: the classifiers' mistakes cost {sel['error_mm'] - gt['error_mm']:.0f} mm (10 selected, "
+        f"SSVM {sel['error_mm']:.0f} mm vs true posebits {gt['error_mm']:.0f} mm). Even with the true "
+        f"posebits the best of the code poses at the true yaw is {gt['oracle_error_mm']:.0f} mm off "
+        f"(nearest database pose {db['oracle_error_mm']:.0f} mm), and the unlabelled 2D-joint "
+        f"likelihood picks a yaw more than 90° off in {100 * gt['yaw_flip_rate']:.0f} % of the frames "
+        "(an unlabelled orthographic view cannot tell a pose from its left–right mirror turned by "
+        "180°, and the posebits break that tie only where they differ between the two). With ideal "
+        "orthographic 2D joints of the template body the errors are: 10 selected (SSVM) "
+        f"{osel['error_mm']:.0f} mm, true posebits {ogt['error_mm']:.0f} mm "
+        f"({100 * ogt['yaw_flip_rate']:.0f} % flips), whole database {odb['error_mm']:.0f} mm; the "
+        "difference to the rows above comes from the renderer's perspective camera (pitch −10…15°, "
+        "3.5–5 m) and the subjects' own proportions.",
+        "",
+    ]
+
+
+def markdown(s: dict, argv: list[str], cpu: str) -> str:
+    """The summary.md / RESULTS.md section."""
+    c, st = s["counts"], s["settings"]
+    n_sel, n_mix, k_codes = st["n_selected"], st["n_mix"], st["k_codes"]
+    n_rand = len(s["random_subsets"])
+    cat = s["error_mm_by_category"]
+    f0 = lambda v: f"{v:.0f}"
+    cols = ("selected10", "selected10_one_bit", "random10_mean", "gt10", "no_posebits", "uniform40")
+    rows = [f"| {'**average**' if g == 'average' else g} | "
+            f"{s['images_by_category'].get(g, c['test_images'])} | "
+            + " | ".join(f0(cat[k][g]) for k in cols) + " |" for g in cat["selected10"]]
+    curve, gt = s["error_mm_by_num_posebits"], s["error_mm_gt_by_num_posebits"]
+    sel = s["selected"][:n_sel]
+    acc_rows = [f"| {i + 1} | {b} | {100 * s['accuracy_per_posebit'][b]:.1f} | "
+                f"{100 * s['accuracy_constant_baseline'][b]:.1f} | "
+                f"{100 * s['accuracy_validation_per_posebit'][b]:.1f} | "
+                + (f"{100 * s['accuracy_selected10_ssvm'][b]:.1f}" if b in sel else "") + " |"
+                for i, b in enumerate(_ranked(s))]
+    diag = [f"| {k} | {v['error_mm']:.0f} | {100 * v['yaw_flip_rate']:.0f} % | "
+            f"{v['error_mm_without_flips']:.0f} | {v['oracle_error_mm']:.0f} |"
+            for k, v in s["diagnostics"].items()]
+    e0, e10, er = s["error_mm_no_posebits"], s["error_mm_selected10"], s["error_mm_random10_mean"]
+    e10b, eu = s["error_mm_selected10_one_bit"], s["error_mm_uniform40"]
+    files = lambda fs: ", ".join(f"`{Path(f).name}`" for f in fs)
+    view = "; ".join(f"{k} ({v['images']} images): relative posebits {100 * v['relative']:.1f} %, the "
+                     f"others {100 * v['other']:.1f} %" for k, v in s["accuracy_by_view"].items())
+    const_mean = sum(s["accuracy_constant_baseline"].values()) / len(s["accuracy_constant_baseline"])
+    learn = ", ".join(f"{k} images {100 * v:.1f} %" for k, v in s["accuracy_learning_curve"].items())
+    fs = s["fps_by_step"]
+    cmd = "python scripts/eval_posebits.py " + " ".join(str(a) for a in argv)
+    return "\n".join([
+        f"Command: `{cmd}`",
+        "",
+        f"Training mocap ({len(s['train_files'])} files; database and training images): "
+        f"{files(s['train_files'])}. Test mocap ({len(s['test_files'])} files, unseen motions): "
+        f"{files(s['test_files'])}. Category = folder name.",
+        "",
+        f"Images rendered by `render_posebit_images` (128×64, random view over 360°, part colours, "
+        f"texture, background): {c['train_images']} training (≤ {st['train_per_file']} per file at "
+        f"{st['render_fps']:g} fps; {c['validation_images']} of them, the last training file of each "
+        "category with ≥ 3 files, are held out for the selection's reliabilities, then the final "
+        f"classifiers use all), {c['test_images']} test "
+        f"(≤ {st['test_per_file']} per file). MoCap database: {c['database_poses']} poses at "
+        f"{st['db_fps']:g} fps, {c['classes_selected10']} posebyte classes for the 10 selected "
+        f"(k-medoids on ≤ {st['medoid_max_points']} poses per class). Features: spatial-pyramid HOG "
+        f"8/16/32 px + constant; one-bit SVMs C = {st['C']:g}, 10-bit SSVM C = {st['C_ssvm']:g}, slack "
+        f"rescaling; selection µ = {st['mu']:g}. Estimate: N = {n_mix} mixtures, K = {k_codes} code "
+        f"poses, τ = {st['tau']}, {st['n_yaw']} yaws, 15 unlabelled 2D joints from the renderer "
+        "(perspective camera; the estimator is orthographic). 3D error: mean over those 15 joints "
+        "(mm), template body, root-centred, estimated yaw vs true yaw. Total run time "
+        f"{s['timings_s']['total']:.0f} s on {st['threads']} thread(s).",
+        "",
+        f"Selected (ranked): {', '.join(f'{i + 1}. {b}' for i, b in enumerate(s['selected']))}.",
+        "",
+        "### Fig. 6.9: 3D error (mm) per motion category",
+        "",
+        f"| category | test images | 10 selected, SSVM (Eq. 6.3) | 10 selected, one-bit SVMs | "
+        f"random 10, one-bit SVMs (mean of {n_rand}) | true posebits of the 10 selected | no posebits "
+        f"(whole database) | no posebits ({n_mix * k_codes} uniform database poses) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        *rows,
+        "",
+        f"With the true posebits instead of the classifiers': 10 selected {s['error_mm_gt10']:.0f} mm, "
+        f"random 10 (mean of {n_rand}) {s['error_mm_random10_gt_mean']:.0f} mm.",
+        "",
+        "Thesis (Fig. 6.9, HumanEva walking/jog/gestures/throw/box): the 10 selected posebits below "
+        "the mean of 20 random subsets on average, true posebits lowest; the text gives no numbers.",
+        "",
+        "### Fig. 6.12: mean 3D error (mm) vs number of selected posebits",
+        "",
+        "| posebits | " + " | ".join(str(k) for k in range(len(curve))) + " |",
+        "|---|" + "---:|" * len(curve),
+        "| inferred (one-bit SVMs) | " + " | ".join(f0(v) for v in curve) + " |",
+        "| true posebits | " + " | ".join(f0(v) for v in gt) + " |",
+        "",
+        f"0 posebits: every database pose is a candidate, uniform weights; with {n_mix * k_codes} "
+        f"uniformly drawn database poses (the hypothesis budget of ≥ 2 posebits) {eu:.0f} mm. "
+        "Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12.",
+        "",
+        "Where the error comes from (all test images):",
+        "",
+        "| proposals | 3D error (mm) | estimated yaw > 90° off | error of the other frames (mm) | "
+        "best candidate at the true yaw (mm) |",
+        "|---|---:|---:|---:|---:|",
+        *diag,
+        "",
+        *_reading(s),
+        "### Fig. 6.10/6.11: test accuracy (%) per posebit",
+        "",
+        "| rank | posebit | one-bit SVM, test | constant (training majority), test | one-bit SVM, "
+        "validation | 10-bit SSVM, test |",
+        "|---:|---|---:|---:|---:|---:|",
+        *acc_rows,
+        f"| | **mean** | {100 * s['accuracy_mean']:.1f} | {100 * const_mean:.1f} | | "
+        f"{100 * s['accuracy_selected10_ssvm_mean']:.1f} |",
+        "",
+        "Ranks 1–15 are the selection's order, the rest pool order. 10 selected, SSVM, mean "
+        "accuracy per category: " + ", ".join(
+            f"{k} {100 * v:.1f} %" for k, v in s["accuracy_selected10_by_category"].items()) + ".",
+        f"One-bit SVMs by view (angle between body heading and camera): {view}.",
+        f"Mean test accuracy of the one-bit SVMs vs training images: {learn}.",
+        "Thesis: 70–90 % per posebit and dataset (Fig. 6.10, real images: HumanEva, HMODB, Fashion; "
+        "Parse lower); Fig. 6.11 shows the 30 accuracies on a 40–100 % axis, no numbers in the text.",
+        "",
+        "### Speed",
+        "",
+        f"HOG + SSVM top-{n_mix} + proposals + 2D-joint fit ({n_sel} posebits, {n_mix} mixtures, "
+        f"{k_codes} code poses, {st['n_yaw']} yaws; decoded images and 2D joints given): "
+        f"**{s['fps']:.0f} frames/s** with 64 frames per call (steps alone: HOG {fs['hog']:.0f}, SSVM "
+        f"top-{n_mix} {fs['ssvm_top_k']:.0f}, proposals {fs['proposals']:.0f}, 2D-joint fit "
+        f"{fs['estimate']:.0f} frames/s), {s['fps_single_frame']:.0f} frames/s one frame per call "
+        f"({cpu}, {st['threads']} thread(s), shared machine). Thesis: 22 frames/s (Matlab).",
+        "",
+        "### Targets",
+        "",
+        f"- mean posebit accuracy ≥ 85 % on unseen images: {100 * s['accuracy_mean']:.1f} % (30 one-bit "
+        f"SVMs), {100 * s['accuracy_selected10_ssvm_mean']:.1f} % (10-bit SSVM) — "
+        f"{_verdict(s['accuracy_mean'] >= 0.85)}; constant predictor {100 * const_mean:.1f} %.",
+        f"- 10 selected ≤ 0.65 × 0 posebits: {e10:.0f} / {e0:.0f} mm = {e10 / e0:.2f} (SSVM), "
+        f"{e10b / e0:.2f} (one-bit SVMs) — {_verdict(e10 <= 0.65 * e0)}.",
+        f"- 10 selected ≤ random-subset mean: {e10b:.0f} (one-bit SVMs; SSVM {e10:.0f}) vs {er:.0f} mm — "
+        f"{_verdict(e10b <= er)}.",
+        f"- ≥ 200 frames/s: {s['fps']:.0f} — {_verdict(s['fps'] >= 200)}.",
+        "",
+        "Figures: `fig6_9.png`, `fig6_10.png`, `fig6_11.png`, `fig6_12.png`, numbers in "
+        "`summary.json`, in the output folder.",
+    ]) + "\n"
