@@ -8,6 +8,9 @@ Subcommands:
     render-posebits  render labelled person images (posebit training/test sets)
     annotate  label images with posebits in a local web app (annotate export: labels CSV)
     train-posebits   train the posebit classifier (the LightningCLI of trainers/posebits.py)
+    posebit-model    train a complete posebit model (classifier + MoCap database) for estimate/retrieve
+    estimate  posebits and 3D pose of one person image with its 2D joints
+    retrieve  images whose posebytes match a query image's top two
     bench   run every ``scripts/bench_*.py`` and rewrite ``BENCHMARKS.md``
 
 Run ``posenet-hybrid <command> --help`` for the options of each.
@@ -122,6 +125,105 @@ def _cmd_train_posebits(args) -> int:
         lightning_args = ["--config", str(args.config)] + lightning_args
     train_main([args.subcommand, *lightning_args,
                 "--trainer.accelerator", "cpu" if args.device == "cpu" else "auto"])
+    return 0
+
+
+def _posebit_note(args) -> None:
+    if getattr(args, "device", "cpu") != "cpu":
+        print(f"posenet-hybrid: note: '{args.command}' computes on the CPU; --device {args.device} "
+              "has no effect", file=sys.stderr)
+
+
+def _cmd_posebit_model(args) -> int:
+    from .posebits.model import train_posebit_model
+
+    _posebit_note(args)
+    if args.procedural is not None:
+        from .data.procedural import MOTIONS, procedural_motion
+
+        kinds = args.procedural or list(MOTIONS)
+        motions = [procedural_motion(k, seconds=4.0, fps=args.fps) for k in kinds]
+        cats = list(kinds)
+    else:
+        motions, cats = [], []
+        for path, m in zip(args.mocap, _load_thesis31_motions(args.mocap), strict=True):
+            m = m.slice(0, None, max(1, int(round(m.fps / args.fps))))
+            m.name = f"{Path(path).parent.name}/{Path(path).stem}"
+            motions.append(m)
+            cats.append(Path(path).parent.name)
+    model, report = train_posebit_model(motions, cats, n_select=args.n_select, per_motion=args.per_file,
+                                        seed=args.seed, out_images=args.images)
+    model.save(args.out)
+    print(f"{model!r}: posebits {', '.join(report['selected'])}; training accuracy "
+          f"{100 * report['train_bit_accuracy']:.1f} %; saved to {args.out}")
+    return 0
+
+
+def _read_query(args, model):
+    from .errors import FormatError
+    from .posebits.files import read_person_image
+
+    img = read_person_image(args.image)
+    if tuple(img.shape[:2]) != model.image_size:
+        H, W = model.image_size
+        raise FormatError(args.image, f"image is {img.shape[0]}×{img.shape[1]} pixels; the model reads "
+                                      f"{H}×{W} (height × width) person crops: crop the person and resize")
+    return img
+
+
+def _cmd_estimate(args) -> int:
+    import math
+
+    from .errors import FormatError, ShapeError
+    from .posebits.files import read_joints2d, write_estimate
+    from .posebits.model import PosebitModel
+
+    _posebit_note(args)
+    model = PosebitModel.load(args.model)
+    img = _read_query(args, model)
+    joints = read_joints2d(args.joints)
+    try:
+        est = model.estimate(img[None], joints[None])
+    except ShapeError as e:
+        raise FormatError(args.joints, str(e)) from None
+    print(f"posebits of {args.image}:")
+    for p, v in zip(model.posebits, est.posebits[0].tolist(), strict=True):
+        print(f"  {'yes' if v else 'no ':4s} {p.question}")
+    paths = write_estimate(args.out, model, est)
+    print(f"3D pose (yaw {math.degrees(float(est.yaw[0])):.0f} deg): " + ", ".join(map(str, paths.values())))
+    return 0
+
+
+def _cmd_retrieve(args) -> int:
+    import json
+
+    import cv2
+
+    from .posebits.database import unpack_bits
+    from .posebits.files import contact_sheet, read_person_image
+    from .posebits.model import PosebitModel
+
+    _posebit_note(args)
+    model = PosebitModel.load(args.model)
+    img = _read_query(args, model)
+    res = model.retrieve(img[None], args.images, k=args.k)
+    top = [dict(zip(model.names, row, strict=True))
+           for row in unpack_bits(res.retrieval.posebytes[0], len(model.names)).tolist()]
+    files = res.files[0]
+    print(f"{int(res.retrieval.n_matches[0])} images of {args.images} ({res.labels} posebits) have one of "
+          f"the top {len(top)} posebytes of {args.image}; the first {len(files)}:")
+    for f in files:
+        print(f"  {f}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "matches.json").write_text(json.dumps(
+        {"query": str(args.image), "images": str(args.images), "labels": res.labels, "top_posebytes": top,
+         "n_matches": int(res.retrieval.n_matches[0]), "matches": files}, indent=1))
+    H, W = model.image_size
+    tiles = [cv2.resize(read_person_image(res.root / f).numpy(), (W, H), interpolation=cv2.INTER_AREA)
+             for f in files]
+    sheet = contact_sheet(img.numpy(), tiles)
+    cv2.imwrite(str(args.out / "retrieval.png"), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    print(f"wrote {args.out / 'matches.json'} and {args.out / 'retrieval.png'}")
     return 0
 
 
@@ -258,6 +360,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("lightning_args", nargs=argparse.REMAINDER,
                    help="further LightningCLI arguments, e.g. --data.train_dir DIR")
     p.set_defaults(func=_cmd_train_posebits)
+    p = sub.add_parser("posebit-model", help="train a posebit model for estimate and retrieve",
+                       description="Renders labelled images of the motions, builds the MoCap database, "
+                       "selects posebits and trains the pairwise structural SVM (posebits/model.py).")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--mocap", nargs="+", metavar="FILE", help="mocap files (category: folder name)")
+    from .data.procedural import MOTIONS
+
+    src.add_argument("--procedural", nargs="*", metavar="KIND", choices=MOTIONS,
+                     help=f"built-in procedural motions ({', '.join(MOTIONS)}; none named: all)")
+    p.add_argument("--out", type=Path, required=True, help="model folder")
+    p.add_argument("--per-file", type=int, default=40, help="training images per motion")
+    p.add_argument("--n-select", type=int, default=10, help="posebits to select (at most 14)")
+    p.add_argument("--fps", type=float, default=15.0, help="motions are subsampled to about this rate")
+    p.add_argument("--images", type=Path, default=None, help="keep the rendered training images here")
+    p.add_argument("--seed", type=int, default=0)
+    _add_common(p)
+    p.set_defaults(func=_cmd_posebit_model)
+    p = sub.add_parser("estimate", help="posebits and 3D pose of a person image and its 2D joints")
+    p.add_argument("--model", type=Path, required=True, metavar="DIR", help="from posebit-model")
+    p.add_argument("--image", type=Path, required=True, metavar="PNG", help="person crop (model size)")
+    p.add_argument("--joints", type=Path, required=True, metavar="JSON|NPY",
+                   help="the 15 detector joints in pixels of the image (posebits/files.py)")
+    p.add_argument("--out", type=Path, default=Path("runs/estimate"), help="pose.json, pose.bvh, joints.json")
+    _add_common(p)
+    p.set_defaults(func=_cmd_estimate)
+    p = sub.add_parser("retrieve", help="images whose posebytes match a query image's top two")
+    p.add_argument("--model", type=Path, required=True, metavar="DIR", help="from posebit-model")
+    p.add_argument("--image", type=Path, required=True, metavar="PNG", help="query person crop")
+    p.add_argument("--images", type=Path, required=True, metavar="DIR",
+                   help="image set (labels.csv) or any folder of PNG/JPEG person crops")
+    p.add_argument("--k", type=int, default=8, help="images to return")
+    p.add_argument("--out", type=Path, default=Path("runs/retrieve"), help="matches.json, retrieval.png")
+    _add_common(p)
+    p.set_defaults(func=_cmd_retrieve)
     p = sub.add_parser("bench", help="run scripts/bench_*.py and rewrite BENCHMARKS.md")
     p.add_argument("--quick", action="store_true", help="fewer sizes")
     _add_common(p)

@@ -7,7 +7,9 @@ sequences of a procedural walk → the local hybrid tracker vs its video-only
 version and the IK sampling tracker vs the global video-only tracker → one
 ``report.md`` (and ``report.html`` with the figures inline) with the tables and error
 curves, the tracked motions as BVH and overlay videos (MP4) of the tracked body on
-the silhouettes.
+the silhouettes; then a small posebit model (ch. 6) trained on rendered images of the
+procedural motions, tested on other frames and views (``posebits.json``, the model in
+``posebits_model/``).
 """
 
 from __future__ import annotations
@@ -134,6 +136,117 @@ def _tracked_outputs(out: Path, results: dict) -> list[str]:
             + ", ".join(files) + ".", ""]
 
 
+def _posebits(out: Path, quick: bool) -> tuple[list[str], dict]:
+    """Posebits (ch. 6) on procedural motion: train a small model, test it on other frames and views.
+
+    Training images: the 7 procedural motions at ``fps``; test images: the same motions sampled at
+    0.77 × that rate (other frames), rendered with another seed (other views, colours, backgrounds).
+    The motions are periodic, so test poses resemble training poses: a smoke test of the pipeline,
+    not the thesis' evaluation (``scripts/eval_posebits.py`` on real mocap).
+    """
+    import tempfile
+
+    import cv2
+
+    from .posebits.estimate import DETECTOR_JOINTS
+    from .posebits.evaluation import camera_frame_poses, joint_errors_mm
+    from .posebits.files import write_joints2d
+    from .posebits.imageset import load_image_set
+    from .posebits.model import train_posebit_model
+    from .posebits.render import render_posebit_images
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    t_start = time.perf_counter()
+    try:
+        fps, per, per_test = (20.0, 30, 6) if quick else (30.0, 80, 20)
+        train = [procedural_motion(k, seconds=4.0, fps=fps) for k in MOTIONS]
+        test = [procedural_motion(k, seconds=4.0, fps=0.77 * fps) for k in MOTIONS]
+        for m in test:
+            m.name = f"{m.name}_test"
+        model, rep = train_posebit_model(train, list(MOTIONS), n_select=10, per_motion=per, seed=0,
+                                         progress=False)
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            ds = load_image_set(render_posebit_images(test, Path(tmp) / "test", per_motion=per_test, seed=1))
+            images = ds.read_images()
+        rep["timings_s"]["render_test"] = time.perf_counter() - t0
+        jn = ds.meta["joint_names"]
+        j2d = ds.joints2d[:, [jn.index(j) for j in DETECTOR_JOINTS]]
+        labels = ds.labels[:, [ds.names.index(n) for n in model.names]]
+        t0 = time.perf_counter()
+        est = model.estimate(images, j2d)
+        t_est = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pose0, _, _ = model.estimate_without_posebits(j2d)
+        rep["timings_s"].update(estimate_test=t_est, whole_database=time.perf_counter() - t0)
+        skel = model.database.skeleton
+        motion = {m.name: m for m in test}
+        truth = torch.stack([motion[s].poses[f] for s, f in zip(ds.meta["sources"], ds.meta["frames"],
+                                                                strict=True)])
+        gt = camera_frame_poses(truth, torch.tensor(ds.meta["yaw"], dtype=torch.float64), skel)
+        chain = KinematicChain(skel, torch.float64)
+        det = [skel.joint_index(j) for j in DETECTOR_JOINTS]
+        err = joint_errors_mm(chain, est.pose.double(), gt, det)
+        err0 = joint_errors_mm(chain, pose0.double(), gt, det)
+        acc = (est.posebits == labels).double().mean(0)
+        rate = torch.tensor([rep["train_label_rate"][n] for n in model.names], dtype=torch.float64)
+        const = torch.where(rate >= 0.5, labels.double().mean(0), 1 - labels.double().mean(0))
+        model.save(out / "posebits_model")
+        cv2.imwrite(str(out / "posebits_example.png"), cv2.cvtColor(images[0].numpy(), cv2.COLOR_RGB2BGR))
+        write_joints2d(out / "posebits_example_joints.json", j2d[0])
+        _plot_posebits(model.names, acc, const, out / "posebits_accuracy.png")
+        rep["timings_s"]["total"] = time.perf_counter() - t_start
+    finally:
+        torch.set_num_threads(threads)
+    c = rep["counts"]
+    summary = {"accuracy_mean": float(acc.mean()), "accuracy_constant_mean": float(const.mean()),
+               "accuracy_per_posebit": dict(zip(model.names, acc.tolist(), strict=True)),
+               "error_mm_selected": float(err.mean()), "error_mm_no_posebits": float(err0.mean()),
+               "fps": len(images) / t_est, "selected": model.names, "test_images": len(images),
+               "train_images": c["train_images"], "database_poses": c["database_poses"],
+               "train_fps": fps, "test_fps": 0.77 * fps, "timings_s": rep["timings_s"]}
+    lines = ["## Posebits (ch. 6: person image → posebits → 3D pose)", "",
+             f"Model: {len(model.names)} posebits selected from the 30 of Fig. 6.11 "
+             f"({c['validation_images']} of its {c['train_images']} training images rendered from the 7 "
+             f"procedural motions at {fps:g} fps validate the selection), pairwise structural SVM on HOG, "
+             f"{c['database_poses']} database poses, N = {model.n_mix}, K = {model.k_codes}, "
+             f"τ = {model.tau:g}, {model.n_yaw} yaws. Test: {len(images)} images of the same motions "
+             f"sampled at {0.77 * fps:g} fps (other frames) with other views, colours and backgrounds; the "
+             "motions are periodic, so this is a smoke test (the evaluation on real mocap is "
+             "`scripts/eval_posebits.py`).", "",
+             "| measure | value |", "|---|---:|",
+             f"| mean test accuracy of the {len(model.names)} posebits | {100 * acc.mean():.1f} % "
+             f"(constant answer: {100 * const.mean():.1f} %) |",
+             f"| 3D error, 15 joints, selected posebits | {err.mean():.0f} mm |",
+             f"| 3D error, 0 posebits (whole database) | {err0.mean():.0f} mm |",
+             f"| frames/s (HOG + SSVM + proposals + 2D fit) | {len(images) / t_est:.0f} |", "",
+             "![posebit accuracy](posebits_accuracy.png)", "",
+             "The model is in `posebits_model/`; one test image and its 2D joints: "
+             f"`posenet-hybrid estimate --model {out / 'posebits_model'} --image "
+             f"{out / 'posebits_example.png'} --joints {out / 'posebits_example_joints.json'}`.", ""]
+    return lines, summary
+
+
+def _plot_posebits(names, acc, const, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 0.25 * len(names) + 1.6))
+    y = list(range(len(names)))[::-1]
+    ax.barh(y, 100 * acc.numpy(), color="tab:red", label="SSVM, test images")
+    ax.scatter(100 * const.numpy(), y, marker="|", c="k", s=120, label="constant (training majority)")
+    ax.set_yticks(y, [f"{i + 1} {n}" for i, n in enumerate(names)], fontsize=7)
+    ax.set_xlim(0, 100)
+    ax.set_xlabel("accuracy (%)")
+    ax.set_title("Posebit accuracy per selected posebit (selection order)", fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2)
+    fig.savefig(path, dpi=90, bbox_inches="tight")
+    plt.close(fig)
+
+
 def _read_settings(path: Path, defaults: dict) -> dict:
     """The demo's YAML settings (keys of ``defaults`` only), with errors naming the file."""
     import yaml
@@ -220,6 +333,9 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
     track_lines, track_rows = _tracking(out, quick)
     lines += track_lines
     (out / "tracking.json").write_text(json.dumps(track_rows, indent=2))
+    bit_lines, bit_summary = _posebits(out, quick)
+    lines += bit_lines
+    (out / "posebits.json").write_text(json.dumps(bit_summary, indent=2))
     report = out / "report.md"
     report.write_text("\n".join(lines))
     from .evaluation.media import write_html_report

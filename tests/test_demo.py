@@ -44,3 +44,15 @@ def test_quick_demo(tmp_path):
         assert len(tracked) == tracking[stem.replace("tracked_", "").replace("_", "/")]["frames"]
         cap = cv2.VideoCapture(str(out / f"{stem}.mp4"))
         assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(tracked)
+    bits = json.loads((out / "posebits.json").read_text())
+    for k in ("accuracy_mean", "accuracy_constant_mean", "error_mm_selected", "error_mm_no_posebits", "fps"):
+        assert isinstance(bits[k], float) and math.isfinite(bits[k]), (k, bits[k])
+    assert 0.0 <= bits["accuracy_mean"] <= 1.0 and len(bits["accuracy_per_posebit"]) == len(bits["selected"])
+    assert all(math.isfinite(a) for a in bits["accuracy_per_posebit"].values())
+    assert 0 < bits["error_mm_selected"] < 1000 and 0 < bits["error_mm_no_posebits"] < 1000
+    assert "## Posebits" in report and (out / "posebits_accuracy.png").stat().st_size > 5_000
+    est = out / "estimate"
+    assert main(["estimate", "--model", str(out / "posebits_model"), "--image",
+                 str(out / "posebits_example.png"), "--joints", str(out / "posebits_example_joints.json"),
+                 "--out", str(est)]) == 0
+    assert len(json.loads((est / "pose.json").read_text())["pose"]) == 31

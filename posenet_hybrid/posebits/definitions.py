@@ -196,7 +196,7 @@ def evaluate(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skelet
     """
     f = features(posebits, joints, skeleton)
     t = f.new_tensor([p.threshold for p in posebits])
-    g = torch.tensor([p.greater for p in posebits], device=f.device)
+    g = torch.tensor([p.greater for p in posebits], dtype=torch.bool, device=f.device)
     return torch.where(g, f > t, f < t)
 
 
