@@ -25,7 +25,8 @@ from pathlib import Path
 #: commands whose --config is a settings file of their own (tracker, demo, LightningCLI)
 _OWN_CONFIG = ("demo", "track", "train-posebits")
 #: commands that compute on the CPU whatever --device says (they say so)
-_CPU_ONLY = ("synth", "annotate", "render-posebits", "evaluate", "bench")
+_CPU_ONLY = ("synth", "annotate", "render-posebits", "evaluate", "bench", "estimate", "retrieve",
+             "posebit-model")
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -128,16 +129,9 @@ def _cmd_train_posebits(args) -> int:
     return 0
 
 
-def _posebit_note(args) -> None:
-    if getattr(args, "device", "cpu") != "cpu":
-        print(f"posenet-hybrid: note: '{args.command}' computes on the CPU; --device {args.device} "
-              "has no effect", file=sys.stderr)
-
-
 def _cmd_posebit_model(args) -> int:
     from .posebits.model import train_posebit_model
 
-    _posebit_note(args)
     if args.procedural is not None:
         from .data.procedural import MOTIONS, procedural_motion
 
@@ -178,7 +172,6 @@ def _cmd_estimate(args) -> int:
     from .posebits.files import read_joints2d, write_estimate
     from .posebits.model import PosebitModel
 
-    _posebit_note(args)
     model = PosebitModel.load(args.model)
     img = _read_query(args, model)
     joints = read_joints2d(args.joints)
@@ -203,7 +196,6 @@ def _cmd_retrieve(args) -> int:
     from .posebits.files import contact_sheet, read_person_image
     from .posebits.model import PosebitModel
 
-    _posebit_note(args)
     model = PosebitModel.load(args.model)
     img = _read_query(args, model)
     res = model.retrieve(img[None], args.images, k=args.k)

@@ -6,7 +6,8 @@ import pytest
 
 from posenet_hybrid.cli import _prescan, build_parser, main
 
-COMMANDS = ("demo", "synth", "annotate", "track", "evaluate", "render-posebits", "train-posebits", "bench")
+COMMANDS = ("demo", "synth", "annotate", "track", "evaluate", "render-posebits", "train-posebits", "bench",
+            "estimate", "retrieve", "posebit-model")
 
 
 @pytest.mark.parametrize("command", COMMANDS)
