@@ -30,7 +30,8 @@ def plots(summary: dict, out: Path) -> None:
               ("random10_mean", f"random 10 (one-bit SVMs, mean of {len(summary['random_subsets'])})",
                "tab:green"),
               ("gt10", "true posebits of the 10 selected", "tab:blue"),
-              ("no_posebits", "no posebits (whole database)", "0.6")]
+              ("no_posebits", f"no posebits ({summary['settings']['k_codes']} code poses)", "0.75"),
+              ("whole_database", "no posebits (whole database)", "0.45")]
     fig, ax = plt.subplots(figsize=(1.5 + 1.2 * len(groups), 4.0))
     w = 0.8 / len(series)
     for k, (key, label, colour) in enumerate(series):
@@ -135,7 +136,8 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     n_rand = len(s["random_subsets"])
     cat = s["error_mm_by_category"]
     f0 = lambda v: f"{v:.0f}"
-    cols = ("selected10", "selected10_one_bit", "random10_mean", "gt10", "no_posebits", "uniform40")
+    cols = ("selected10", "selected10_one_bit", "random10_mean", "gt10", "no_posebits", "whole_database",
+            "uniform40")
     rows = [f"| {'**average**' if g == 'average' else g} | "
             f"{s['images_by_category'].get(g, c['test_images'])} | "
             + " | ".join(f0(cat[k][g]) for k in cols) + " |" for g in cat["selected10"]]
@@ -151,6 +153,7 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
             for k, v in s["diagnostics"].items()]
     e0, e10, er = s["error_mm_no_posebits"], s["error_mm_selected10"], s["error_mm_random10_mean"]
     e10b, eu = s["error_mm_selected10_one_bit"], s["error_mm_uniform40"]
+    ew = s["error_mm_whole_database"]
     files = lambda fs: ", ".join(f"`{Path(f).name}`" for f in fs)
     view = "; ".join(f"{k} ({v['images']} images): relative posebits {100 * v['relative']:.1f} %, the "
                      f"others {100 * v['other']:.1f} %" for k, v in s["accuracy_by_view"].items())
@@ -186,8 +189,9 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         "",
         f"| category | test images | 10 selected, SSVM (Eq. 6.3) | 10 selected, one-bit SVMs | "
         f"random 10, one-bit SVMs (mean of {n_rand}) | true posebits of the 10 selected | no posebits "
-        f"(whole database) | no posebits ({n_mix * k_codes} uniform database poses) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        f"({k_codes} code poses of the whole database) | no posebits (whole database) | no posebits "
+        f"({n_mix * k_codes} uniform database poses) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
         *rows,
         "",
         f"With the true posebits instead of the classifiers': 10 selected {s['error_mm_gt10']:.0f} mm, "
@@ -203,9 +207,11 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         "| inferred (one-bit SVMs) | " + " | ".join(f0(v) for v in curve) + " |",
         "| true posebits | " + " | ".join(f0(v) for v in gt) + " |",
         "",
-        f"0 posebits: every database pose is a candidate, uniform weights; with {n_mix * k_codes} "
-        f"uniformly drawn database poses (the hypothesis budget of ≥ 2 posebits) {eu:.0f} mm. "
-        "Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12.",
+        f"0 posebits as in the thesis (§6.4: the proposal is K code poses per class, and with no "
+        f"posebits there is one class): the {k_codes} k-medoids of the whole database, {e0:.0f} mm. "
+        f"Stronger baselines with more hypotheses: every database pose a candidate (uniform weights) "
+        f"{ew:.0f} mm; {n_mix * k_codes} uniformly drawn database poses (the hypothesis budget of ≥ 2 "
+        f"posebits) {eu:.0f} mm. Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12.",
         "",
         "Where the error comes from (all test images):",
         "",
@@ -246,8 +252,9 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"- mean posebit accuracy ≥ 85 % on unseen images: {100 * s['accuracy_mean']:.1f} % (30 one-bit "
         f"SVMs), {100 * s['accuracy_selected10_ssvm_mean']:.1f} % (10-bit SSVM) — "
         f"{_verdict(s['accuracy_mean'] >= 0.85)}; constant predictor {100 * const_mean:.1f} %.",
-        f"- 10 selected ≤ 0.65 × 0 posebits: {e10:.0f} / {e0:.0f} mm = {e10 / e0:.2f} (SSVM), "
-        f"{e10b / e0:.2f} (one-bit SVMs) — {_verdict(e10 <= 0.65 * e0)}.",
+        f"- 10 selected ≤ 0.65 × 0 posebits ({k_codes} code poses): {e10:.0f} / {e0:.0f} mm = "
+        f"{e10 / e0:.2f} (SSVM), {e10b / e0:.2f} (one-bit SVMs) — {_verdict(e10 <= 0.65 * e0)}; against "
+        f"the whole database as the proposal: {e10 / ew:.2f}.",
         f"- 10 selected ≤ random-subset mean: {e10b:.0f} (one-bit SVMs; SSVM {e10:.0f}) vs {er:.0f} mm — "
         f"{_verdict(e10b <= er)}.",
         f"- ≥ 200 frames/s: {s['fps']:.0f} — {_verdict(s['fps'] >= 200)}.",

@@ -421,14 +421,18 @@ def main(argv=None) -> dict:
     rand = torch.stack([ev.independent(s, margins) for s in tqdm(subsets, desc="random subsets")])
     rand_gt = torch.stack([ev.ground_truth(s, y_te) for s in subsets])
     err["random10_mean"] = rand.mean(0)
-    curve = [ev.whole_database(name="no posebits, whole database")]
+    B = j2d.shape[0]
+    # 0 posebits as the thesis evaluates it (Fig. 6.12): one class, the K code poses of the whole database
+    err["no_posebits"] = ev.errors([], torch.zeros(B, 1, 0, dtype=torch.bool), torch.zeros(B, 1), 1,
+                                   name=f"no posebits, {K_CODES} code poses of the whole database")
+    err["whole_database"] = ev.whole_database(name="no posebits, whole database")
+    curve = [err["no_posebits"]]
     err["uniform40"] = ev.uniform(N_MIX * K_CODES, args.seed + 11,
                                   name=f"no posebits, {N_MIX * K_CODES} uniform database poses")
     curve_gt = [curve[0]]
     for k in tqdm(range(1, n_rank + 1), desc="error vs number of posebits"):
         curve.append(ev.independent(order[:k], margins))
         curve_gt.append(ev.ground_truth(order[:k], y_te))
-    err["no_posebits"] = curve[0]
     ev.diagnostics.update(ortho.diagnostics)
     tm["pose_estimation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -473,6 +477,7 @@ def main(argv=None) -> dict:
         "random_subsets": [[names[c] for c in s] for s in subsets],
         "error_mm_gt10": float(err["gt10"].mean()),
         "error_mm_no_posebits": float(curve[0].mean()),
+        "error_mm_whole_database": float(err["whole_database"].mean()),
         "error_mm_by_category": {k: by_group(v, cats_te) for k, v in err.items()},
         "fps": fps["total"], "fps_single_frame": fps1, "fps_by_step": fps,
         "diagnostics": ev.diagnostics, "error_mm_uniform40": float(err["uniform40"].mean()),
