@@ -181,7 +181,18 @@ def estimate_offsets(R_TS0: torch.Tensor, R_TB0: torch.Tensor) -> torch.Tensor:
 
     Returns:
         ``(..., S, 3, 3)`` constant offsets ``R_BS``.
+
+    Raises:
+        ShapeError: a sensor has no (finite) sample in that frame — a lost sample would
+            otherwise give a wrong offset that is trusted for the whole sequence.
     """
+    R_TS0 = torch.as_tensor(R_TS0)
+    lost = ~torch.isfinite(R_TS0).flatten(R_TS0.dim() - (1 if R_TS0.shape[-1] == 4 else 2)).all(-1)
+    if bool(lost.any()):
+        idx = lost.reshape(-1, lost.shape[-1]).any(0).nonzero().flatten().tolist()
+        raise ShapeError(f"sensor(s) {idx} have no sample in the first frame; the sensor-to-bone "
+                         "offsets (Eq. 4.9) are estimated there: start at a frame where every "
+                         "tracking sensor has a sample")
     R_TS0 = _as_matrix(R_TS0, "R_TS0")
     R_TB0 = _as_matrix(R_TB0, "R_TB0")
     if R_TS0.shape != R_TB0.shape:

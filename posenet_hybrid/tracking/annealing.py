@@ -119,6 +119,8 @@ def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid:
     if fin.numel() == 0:
         return torch.ones((), dtype=energies.dtype)
     spread = (fin - fin.min()).clamp_min(0)
+    if not bool((spread > 0).any()):              # all energies equal: nothing to prefer, uniform weights
+        return torch.zeros((), dtype=energies.dtype)
     scale = spread.mean().clamp_min(torch.finfo(energies.dtype).tiny)
     dE = (E - fin.min()) / scale                                   # (N,), inf for non-finite
     target = survival * N

@@ -29,6 +29,7 @@ import torch
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
+from ..geometry import quaternion
 from ..geometry.camera import CameraRig
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors import imu as imu_mod
@@ -128,6 +129,12 @@ class IKSamplingTracker:
         self.cost: SilhouetteCost | None = None
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
 
+    def _fill_dropouts(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``q (S, 4)`` (w, x, y, z) with lost (NaN) samples replaced by ``R_TB(x) R_BS`` of the pose
+        ``x (D,)`` (the prediction), so that no NaN reaches ``g⁻¹`` or the sensor costs."""
+        R = imu_mod.sensor_orientations(self.chain, x[None], self.bones, self.R_BS)[0]
+        return torch.where(torch.isnan(q).any(-1, keepdim=True), quaternion.from_matrix(R).to(q), q)
+
     def _angles(self, x, quats):
         """Angles ``(B, S)`` between the poses' and the measured tracking sensors (GS, RS)."""
         return sensor_angle_errors(self.chain, x, self.bones, self.R_BS, quats)
@@ -226,6 +233,8 @@ class IKSamplingTracker:
                 return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)
 
             q_t = quats[t] if quats is not None else None
+            if q_t is not None and bool(torch.isnan(q_t).any()):  # IMU dropout: the prediction stands in
+                q_t = self._fill_dropouts(q_t, pred.mean)
             fn = self._energy_fn(q_t)
             diffusion = None
             if cfg.method == "rejection":

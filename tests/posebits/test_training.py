@@ -63,10 +63,18 @@ def test_fit_validate_and_resume(tmp_path):
         assert f"val/acc/{name}" in metrics
     ckpt = next((tmp_path / "run").rglob("*.ckpt"))
     restored = PosebitModule.load_from_checkpoint(ckpt)
-    assert torch.equal(restored.svm.unary_weight, cli.model.svm.unary_weight)
-    assert bool(restored.fitted)
+    solved = cli.model.state_dict()
+    assert solved["svm.pairwise_weight"].abs().sum() > 0  # a real solution, not the zero init
+
+    def same_weights(model):
+        state = model.state_dict()
+        return state.keys() == solved.keys() and all(torch.equal(state[k], solved[k]) for k in solved)
+
+    assert same_weights(restored) and bool(restored.fitted)
     # resuming a finished fit for one more epoch keeps the solved model and its metrics
     cli2 = main(["fit", *common, "--trainer.max_epochs", "2", "--ckpt_path", str(ckpt)])
-    assert torch.equal(cli2.model.svm.unary_weight, cli.model.svm.unary_weight)
-    assert abs(float(cli2.trainer.callback_metrics["val/bit_accuracy"])
-               - metrics["val/bit_accuracy"]) < 1e-9
+    assert cli2.trainer.current_epoch == 2  # it did run the extra epoch
+    assert same_weights(cli2.model)
+    resumed = {k: float(v) for k, v in cli2.trainer.callback_metrics.items()}
+    val = {k: v for k, v in metrics.items() if k.startswith("val/")}
+    assert {k: resumed[k] for k in val} == val

@@ -81,3 +81,17 @@ def test_load_names_the_file_and_warns(tmp_path):
     np.savez(path, **arrays)
     with pytest.raises(FormatError, match="fps"):
         IMUData.load(path)
+
+
+def test_offsets_need_a_first_frame_sample():
+    import pytest
+    import torch
+
+    from posenet_hybrid.errors import ShapeError
+    from posenet_hybrid.sensors.imu import estimate_offsets
+
+    q = torch.tensor([[1.0, 0, 0, 0], [float("nan")] * 4, [1.0, 0, 0, 0]])
+    with pytest.raises(ShapeError, match=r"\[1\]"):
+        estimate_offsets(q, torch.eye(3).expand(3, 3, 3))
+    R = estimate_offsets(q[[0, 2]], torch.eye(3).expand(2, 3, 3))
+    assert torch.allclose(R, torch.eye(3).expand(2, 3, 3))

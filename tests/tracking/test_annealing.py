@@ -93,3 +93,16 @@ def test_config_validation():
         AnnealingConfig(schedule="linear")
     with pytest.raises(ConfigError):
         AnnealingConfig(n_particles=1)
+
+
+def test_equal_energies_give_uniform_weights_and_anneal_runs():
+    from posenet_hybrid.tracking.annealing import AnnealingConfig, anneal
+
+    E = torch.ones(20, dtype=torch.float64)
+    beta = adaptive_beta(E, 0.5)
+    w = normalized_weights(E, beta)
+    assert torch.isfinite(w).all() and torch.allclose(w, torch.full_like(w, 1 / 20))
+    x = torch.randn(20, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    res = anneal(lambda p: (torch.ones(len(p), dtype=p.dtype), p), x,
+                 AnnealingConfig(n_particles=20, n_layers=3), torch.Generator().manual_seed(1))
+    assert torch.isfinite(res.estimate).all()
