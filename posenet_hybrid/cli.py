@@ -24,9 +24,10 @@ from pathlib import Path
 
 #: commands whose --config is a settings file of their own (tracker, demo, LightningCLI)
 _OWN_CONFIG = ("demo", "track", "train-posebits")
-#: commands that compute on the CPU whatever --device says (they say so)
+#: commands that compute on the CPU whatever --device says (they say so; the trackers are not yet
+#: wired to move their modules to another device)
 _CPU_ONLY = ("synth", "annotate", "render-posebits", "evaluate", "bench", "estimate", "retrieve",
-             "posebit-model")
+             "posebit-model", "track")
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
