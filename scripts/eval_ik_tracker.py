@@ -145,11 +145,16 @@ def main(argv=None):
     rs_rows, ik_s = bench_rejection.run(max_draws=args.rs_draws, budget=20.0)
     bench_rejection.plot(rs_rows, ik_s, args.out / "fig5_15b.png")
 
-    # Fig. 5.16: sensor-noise models on the first sequence
-    noise_runs = {m: (per_seq[first_name]["ikst"] if m == base["noise"] else
-                      run("ikst", first, {**base, "noise": m}, args.frames))
-                  for m in ("none", "gaussian", "vmf")}
+    # Fig. 5.16: sensor-noise models, on every sequence (one seed each: a single run is noisy)
+    models = ("none", "gaussian", "vmf")
+    noise_all = {name: {m: (per_seq[name]["ikst"] if m == base["noise"] else
+                            run("ikst", seq, {**base, "noise": m}, args.frames)) for m in models}
+                 for name, seq in seqs.items()}
+    noise_runs = noise_all[first_name]
     noise = {m: r["validation_mean_deg"] for m, r in noise_runs.items()}
+    noise_by_seq = {name: {m: r["validation_mean_deg"] for m, r in runs.items()}
+                    for name, runs in noise_all.items()}
+    noise_mean = {m: sum(v[m] for v in noise_by_seq.values()) / len(noise_by_seq) for m in models}
     val_names = first.rig.names("validation")
     hip = next((k for k, n in enumerate(val_names) if "left" in n and ("thigh" in n or "upper_leg" in n)), 0)
     short = {"none": "NN", "gaussian": "GN", "vmf": "MFN"}
@@ -157,6 +162,7 @@ def main(argv=None):
                val_names[hip], first.fps, args.out / "fig5_16.png")
 
     summary = {"sequences": per_seq, "particles": sweep, "noise_models": noise,
+               "noise_models_by_sequence": noise_by_seq, "noise_models_mean": noise_mean,
                "rejection_vs_ik": {"rows": rs_rows, "ik_seconds_per_frame": ik_s},
                "files": [str(p) for p in args.mocap], "frames": args.frames, "config": base}
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -193,6 +199,9 @@ def main(argv=None):
           + f"; IK sampling {ik_s * 1e3:.1f} ms (thesis: up to 100 min vs 0.016 s); table in BENCHMARKS.md."
           f"\n\nFig. 5.16 ({first_name}), sensor-noise models for P: "
           + ", ".join(f"{m}: {v:.1f}°" for m, v in noise.items())
+          + "; per sequence (none / gaussian / vmf): "
+          + "; ".join(f"{n}: " + " / ".join(f"{v[m]:.1f}" for m in models) for n, v in noise_by_seq.items())
+          + "; mean over the sequences: " + ", ".join(f"{m}: {v:.1f}°" for m, v in noise_mean.items())
           + " (thesis: NN 26.8° > GN 13° > MFN 7.3°).\n")
     (args.out / "summary.md").write_text(md)
     print(md)
