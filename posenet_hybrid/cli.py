@@ -50,8 +50,7 @@ def _prescan(argv: list[str]) -> tuple[str | None, str | None]:
     return command, config
 
 
-def _option_config(parser: argparse.ArgumentParser, sub: argparse.ArgumentParser, command: str,
-                   path: Path) -> None:
+def _option_config(sub: argparse.ArgumentParser, command: str, path: Path) -> None:
     """Set ``sub``'s option defaults from the YAML file ``path`` (see ``_add_common``)."""
     import yaml
 
@@ -404,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         command, config = _prescan(argv)
         choices = parser._subparsers._group_actions[0].choices
         if config is not None and command in choices and command not in _OWN_CONFIG:
-            _option_config(parser, choices[command], command, Path(config))
+            _option_config(choices[command], command, Path(config))
         args = parser.parse_args(argv)
         if args.command in _CPU_ONLY and getattr(args, "device", "cpu") != "cpu":
             print(f"posenet-hybrid: note: '{args.command}' computes on the CPU; --device "

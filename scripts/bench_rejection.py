@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
 import time
 from pathlib import Path
 
+import bench_ik
 import torch
 from _benchlib import update_benchmarks_section
 
@@ -34,7 +34,7 @@ from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.geometry import quaternion
 from posenet_hybrid.sensors.imu import IMURig, sensor_orientations
 from posenet_hybrid.tracking.baselines import accept_within, rejection_sample, sensor_angle_errors
-from posenet_hybrid.tracking.manifold import ManifoldMap, perturb_sensors
+from posenet_hybrid.tracking.manifold import perturb_sensors
 
 TITLE = "Rejection sampling vs IK sampling (Fig. 5.15b)"
 N_PARTICLES = 200
@@ -95,24 +95,13 @@ def measure(k: int, sigma: float, sigma_t: float, max_draws: int, budget: float,
     return out
 
 
-def ik_seconds(repeats: int = 7, seed: int = 0) -> float:
-    """Median seconds to draw 200 manifold particles (vMF κ = 1000) for the 5 outdoor sensors."""
-    sk, rig = thesis31(), IMURig.thesis_outdoor()
-    chain = KinematicChain(sk, torch.float64)
-    x0 = centre_pose(seed)
-    R_BS = torch.eye(3, dtype=torch.float64).expand(5, 3, 3)
-    q = quaternion.from_matrix(sensor_orientations(chain, x0, rig, R_BS))[0]
-    mm = ManifoldMap(sk, rig, R_BS, dtype=torch.float64)
-    gen = torch.Generator().manual_seed(seed)
-    xa = mm.g(x0).expand(N_PARTICLES, -1) + 0.05 * torch.randn(N_PARTICLES, mm.active_dim, generator=gen,
-                                                             dtype=torch.float64)
-    mm.sample_manifold(xa, q, "vmf", 1000.0, generator=gen)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        mm.sample_manifold(xa, q, "vmf", 1000.0, generator=gen)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+def ik_seconds(repeats: int = 7) -> float:
+    """Median seconds to draw 200 manifold particles (vMF κ = 1000) for the 5 outdoor sensors,
+    float64, timed as ``scripts/bench_ik.py`` times them."""
+    mm, q, x_a0 = bench_ik.setup(torch.float64)
+    xa = bench_ik.particles(mm, x_a0, N_PARTICLES)
+    gen = torch.Generator().manual_seed(0)
+    return bench_ik.time_median(lambda: mm.sample_manifold(xa, q, "vmf", 1000.0, generator=gen), repeats)[0]
 
 
 def plot(rows: list[dict], ik_s: float, path: Path) -> None:

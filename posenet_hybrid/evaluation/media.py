@@ -74,11 +74,10 @@ def render_tracked(sequence, poses: torch.Tensor, skinning: bool = True) -> torc
     """Silhouettes ``(T, C, H, W)`` of ``poses (T, D)`` in the tracker's cameras ``sequence.cameras``."""
     from ..body.mesh import BodyMesh
     from ..data.render import render_silhouettes
+    from ..data.synth import _posed_vertices
 
     mesh = BodyMesh(sequence.skeleton)
-    with torch.no_grad():
-        verts = torch.cat([mesh.posed_vertices(poses[s:s + 32].to(mesh.vertices.dtype), skinning=skinning)
-                           for s in range(0, len(poses), 32)])
+    verts = _posed_vertices(mesh, poses.to(mesh.vertices.dtype), skinning)
     return render_silhouettes(verts, mesh.faces, sequence.cameras)
 
 

@@ -47,19 +47,18 @@ def sensor_angle_errors(chain: KinematicChain, x: torch.Tensor, bones: torch.Ten
     if x.dim() != 2:
         raise ShapeError(f"x must be (B, D), got {tuple(x.shape)}")
     missing = ~torch.isfinite(measured).flatten(1).all(1)
-    measured = torch.where(missing.view(-1, *([1] * (measured.dim() - 1))),
-                           torch.zeros_like(measured), measured)
-    if measured.shape[-1] == 4:
-        measured = measured + missing[:, None].to(measured) * torch.tensor([1.0, 0, 0, 0]).to(measured)
-    R_meas = quaternion.to_matrix(measured) if measured.shape[-1] == 4 else measured
+    if measured.shape[-1] == 4:                   # a lost sample stands in as the identity ...
+        identity = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=measured.dtype, device=measured.device)
+        R_meas = quaternion.to_matrix(torch.where(missing[:, None], identity, measured))
+    else:
+        R_meas = torch.where(missing[:, None, None], torch.eye(3, dtype=measured.dtype,
+                                                               device=measured.device), measured)
     if R_meas.shape != (len(bones), 3, 3):
         raise ShapeError(f"measured must be ({len(bones)}, 4) or ({len(bones)}, 3, 3), "
                          f"got {tuple(measured.shape)}")
     R_meas = R_meas.to(x)
-    R_meas = torch.where(missing[:, None, None].to(x.device), torch.eye(3, dtype=x.dtype, device=x.device),
-                         R_meas)
     theta = geodesic(sensor_orientations(chain, x, bones, R_BS), R_meas)
-    return torch.where(missing, torch.zeros_like(theta), theta)
+    return torch.where(missing.to(x.device), torch.zeros_like(theta), theta)   # ... and counts 0
 
 
 def piecewise_sensor_penalty(theta: torch.Tensor, knee_deg: float = 10.0, slope: float = 5.0
