@@ -27,7 +27,7 @@ from torch import nn
 
 from ..errors import FormatError, ShapeError, check_last_dims
 from . import so3
-from ._safe import eps_for, safe_norm
+from .vector import eps_for, safe_norm
 
 __all__ = [
     "PinholeCamera", "CameraRig", "stack_cameras", "project", "project_with_depth",

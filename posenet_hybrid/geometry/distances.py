@@ -13,7 +13,7 @@ import torch
 
 from ..errors import check_last_dims
 from . import quaternion
-from ._safe import safe_norm
+from .vector import safe_norm
 
 
 def geodesic(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:

@@ -4,6 +4,11 @@
 from a rotation (:func:`from_matrix`, :func:`from_axis_angle`) return the one
 with ``w ≥ 0``. Compare rotations on the group (:mod:`.distances`), not by
 component. All functions take any leading batch shape ``...``.
+
+The ``*_components`` kernels take a quaternion as its ``(w, x, y, z)`` tuple of
+component tensors (and vectors as ``(x, y, z)`` tuples, :data:`.vector.Vec`),
+broadcasting; see :mod:`.vector` for why. The tensor functions of the same name
+are the same arithmetic on ``(..., 4)`` tensors.
 """
 
 from __future__ import annotations
@@ -14,7 +19,10 @@ from pathlib import Path
 import torch
 
 from ..errors import FormatError, PosenetWarning, ShapeError, check_last_dims
-from ._safe import eps_for, safe_norm
+from .vector import Vec, cross_components, dot_components, eps_for, safe_norm
+
+Quat = tuple
+"""A quaternion as its ``(w, x, y, z)`` component tensors (broadcastable against each other)."""
 
 
 def identity(*shape: int, dtype=None, device=None) -> torch.Tensor:
@@ -24,6 +32,14 @@ def identity(*shape: int, dtype=None, device=None) -> torch.Tensor:
     return q
 
 
+def multiply_components(a: Quat, b: Quat) -> Quat:
+    """Hamilton product ``a ∘ b`` (Eq. 2.45) of (w, x, y, z) component tuples: ``4 × (...)``."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 def multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """Hamilton product ``q1 ∘ q2`` of ``(..., 4)`` (w, x, y, z) quaternions (broadcasting).
 
@@ -31,17 +47,12 @@ def multiply(q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """
     check_last_dims("q1", q1, (4,))
     check_last_dims("q2", q2, (4,))
-    w1, x1, y1, z1 = q1.unbind(-1)
-    w2, x2, y2, z2 = q2.unbind(-1)
-    return torch.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        dim=-1,
-    )
+    return torch.stack(multiply_components(q1.unbind(-1), q2.unbind(-1)), dim=-1)
+
+
+def conjugate_components(a: Quat) -> Quat:
+    """``(w, −x, −y, −z)`` of a (w, x, y, z) component tuple: the inverse rotation of a unit one."""
+    return (a[0], -a[1], -a[2], -a[3])
 
 
 def conjugate(q: torch.Tensor) -> torch.Tensor:
@@ -63,14 +74,52 @@ def normalize(q: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, unit, identity(dtype=q.dtype, device=q.device).expand_as(q))
 
 
+def normalize_components(a: Quat) -> Quat:
+    """``a / ‖a‖`` of a (w, x, y, z) component tuple; where ``‖a‖²`` is below the dtype's
+    smallest normal number ``a`` is returned unscaled (no division by 0, finite gradients).
+
+    Unlike :func:`normalize`, a zero quaternion stays zero (the hot-path kernel of
+    :meth:`~posenet_hybrid.tracking.manifold.ManifoldMap.g_inv`, whose inputs are unit up to
+    rounding).
+    """
+    n2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]
+    n = torch.sqrt(torch.where(n2 > torch.finfo(n2.dtype).tiny, n2, torch.ones_like(n2)))
+    return tuple(c / n for c in a)
+
+
+def rotate_components(q: Quat, v: Vec) -> Vec:
+    """Rotate the vector ``v`` (3 × ``(...)``) by the unit (w, x, y, z) quaternion ``q`` (4 × ``(...)``).
+
+    ``v + w t + u × t`` with ``u = (x, y, z)`` and ``t = 2 u × v``.
+    """
+    u = q[1:]
+    t = tuple(2 * c for c in cross_components(u, v))
+    ut = cross_components(u, t)
+    return tuple(v[i] + q[0] * t[i] + ut[i] for i in range(3))
+
+
 def rotate(q: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Rotate ``(..., 3)`` points by ``(..., 4)`` (w, x, y, z) unit quaternions."""
+    """Rotate ``(..., 3)`` points by ``(..., 4)`` (w, x, y, z) unit quaternions (broadcasting).
+
+    The formula of :func:`rotate_components` (which rounds differently in the last bit).
+    """
     check_last_dims("q", q, (4,))
     check_last_dims("p", p, (3,))
     q, p = torch.broadcast_tensors(q, torch.cat([torch.zeros_like(p[..., :1]), p], -1))
     w, u, p = q[..., :1], q[..., 1:], p[..., 1:]
     t = 2 * torch.cross(u, p, dim=-1)
     return p + w * t + torch.cross(u, t, dim=-1)
+
+
+def about_axis_components(theta: torch.Tensor, axis: Vec) -> Quat:
+    """``exp(θ ω̂)`` as the (w, x, y, z) components ``(cos θ/2, sin θ/2 · ω)`` (Eq. 2.43).
+
+    Args:
+        theta: ``(...)`` angles (radians).
+        axis: unit axis ``ω``, 3 × ``(...)`` (broadcasting with ``theta``).
+    """
+    s, c = torch.sin(0.5 * theta), torch.cos(0.5 * theta)
+    return (c, s * axis[0], s * axis[1], s * axis[2])
 
 
 def to_matrix(q: torch.Tensor) -> torch.Tensor:
@@ -139,11 +188,30 @@ def from_axis_angle(w: torch.Tensor) -> torch.Tensor:
     return torch.cat([cos_half, half_sinc * w], dim=-1)
 
 
+def to_axis_angle_components(q: Quat) -> Vec:
+    """Rotation vector (3 × ``(...)``) of a unit (w, x, y, z) component tuple, angle in ``[0, π]``.
+
+    ``θ = 2·atan2(|q_xyz|, |q_w|)`` with the sign of ``q`` flipped where ``w < 0``;
+    a series near the identity keeps values and gradients finite. The input is
+    not normalised (see :func:`to_axis_angle`).
+    """
+    sign = torch.where(q[0] < 0, -torch.ones_like(q[0]), torch.ones_like(q[0]))
+    w, v = q[0] * sign, tuple(c * sign for c in q[1:])
+    n2 = dot_components(v, v)
+    small = n2 < (1e-8 if w.dtype == torch.float64 else 1e-4)
+    n = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
+    ws = torch.where(small, w, torch.ones_like(w))  # w ≈ 1 where the series is used
+    factor = torch.where(small, 2 / ws - (2.0 / 3.0) * n2 / ws**3, 2 * torch.atan2(n, w) / n)
+    return tuple(factor * c for c in v)
+
+
 def to_axis_angle(q: torch.Tensor) -> torch.Tensor:
     """(w, x, y, z) quaternions ``(..., 4)`` → rotation vectors ``(..., 3)``, angle in ``[0, π]``.
 
     ``θ = 2·atan2(|q_xyz|, |q_w|)``: accurate near 0 and near π, gradients
-    finite at the identity.
+    finite at the identity. The quaternion is normalised first.
+    (:func:`to_axis_angle_components` is the same formula on components; the two
+    round differently in the last bit.)
     """
     check_last_dims("q", q, (4,))
     q = normalize(q)

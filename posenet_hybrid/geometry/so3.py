@@ -4,6 +4,9 @@ Rotation matrices act on column vectors (``p_s = R p_b``). Rotation vectors
 ``w = θ ω`` are axis times angle in radians. All functions take any leading
 batch shape ``...`` and keep values and gradients finite at ``θ = 0`` and
 near ``θ = π``.
+
+The ``*_components`` kernels take vectors as ``(x, y, z)`` tuples of
+broadcastable tensors (:data:`.vector.Vec`, see :mod:`.vector` for why).
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ from __future__ import annotations
 import torch
 
 from ..errors import check_last_dims
-from ._safe import eps_for
+from .vector import Vec, cross_components, dot_components, eps_for
 
 
 def hat(w: torch.Tensor) -> torch.Tensor:
@@ -42,11 +45,29 @@ def vee(W: torch.Tensor) -> torch.Tensor:
     )
 
 
-def _theta_coefficients(theta2: torch.Tensor):
-    """``A = sin θ/θ``, ``B = (1 − cos θ)/θ²``, ``C = (θ − sin θ)/θ³`` from ``θ²``.
+def rotate_about_axis_components(s: torch.Tensor, c: torch.Tensor, w: Vec, v: Vec) -> Vec:
+    """Rodrigues on a vector (Eq. 2.16): ``exp(θ ω̂) v = v cos θ + (ω × v) sin θ + ω (ωᵀv)(1 − cos θ)``.
 
-    Taylor series below a dtype-dependent threshold; the unused branch of each
-    ``torch.where`` sees a clamped argument so its gradient stays finite.
+    Args:
+        s, c: ``sin θ`` and ``cos θ``, ``(...)``.
+        w: unit axis ``ω``, 3 × ``(...)``.
+        v: the vector, 3 × ``(...)``.
+
+    Returns:
+        3 × ``(...)`` components of the rotated vector.
+    """
+    k = cross_components(w, v)
+    d = dot_components(w, v) * (1 - c)
+    return tuple(v[i] * c + k[i] * s + w[i] * d for i in range(3))
+
+
+def theta_coefficients(theta2: torch.Tensor):
+    """``A = sin θ/θ``, ``B = (1 − cos θ)/θ²``, ``C = (θ − sin θ)/θ³`` from ``θ²`` (any shape).
+
+    The coefficients of :func:`exp` (``I + A ŵ + B ŵ²``) and :func:`left_jacobian`
+    (``I + B ŵ + C ŵ²``). Taylor series below a dtype-dependent threshold; the
+    unused branch of each ``torch.where`` sees a clamped argument so its
+    gradient stays finite.
     """
     small = theta2 < (1e-6 if theta2.dtype == torch.float64 else 1e-3)
     t2 = torch.where(small, torch.ones_like(theta2), theta2)
@@ -69,7 +90,7 @@ def exp(w: torch.Tensor) -> torch.Tensor:
     """
     check_last_dims("w", w, (3,))
     W = hat(w)
-    A, B, _ = _theta_coefficients((w * w).sum(-1))
+    A, B, _ = theta_coefficients((w * w).sum(-1))
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
     return eye + A[..., None, None] * W + B[..., None, None] * (W @ W)
 
@@ -84,9 +105,22 @@ def left_jacobian(w: torch.Tensor) -> torch.Tensor:
         ``(..., 3, 3)``.
     """
     W = hat(w)
-    _, B, C = _theta_coefficients((w * w).sum(-1))
+    _, B, C = theta_coefficients((w * w).sum(-1))
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
     return eye + B[..., None, None] * W + C[..., None, None] * (W @ W)
+
+
+def _left_jacobian_inverse_coefficient(theta2: torch.Tensor) -> torch.Tensor:
+    """``D = (1 − A/(2B))/θ² = (1 − (θ/2) cot(θ/2))/θ²`` of :func:`left_jacobian_inverse` from ``θ²``.
+
+    Taylor series below a dtype-dependent threshold (finite values and gradients at 0).
+    """
+    small = theta2 < (1e-6 if theta2.dtype == torch.float64 else 1e-3)
+    t2 = torch.where(small, torch.ones_like(theta2), theta2)
+    half = 0.5 * torch.sqrt(t2)
+    # 1 - A/(2B) = 1 - θ sin θ / (2 (1 - cos θ)) = 1 - (θ/2) cot(θ/2)
+    return torch.where(small, 1 / 12 + theta2 / 720 + theta2**2 / 30240,
+                       (1 - half * torch.cos(half) / torch.sin(half)) / t2)
 
 
 def left_jacobian_inverse(w: torch.Tensor) -> torch.Tensor:
@@ -99,16 +133,27 @@ def left_jacobian_inverse(w: torch.Tensor) -> torch.Tensor:
         ``(..., 3, 3)``.
     """
     W = hat(w)
-    theta2 = (w * w).sum(-1)
-    small = theta2 < (1e-6 if w.dtype == torch.float64 else 1e-3)
-    t2 = torch.where(small, torch.ones_like(theta2), theta2)
-    t = torch.sqrt(t2)
-    # 1 - A/(2B) = 1 - θ sin θ / (2 (1 - cos θ)) = 1 - (θ/2) cot(θ/2)
-    half = 0.5 * t
-    D = torch.where(small, 1 / 12 + theta2 / 720 + theta2**2 / 30240,
-                    (1 - half * torch.cos(half) / torch.sin(half)) / t2)
+    D = _left_jacobian_inverse_coefficient((w * w).sum(-1))
     eye = torch.eye(3, dtype=w.dtype, device=w.device)
     return eye - 0.5 * W + D[..., None, None] * (W @ W)
+
+
+def left_jacobian_inverse_components(w: Vec, t: Vec) -> Vec:
+    """``V⁻¹(ω) t = t − ½ ω × t + D ω × (ω × t)`` on components (Eq. 2.22–2.23), ``|ω| ≤ π``.
+
+    The same map as ``left_jacobian_inverse(w) @ t`` without forming the matrix.
+
+    Args:
+        w: rotation vector, 3 × ``(...)``.
+        t: the vector it is applied to, 3 × ``(...)``.
+
+    Returns:
+        3 × ``(...)`` components.
+    """
+    D = _left_jacobian_inverse_coefficient(dot_components(w, w))
+    wt = cross_components(w, t)
+    wwt = cross_components(w, wt)
+    return tuple(t[i] - 0.5 * wt[i] + D * wwt[i] for i in range(3))
 
 
 def log(R: torch.Tensor) -> torch.Tensor:

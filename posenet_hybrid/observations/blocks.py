@@ -36,7 +36,7 @@ def _root_motion(xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     coefficients (and their small-angle series) of :mod:`~posenet_hybrid.geometry.so3`.
     """
     v, w = xi[:, :3].t(), xi[:, 3:].t()                                   # (3, B)
-    A, Bc, Cc = so3._theta_coefficients((w * w).sum(0))
+    A, Bc, Cc = so3.theta_coefficients((w * w).sum(0))
     zero = torch.zeros_like(w[0])
     W = torch.stack([torch.stack([zero, -w[2], w[1]]), torch.stack([w[2], zero, -w[0]]),
                      torch.stack([-w[1], w[0], zero])])                   # (3, 3, B)

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from ..errors import ShapeError
-from ..geometry._safe import safe_norm
+from ..geometry.vector import safe_norm
 
 __all__ = [
     "GaussianBackgroundModel",

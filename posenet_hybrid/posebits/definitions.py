@@ -41,7 +41,7 @@ import torch
 
 from ..body.skeleton import Skeleton
 from ..errors import ShapeError
-from ..geometry._safe import safe_norm
+from ..geometry.vector import safe_norm
 
 KINDS = ("distance", "angle", "relative")
 DIRECTIONS = ("left", "right", "above", "below", "front", "behind")

@@ -31,7 +31,7 @@ import torch
 
 from ..errors import ShapeError, check_last_dims
 from ..geometry import quaternion
-from ..geometry._safe import safe_norm
+from ..geometry.vector import safe_norm
 
 __all__ = [
     "VonMisesFisher",

@@ -19,9 +19,10 @@ gimbal lock): a free angle is returned as 0, square roots and ``atan2`` are
 guarded. Validity flags say whether a solution exists; they never raise.
 
 The arithmetic runs on separate x, y, z component tensors (the ``_``-prefixed
-kernels, also used by :mod:`posenet_hybrid.tracking.manifold`): on the CPU,
-reductions over a trailing dimension of size 3 and batched 3×3 products cost
-far more than plain element-wise operations on contiguous rows.
+kernels, also used by :mod:`posenet_hybrid.tracking.manifold`, on the vector
+kernels of :mod:`posenet_hybrid.geometry.vector` and :mod:`~posenet_hybrid.geometry.so3`):
+on the CPU, reductions over a trailing dimension of size 3 and batched 3×3
+products cost far more than plain element-wise operations on contiguous rows.
 """
 
 from __future__ import annotations
@@ -31,11 +32,15 @@ import math
 import torch
 
 from ..errors import ShapeError, check_last_dims
+from ..geometry import so3
+from ..geometry.so3 import rotate_about_axis_components as rotate
+from ..geometry.vector import Vec
+from ..geometry.vector import cross_components as cross
+from ..geometry.vector import dot_components as dot
 
 __all__ = ["axis_rotation", "select", "solve_ball_joint", "subproblem1", "subproblem2", "wrap_to"]
 
 _TWO_PI = 2 * math.pi
-Vec = tuple  # (x, y, z) component tensors (broadcastable)
 
 
 def _default_tol(dtype: torch.dtype, tol: float | None) -> float:
@@ -46,21 +51,6 @@ def _default_tol(dtype: torch.dtype, tol: float | None) -> float:
 
 
 # --------------------------------------------------------------------------- component algebra
-def _dot(a: Vec, b: Vec) -> torch.Tensor:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _rotate(s: torch.Tensor, c: torch.Tensor, w: Vec, v: Vec) -> Vec:
-    """Rodrigues on a vector: ``exp(θ ω̂) v = v cos θ + (ω × v) sin θ + ω (ωᵀv)(1 − cos θ)``."""
-    k = _cross(w, v)
-    d = _dot(w, v) * (1 - c)
-    return tuple(v[i] * c + k[i] * s + w[i] * d for i in range(3))
-
-
 def _split(t: torch.Tensor) -> Vec:
     return tuple(t.unbind(-1))
 
@@ -96,10 +86,10 @@ def _sp1(p: Vec, q: Vec, w: Vec, tol: float, need_valid: bool = True):
     Uses ``ωᵀ(p' × q') = ωᵀ(p × q)`` and ``p'·q' = p·q − (ωᵀp)(ωᵀq)`` (Eq. 5.27–5.28
     without forming the projections).
     """
-    wp, wq = _dot(w, p), _dot(w, q)
-    s = _dot(w, _cross(p, q))                              # Eq. (5.28)
-    c = _dot(p, q) - wp * wq
-    pp, qq = _dot(p, p), _dot(q, q)
+    wp, wq = dot(w, p), dot(w, q)
+    s = dot(w, cross(p, q))                              # Eq. (5.28)
+    c = dot(p, q) - wp * wq
+    pp, qq = dot(p, p), dot(q, q)
     scale2 = torch.maximum(pp, qq)
     theta = _atan2(s, c, scale2)                           # Eq. (5.29)
     if not need_valid:
@@ -120,24 +110,24 @@ def _sp2(p: Vec, q: Vec, w1: Vec, w2: Vec, tol: float):
     projections ``ω2ᵀc = ω2ᵀp``, ``ω1ᵀc = ω1ᵀq`` that hold by construction
     (Eq. 5.21), Eq. (5.28) is linear in ``±γ``.
     """
-    w12 = _dot(w1, w2)
-    x = _cross(w1, w2)
-    n2 = _dot(x, x)                                        # ‖ω1 × ω2‖² = 1 − (ω1ᵀω2)²
+    w12 = dot(w1, w2)
+    x = cross(w1, w2)
+    n2 = dot(x, x)                                        # ‖ω1 × ω2‖² = 1 − (ω1ᵀω2)²
     parallel = n2 <= tol
     den = torch.where(parallel, torch.ones_like(n2), n2)
-    w1q, w2p = _dot(w1, q), _dot(w2, p)
+    w1q, w2p = dot(w1, q), dot(w2, p)
     alpha = (w1q - w12 * w2p) / den                        # Eq. (5.22)
     beta = (w2p - w12 * w1q) / den
-    pp, qq = _dot(p, p), _dot(q, q)
+    pp, qq = dot(p, p), dot(q, q)
     g2n = pp - alpha * alpha - beta * beta - 2 * alpha * beta * w12   # γ²‖ω1 × ω2‖², Eq. (5.23)
     gamma = _safe_sqrt(g2n / den)                          # Eq. (5.24), clamped at 0
     b = tuple(alpha * w1[i] + beta * w2[i] for i in range(3))          # Eq. (5.20) without γ
     # exp(θ2 ω̂2) p = c:  sin ∝ ω2ᵀ(p × c),  cos ∝ p·c − (ω2ᵀp)²
-    s2b, s2x = _dot(w2, _cross(p, b)), _dot(w2, _cross(p, x))
-    c2b, c2x = _dot(p, b) - w2p * w2p, _dot(p, x)
+    s2b, s2x = dot(w2, cross(p, b)), dot(w2, cross(p, x))
+    c2b, c2x = dot(p, b) - w2p * w2p, dot(p, x)
     # exp(θ1 ω̂1) c = q:  sin ∝ ω1ᵀ(c × q),  cos ∝ c·q − (ω1ᵀq)²
-    s1b, s1x = _dot(w1, _cross(b, q)), _dot(w1, _cross(x, q))
-    c1b, c1x = _dot(b, q) - w1q * w1q, _dot(x, q)
+    s1b, s1x = dot(w1, cross(b, q)), dot(w1, cross(x, q))
+    c1b, c1x = dot(b, q) - w1q * w1q, dot(x, q)
     scale2 = torch.maximum(pp, qq)
     out = []
     for g in (gamma, -gamma):
@@ -155,14 +145,14 @@ def _ball(q3: Vec, u: Vec, a1: Vec, a2: Vec, a3: Vec, p3: Vec, tol: float):
     Returns two ``(θ1, θ2, θ3)`` solutions and the validity of subproblem 2.
     """
     pairs, valid = _sp2(a3, q3, a1, a2, tol)               # Eq. (5.16)
-    n3 = _cross(a3, p3)
+    n3 = cross(a3, p3)
     out = []
     for t1, t2 in pairs:
         # v = R' p3 = exp(−θ2 ω̂2) exp(−θ1 ω̂1) R p3 = exp(θ3 ω̂3) p3      (Eq. 5.30)
-        v = _rotate(-torch.sin(t1), torch.cos(t1), a1, u)
-        v = _rotate(-torch.sin(t2), torch.cos(t2), a2, v)
+        v = rotate(-torch.sin(t1), torch.cos(t1), a1, u)
+        v = rotate(-torch.sin(t2), torch.cos(t2), a2, v)
         # subproblem 1 for θ3 (Eq. 5.31–5.32): ω3ᵀ(p3 × v) = (ω3 × p3)·v, p3·v (p3 ⊥ ω3)
-        out.append((t1, t2, _atan2(_dot(n3, v), _dot(p3, v))))
+        out.append((t1, t2, _atan2(dot(n3, v), dot(p3, v))))
     return out, valid
 
 
@@ -218,10 +208,7 @@ def _center(lo, hi):
 # --------------------------------------------------------------------------- public API
 def axis_rotation(theta: torch.Tensor, axis: torch.Tensor) -> torch.Tensor:
     """``exp(θ ω̂)`` by Rodrigues' formula (Eq. 2.16) for unit axes: ``(...), (..., 3) -> (..., 3, 3)``."""
-    check_last_dims("axis", axis, (3,))
-    x, y, z = axis.unbind(-1)
-    o = torch.zeros_like(x)
-    K = torch.stack([o, -z, y, z, o, -x, -y, x, o], -1).reshape(*axis.shape[:-1], 3, 3)
+    K = so3.hat(axis)
     s, c = torch.sin(theta)[..., None, None], torch.cos(theta)[..., None, None]
     eye = torch.eye(3, dtype=K.dtype, device=K.device)
     return eye + s * K + (1 - c) * (K @ K)

@@ -34,6 +34,12 @@ from torch import nn
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, ShapeError, check_last_dims
 from ..geometry import quaternion, so3
+from ..geometry.quaternion import about_axis_components as q_axis
+from ..geometry.quaternion import conjugate_components as q_conj
+from ..geometry.quaternion import multiply_components as q_mul
+from ..geometry.quaternion import normalize_components as q_normalize
+from ..geometry.quaternion import rotate_components as q_rotate
+from ..geometry.quaternion import to_axis_angle_components as q_log
 from ..sensors.imu import IMURig
 from ..sensors.vmf import perturb_quaternions
 from . import ik
@@ -210,64 +216,6 @@ def _as_quaternions(sensors: torch.Tensor, S: int) -> torch.Tensor:
     if sensors.shape[-1:] == (4,) and sensors.dim() >= 2 and sensors.shape[-2] == S:
         return sensors
     return quaternion.from_matrix(_as_rotations(sensors, S))
-
-
-# Quaternion algebra on (w, x, y, z) component tensors (broadcasting), for the hot path of g⁻¹.
-def _qmul(a: tuple, b: tuple) -> tuple:
-    """Hamilton product ``a ∘ b`` (Eq. 2.45)."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-def _qconj(a: tuple) -> tuple:
-    return (a[0], -a[1], -a[2], -a[3])
-
-
-def _qnormalize(a: tuple) -> tuple:
-    n2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]
-    n = torch.sqrt(torch.where(n2 > torch.finfo(n2.dtype).tiny, n2, torch.ones_like(n2)))
-    return tuple(c / n for c in a)
-
-
-def _qrot(q: tuple, v: tuple) -> tuple:
-    """Rotate vector components ``v`` by the unit quaternion ``q``: ``v + w t + u × t``, ``t = 2u × v``."""
-    u = q[1:]
-    t = tuple(2 * c for c in ik._cross(u, v))
-    ut = ik._cross(u, t)
-    return tuple(v[i] + q[0] * t[i] + ut[i] for i in range(3))
-
-
-def _qaxis(theta: torch.Tensor, axis: torch.Tensor) -> tuple:
-    """``exp(θ ω̂)`` as a quaternion ``(cos θ/2, sin θ/2 · ω)``; θ ``(L, B)``, axis ``(L, 3)``."""
-    s, c = torch.sin(0.5 * theta), torch.cos(0.5 * theta)
-    return (c, s * axis[:, 0, None], s * axis[:, 1, None], s * axis[:, 2, None])
-
-
-def _qlog(q: tuple) -> tuple:
-    """Rotation vector of a unit quaternion, angle in [0, π] (as :func:`quaternion.to_axis_angle`)."""
-    sign = torch.where(q[0] < 0, -torch.ones_like(q[0]), torch.ones_like(q[0]))
-    w, v = q[0] * sign, tuple(c * sign for c in q[1:])
-    n2 = ik._dot(v, v)
-    small = n2 < (1e-8 if w.dtype == torch.float64 else 1e-4)
-    nrm = torch.sqrt(torch.where(small, torch.ones_like(n2), n2))
-    ws = torch.where(small, w, torch.ones_like(w))
-    f = torch.where(small, 2 / ws - (2.0 / 3.0) * n2 / ws**3, 2 * torch.atan2(nrm, w) / nrm)
-    return tuple(f * c for c in v)
-
-
-def _left_jacobian_inverse_apply(w: tuple, t: tuple) -> tuple:
-    """``V⁻¹(ω) t = t − ½ ω × t + D ω × (ω × t)``, ``D = (1 − (θ/2)cot(θ/2))/θ²`` (Eq. 2.22–2.23)."""
-    th2 = ik._dot(w, w)
-    small = th2 < (1e-6 if th2.dtype == torch.float64 else 1e-3)
-    t2 = torch.where(small, torch.ones_like(th2), th2)
-    half = 0.5 * torch.sqrt(t2)
-    D = torch.where(small, 1 / 12 + th2 / 720 + th2**2 / 30240,
-                    (1 - half * torch.cos(half) / torch.sin(half)) / t2)
-    wt = ik._cross(w, t)
-    wwt = ik._cross(w, wt)
-    return tuple(t[i] - 0.5 * wt[i] + D * wwt[i] for i in range(3))
 
 
 class ManifoldMap(nn.Module):
@@ -505,18 +453,18 @@ class ManifoldMap(nn.Module):
 
         def targets(sens: torch.Tensor) -> tuple:
             """Sensor bone orientations q_TS ∘ q_BSᶜ (Eq. 5.11) of sensors ``sens``: 4 × (L, B)."""
-            qs = _qnormalize(qc.index_select(1, sens).unbind(0))
+            qs = q_normalize(qc.index_select(1, sens).unbind(0))
             if self._identity_offsets:
                 return qs
-            return _qmul(qs, _qconj(tuple(qBS[sens, k, None] for k in range(4))))
+            return q_mul(qs, q_conj(tuple(qBS[sens, k, None] for k in range(4))))
 
         def chain_product(name: str, table: torch.Tensor, start: tuple | None = None) -> tuple | None:
             """Π_k exp(θ_k ω̂_k) along a padded DoF chain, as a quaternion (Eq. 5.2)."""
             idx, ax = getattr(self, f"_{name}_idx"), self._buf(f"_{name}_ax", xa)
             out = start
             for k in range(idx.shape[0]):
-                f = _qaxis(table.index_select(0, idx[k]), ax[k])
-                out = f if out is None else _qmul(out, f)
+                f = q_axis(table.index_select(0, idx[k]), tuple(ax[k][:, c, None] for c in range(3)))
+                out = f if out is None else q_mul(out, f)
             return out
 
         valid = torch.ones(S, B, dtype=torch.bool, device=xa.device)
@@ -525,9 +473,9 @@ class ManifoldMap(nn.Module):
             q_root = targets(sens)
             below = chain_product("root_below", table)
             if below is not None:
-                q_root = _qmul(q_root, _qconj(below))
+                q_root = q_mul(q_root, q_conj(below))
             q_root = tuple(c[0] for c in q_root)
-            w_root = _qlog(q_root)
+            w_root = q_log(q_root)
         else:
             w_root = tuple(xa[:, 3 + k] for k in range(3))
             q_root = tuple(quaternion.from_axis_angle(xa[:, 3:6]).unbind(-1))
@@ -535,13 +483,13 @@ class ManifoldMap(nn.Module):
             sens = getattr(self, f"_sens{k}")
             A = chain_product(f"above{k}", table, tuple(c[None] for c in q_root))
             Bq = chain_product(f"below{k}", table)
-            qj = _qmul(_qconj(A), targets(sens))            # R_j = (R_root Π above)ᵀ R_TB (Π below)ᵀ
+            qj = q_mul(q_conj(A), targets(sens))            # R_j = (R_root Π above)ᵀ R_TB (Π below)ᵀ
             if Bq is not None:
-                qj = _qmul(qj, _qconj(Bq))                  # Eq. (5.13)
+                qj = q_mul(qj, q_conj(Bq))                  # Eq. (5.13)
             axes, p3 = self._buf(f"_axes{k}", xa), self._buf(f"_p3{k}", xa)
             a = [tuple(axes[m, :, c, None] for c in range(3)) for m in range(3)]
             pv = tuple(p3[:, c, None] for c in range(3))
-            sols, ok = ik._ball(_qrot(qj, a[2]), _qrot(qj, pv), *a, pv, tol)   # Eq. (5.14)–(5.32)
+            sols, ok = ik._ball(q_rotate(qj, a[2]), q_rotate(qj, pv), *a, pv, tol)   # Eq. (5.14)–(5.32)
             valid[sens] = ok
             dofs = getattr(self, f"_dofs{k}")                                  # (3, L)
             ref = None if refT is None else [refT.index_select(0, 6 + dofs[m]) for m in range(3)]
@@ -553,9 +501,9 @@ class ManifoldMap(nn.Module):
             table = table.index_copy(0, dofs.reshape(-1), torch.stack(ang, 0).reshape(-1, B))
         # root twist (v, ω) with the root joint at the active position p: t = p − R q0, v = V⁻¹(ω) t
         q0 = self._buf("rest_root", xa)
-        Rq0 = _qrot(q_root, (q0[0], q0[1], q0[2]))
+        Rq0 = q_rotate(q_root, (q0[0], q0[1], q0[2]))
         t = tuple(xa[:, c] - Rq0[c] for c in range(3))
-        v = _left_jacobian_inverse_apply(w_root, t)
+        v = so3.left_jacobian_inverse_components(w_root, t)
         x = torch.cat([torch.stack([*v, *w_root], 0), table[:n]], 0).T.contiguous()
         x = x.reshape(*lead, D)
         return (x, valid.T.reshape(*lead, S)) if return_valid else x

@@ -310,3 +310,69 @@ def test_property_rotate_equals_matrix_product(v, p):
     p = torch.tensor(p, dtype=torch.float64)
     out = Q.rotate(Q.normalize(q), p)
     np.testing.assert_allclose(out.numpy(), (Q.to_matrix(q) @ p).numpy(), atol=1e-12)
+
+
+# --------------------------------------------------------------------------- component kernels
+def _comps(t: torch.Tensor) -> tuple:
+    return tuple(t.unbind(-1))
+
+
+def _stack(c: tuple) -> torch.Tensor:
+    return torch.stack(torch.broadcast_tensors(*c), -1)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_component_kernels_match_scipy(dtype):
+    """multiply / conjugate / rotate / to_axis_angle on (w, x, y, z) component tuples."""
+    shape = (7,)
+    r1, r2 = _rotations(shape, 3), _rotations(shape, 4)
+    q1, q2 = _quats(r1, shape, dtype), _quats(r2, shape, dtype)
+    _close_up_to_sign(_stack(Q.multiply_components(_comps(q1), _comps(q2))),
+                      (r1 * r2).as_quat(scalar_first=True), dtype)
+    _close_up_to_sign(_stack(Q.conjugate_components(_comps(q1))), r1.inv().as_quat(scalar_first=True),
+                      dtype)
+    p = np.random.default_rng(0).normal(size=(7, 3))
+    _close(_stack(Q.rotate_components(_comps(q1), _comps(torch.tensor(p, dtype=dtype)))),
+           r1.apply(p), dtype)
+    _close(_stack(Q.to_axis_angle_components(_comps(q1))), r1.as_rotvec(), dtype)
+    _close(_stack(Q.to_axis_angle_components(_comps(-q1))), r1.as_rotvec(), dtype)  # q ~ −q
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("angle", EDGE_ANGLES)
+def test_about_axis_and_axis_angle_components_at_edge_angles(dtype, angle):
+    for axis in AXES:
+        u = _unit(axis)
+        ref = Rotation.from_rotvec(u * angle)
+        theta = torch.tensor(angle, dtype=dtype)
+        q = _stack(Q.about_axis_components(theta, _comps(torch.tensor(u, dtype=dtype))))
+        _close_up_to_sign(q, ref.as_quat(scalar_first=True), dtype)
+        w = _stack(Q.to_axis_angle_components(_comps(q)))
+        _close(Q.to_matrix(Q.from_axis_angle(w)), ref.as_matrix(), dtype)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_component_kernels_equal_tensor_functions(dtype):
+    q1, q2 = _quats(_rotations((5,), 8), (5,), dtype), _quats(_rotations((5,), 9), (5,), dtype)
+    assert torch.equal(_stack(Q.multiply_components(_comps(q1), _comps(q2))), Q.multiply(q1, q2))
+    p = torch.randn(5, 3, dtype=dtype, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(_stack(Q.rotate_components(_comps(q1), _comps(p))), Q.rotate(q1, p))
+    torch.testing.assert_close(_stack(Q.to_axis_angle_components(_comps(q1))), Q.to_axis_angle(q1))
+    s = 3.0 * q1
+    torch.testing.assert_close(_stack(Q.normalize_components(_comps(s))), q1)
+    zero = _stack(Q.normalize_components(_comps(torch.zeros(2, 4, dtype=dtype))))
+    assert torch.equal(zero, torch.zeros(2, 4, dtype=dtype))  # no division by 0
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("angle", [0.0, 1e-8, math.pi - 1e-6, math.pi])
+def test_component_kernel_gradients_finite_at_singular_points(dtype, angle):
+    weights3 = torch.tensor([1.0, -2.0, 3.0], dtype=dtype)
+    for axis in AXES:
+        q = Q.from_axis_angle(torch.tensor(_unit(axis) * angle, dtype=dtype))
+        q = q.detach().requires_grad_(True)
+        (_stack(Q.to_axis_angle_components(_comps(q))) * weights3).sum().backward()
+        assert torch.isfinite(q.grad).all()
+        z = torch.zeros(4, dtype=dtype, requires_grad=True)
+        (_stack(Q.normalize_components(_comps(z))) * torch.arange(1.0, 5.0, dtype=dtype)).sum().backward()
+        assert torch.isfinite(z.grad).all()

@@ -336,3 +336,59 @@ def test_property_log_inverts_exp_in_principal_range(w):
         w = w / n * (n % (math.pi - 1e-3))
     out = so3.log(so3.exp(torch.tensor(w)))
     np.testing.assert_allclose(out.numpy(), w, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- component kernels
+def _comps(t: torch.Tensor) -> tuple:
+    return tuple(t.unbind(-1))
+
+
+def _stack(c: tuple) -> torch.Tensor:
+    return torch.stack(torch.broadcast_tensors(*c), -1)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("angle", EDGE_ANGLES)
+def test_rotate_about_axis_components_matches_scipy(dtype, angle):
+    v = np.array([[0.3, -1.2, 0.8], [1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    for axis in AXES:
+        u = _unit(axis)
+        theta = torch.tensor(angle, dtype=dtype)
+        out = so3.rotate_about_axis_components(torch.sin(theta), torch.cos(theta),
+                                               _comps(torch.tensor(u, dtype=dtype)),
+                                               _comps(torch.tensor(v, dtype=dtype)))
+        _close(_stack(out), Rotation.from_rotvec(u * angle).apply(v), dtype)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("angle", [0.0, 1e-8, 1e-3, 0.02, 1.0, 3.0, math.pi - 1e-6])
+def test_left_jacobian_inverse_components(dtype, angle):
+    """``V⁻¹(ω) t`` on components equals the matrix of Eq. (2.22–2.23) applied to t."""
+    w = _unit((0.2, -0.7, 0.4)) * angle
+    t = np.array([[0.5, -0.1, 2.0], [0.0, 0.0, 0.0], [-1.0, 3.0, 0.2]])
+    ref = np.linalg.inv(_reference_left_jacobian(w)) @ t.T
+    wt = torch.tensor(w, dtype=dtype)
+    out = so3.left_jacobian_inverse_components(_comps(wt[None]), _comps(torch.tensor(t, dtype=dtype)))
+    _close(_stack(out), ref.T, dtype)
+    Vinv = so3.left_jacobian_inverse(wt)
+    torch.testing.assert_close(_stack(out), (Vinv @ torch.tensor(t, dtype=dtype).T).T)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_left_jacobian_inverse_components_gradient_finite_at_zero(dtype):
+    w = torch.zeros(3, dtype=dtype, requires_grad=True)
+    t = torch.tensor([1.0, -2.0, 0.5], dtype=dtype)
+    _stack(so3.left_jacobian_inverse_components(_comps(w), _comps(t))).sum().backward()
+    assert torch.isfinite(w.grad).all()
+
+
+def test_theta_coefficients_series_and_closed_form_agree():
+    """A, B, C of Rodrigues and of the left Jacobian on both sides of the float64 series
+    threshold (θ = 1e-3), against cancellation-free references. Just above the threshold the
+    closed forms of B and C lose ~eps/θ² to cancellation (~1e-10), the series ~θ⁶ below it."""
+    for th in (1e-4, 9.9e-4, 1.01e-3, 0.5, 3.0):
+        A, B, C = so3.theta_coefficients(torch.tensor(th * th, dtype=torch.float64))
+        c_ref = (1 / 6 - th**2 / 120 + th**4 / 5040) if th < 1e-2 else (th - math.sin(th)) / th**3
+        assert abs(float(A) - math.sin(th) / th) < 1e-14
+        assert abs(float(B) - 2 * math.sin(th / 2) ** 2 / th**2) < 1e-10
+        assert abs(float(C) - c_ref) < 1e-10
