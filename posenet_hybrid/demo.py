@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import torch
 
@@ -24,6 +26,8 @@ from .body.formats import write_bvh
 from .body.kinematics import KinematicChain
 from .body.presets import thesis31
 from .data.procedural import MOTIONS, procedural_motion
+from .errors import ConfigError
+from .settings import YAMLSettings
 
 
 def _progress(iterable, desc: str):
@@ -93,10 +97,7 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
         for suite, seq, trackers in (("indoor", indoor, ("video-local", "lht")),
                                      ("outdoor", outdoor, ("video-global", "ikst"))):
             for name in trackers:
-                cfg = "configs/lht.yaml" if name in ("lht", "video-local") else small
-                if isinstance(cfg, str) and not Path(cfg).exists():
-                    cfg = {"jacobian": "analytic", "per_camera": 80, "icp_rounds": 3,
-                           "lm_iterations": 3}
+                cfg = None if name in ("lht", "video-local") else small  # None: the defaults
                 res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
                 m = evaluate_sequence(seq, res.poses, res.fps)
                 results[(suite, name)] = (seq, res.poses)
@@ -247,25 +248,27 @@ def _plot_posebits(names, acc, const, path: Path) -> None:
     plt.close(fig)
 
 
-def _read_settings(path: Path, defaults: dict) -> dict:
-    """The demo's YAML settings (keys of ``defaults`` only), with errors naming the file."""
-    import yaml
+@dataclass
+class DemoSettings(YAMLSettings):
+    """Settings of the demo (``posenet-hybrid demo --config FILE --set key=value``).
 
-    from .errors import ConfigError
+    Attributes:
+        seconds: length of each procedural motion (None: 2 s with ``quick``, else 4 s).
+        motions: the procedural motions to show, from :data:`~.data.procedural.MOTIONS`
+            (None: the first three with ``quick``, else all).
+    """
 
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: cannot read the demo settings: {e}") from None
-    if not isinstance(data, dict) or set(data) - set(defaults):
-        raise ConfigError(f"{path}: expected a mapping with keys from {sorted(defaults)}, got "
-                          f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
-    if "motions" in data and (not isinstance(data["motions"], list)
-                              or set(data["motions"]) - set(MOTIONS)):
-        raise ConfigError(f"{path}: motions must be a list from {list(MOTIONS)}")
-    if "seconds" in data and not (isinstance(data["seconds"], (int, float)) and data["seconds"] > 0):
-        raise ConfigError(f"{path}: seconds must be a positive number")
-    return data
+    SECTION: ClassVar[str] = "demo"
+
+    seconds: float | None = None
+    motions: list[str] | None = None
+
+    def __post_init__(self):
+        if self.motions is not None and (not isinstance(self.motions, (list, tuple))
+                                         or set(self.motions) - set(MOTIONS)):
+            raise ConfigError(f"motions must be a list from {list(MOTIONS)}, got {self.motions!r}")
+        if self.seconds is not None and not self.seconds > 0:
+            raise ConfigError(f"seconds must be a positive number, got {self.seconds!r}")
 
 
 def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "cpu",
@@ -276,16 +279,16 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
         out: output directory (created).
         quick: fewer and shorter motions.
         device: torch device for the kinematics.
-        config: optional YAML file overriding ``seconds`` and ``motions``.
+        config: :class:`DemoSettings`, a dict of them or a YAML file (None: the defaults).
     """
     from .body.mesh import BodyMesh
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"seconds": 2.0 if quick else 4.0,
-                "motions": list(MOTIONS[:3] if quick else MOTIONS)}
-    if config is not None:
-        settings.update(_read_settings(Path(config), settings))
+    cfg = DemoSettings.load(config)
+    settings = {"seconds": cfg.seconds if cfg.seconds is not None else (2.0 if quick else 4.0),
+                "motions": list(cfg.motions if cfg.motions is not None
+                                else (MOTIONS[:3] if quick else MOTIONS))}
     skel = thesis31()
     chain = KinematicChain(skel, dtype=torch.float64).to(device)
     rows, motions, joints = [], [], []

@@ -8,7 +8,7 @@ a 3D pose).
 
 Modules:
     :mod:`.store`   SQLite store of the answers (WAL, one transaction per answer, resume).
-    :mod:`.server`  the local web app and the ``posenet-hybrid annotate`` command.
+    :mod:`.server`  the local web app (:func:`~.server.serve`; the command: ``posenet_hybrid.cli.annotate``).
     :mod:`.helpers` helper pictures: the body model in a pose where a posebit is true and
                     one where it is false.
     :mod:`.export`  majority merge of annotators into the trainer's CSV, agreement

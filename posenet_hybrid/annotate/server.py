@@ -1,4 +1,4 @@
-"""The posebit annotation web app (thesis §6.6, Fig. 6.8) and the ``annotate`` command.
+"""The posebit annotation web app (thesis §6.6, Fig. 6.8), served by the ``annotate`` command.
 
 ``posenet-hybrid annotate --images DIR --posebits SET --db labels.sqlite`` serves, on
 ``http://127.0.0.1:8765/`` by default, a page that shows one image at a time with the
@@ -502,26 +502,38 @@ class AnnotationServer(ThreadingHTTPServer):
         return t
 
 
-# --------------------------------------------------------------------------- CLI
-def _cmd_annotate(args) -> int:
+# --------------------------------------------------------------------------- serving
+def serve(images, db, *, posebits="thesis", host: str = "127.0.0.1", port: int = 8765,
+          helpers_dir=None, helpers: bool = True, helper_poses: int = 1500, mocap_db=None,
+          page_size: int = PAGE_SIZE) -> None:
+    """Serve an annotation campaign until Ctrl-C or SIGTERM (``posenet-hybrid annotate``).
+
+    Binds first (a used port fails at once, before anything is read or created), then
+    prepares the posebits and images of :class:`AnnotationApp` and prints the address.
+
+    Args:
+        images: folder of the images to label.
+        db: SQLite file of the answers (created if missing).
+        posebits: a spec of :func:`~posenet_hybrid.annotate.load_posebits` or a list of posebits.
+        host, port: the address to bind (127.0.0.1 unless told otherwise).
+        helpers_dir, helpers, helper_poses, mocap_db, page_size: see :class:`AnnotationApp`.
+
+    Raises:
+        ConfigError: the port is in use or the address is bad; bad posebit specs.
+    """
     from . import load_posebits
 
-    if args.images is None or args.db is None:
-        raise ConfigError("annotate needs --images DIR and --db FILE (or: annotate export ...)")
-    posebits = load_posebits(args.posebits)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s: %(message)s", stream=sys.stderr)
-    server = AnnotationServer(args.host, args.port)  # bind first: a used port fails at once
+    posebits = load_posebits(posebits) if isinstance(posebits, (str, Path)) else list(posebits)
+    server = AnnotationServer(host, port)  # bind first: a used port fails at once
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # stop as on Ctrl-C
     try:
-        print(f"preparing {len(posebits)} posebits and the images in {args.images} ...", flush=True)
-        server.app = AnnotationApp(args.images, posebits, args.db, args.helpers_dir, args.mocap_db,
-                                   args.page_size, helpers=not args.no_helpers,
-                                   helper_random=args.helper_poses)
+        print(f"preparing {len(posebits)} posebits and the images in {images} ...", flush=True)
+        server.app = AnnotationApp(images, posebits, db, helpers_dir, mocap_db, page_size,
+                                   helpers=helpers, helper_random=helper_poses)
         app = server.app
         print(f"{len(app.images)} images, {len(app.bad)} unreadable (skipped), "
-              f"{len(posebits)} posebits in {len(app.pages)} pages; answers go to {args.db}")
+              f"{len(posebits)} posebits in {len(app.pages)} pages; answers go to {db}")
         for name, why in app.bad:
             print(f"  skipped {name}: {why}")
         print(f"open {server.url}  (Ctrl-C stops; every answer is already saved)", flush=True)
@@ -530,56 +542,7 @@ def _cmd_annotate(args) -> int:
         print("\nstopped", flush=True)
     finally:
         server.server_close()
-    return 0
 
 
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
-
-
-def _cmd_export(args) -> int:
-    from .export import export_labels
-
-    if args.db is None or args.out is None:
-        raise ConfigError("annotate export needs --db FILE and --out FILE.csv")
-    export_labels(args.db, args.out, echo=not args.quiet)
-    return 0
-
-
-def register_cli(subparsers) -> None:
-    """Add the ``annotate`` subcommand (and ``annotate export``) to argparse ``subparsers``."""
-    p = subparsers.add_parser("annotate", help="label images with posebits in a local web app",
-                              description=__doc__.splitlines()[0])
-    p.add_argument("--images", type=Path, help="folder of the images to label")
-    p.add_argument("--posebits", default="thesis",
-                   help="posebit set: thesis, thesis:N, generated:N[:SEED] or a JSON file")
-    p.add_argument("--db", type=Path, help="SQLite file of the answers (created if missing)")
-    p.add_argument("--port", type=int, default=8765, help="TCP port (default 8765)")
-    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    p.add_argument("--helpers-dir", type=Path, default=None,
-                   help="cache of the helper pictures (default: .posebit_helpers next to --db)")
-    p.add_argument("--no-helpers", action="store_true", help="show no helper pictures")
-    p.add_argument("--helper-poses", type=int, default=1500,
-                   help="random candidate poses searched for helper pictures (default 1500)")
-    p.add_argument("--mocap-db", type=Path, default=None,
-                   help="saved MoCapDatabase folder: show MoCap poses in the retrieval view")
-    p.add_argument("--page-size", type=int, default=PAGE_SIZE, help="questions per page (≤ 10)")
-    p.add_argument("--verbose", action="store_true", help="log every request")
-    p.set_defaults(func=_cmd_annotate)
-    sub = p.add_subparsers(dest="annotate_command", metavar="{export}")
-    e = sub.add_parser("export", help="merge annotators by majority into a label CSV")
-    e.add_argument("--db", type=Path, help="the annotation database")
-    e.add_argument("--out", type=Path, help="CSV to write (agreement JSON goes next to it)")
-    e.add_argument("--quiet", action="store_true", help="do not print the agreement table")
-    e.set_defaults(func=_cmd_export)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m posenet_hybrid.annotate.server annotate ...`` (same as the CLI subcommand)."""
-    from ..cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

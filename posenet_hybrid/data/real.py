@@ -23,8 +23,8 @@ no ground truth — pass ``x0=seq.start_pose`` to ``track``). :func:`load_sequen
 reads either kind of folder (``meta.json``: a synthetic benchmark sequence).
 :func:`write_real_example` writes a small recording in this layout from a
 procedural synthetic sequence; :func:`export_real` writes any
-:class:`~.sequence.SyntheticSequence` in it; ``python -m posenet_hybrid.data.real DIR``
-runs :func:`write_real_example` from the shell (:func:`main`).
+:class:`~.sequence.SyntheticSequence` in it; ``posenet-hybrid example-recording DIR``
+runs :func:`write_real_example` from the shell (:mod:`posenet_hybrid.cli.real_example`).
 """
 
 from __future__ import annotations
@@ -309,37 +309,3 @@ def write_real_example(directory: str | Path, *, motion: str = "walking", frames
     export_real(seq, directory, images=images, calibration=calibration, imu_column=imu_column,
                 start_pose=start_pose)
     return seq
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m posenet_hybrid.data.real DIR [--motion walking] [--frames 12] [--suite indoor]
-    [--seed 0] [--images] [--calibration json|opencv] [--imu-column frame|time_s]
-    [--start-pose json|npy|bvh]``: write the worked example (:func:`write_real_example`)."""
-    import argparse
-
-    from .procedural import MOTIONS
-
-    ap = argparse.ArgumentParser(prog="python -m posenet_hybrid.data.real",
-                                 description="Write a worked example of the recording layout.")
-    ap.add_argument("out", type=Path, help="output folder (the recording)")
-    ap.add_argument("--motion", choices=MOTIONS, default="walking")
-    ap.add_argument("--frames", type=int, default=12)
-    ap.add_argument("--suite", choices=("indoor", "outdoor"), default="indoor")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--images", action="store_true",
-                    help="raw images + background instead of silhouette masks")
-    ap.add_argument("--calibration", choices=("json", "opencv"), default="json")
-    ap.add_argument("--imu-column", choices=("frame", "time_s"), default="frame")
-    ap.add_argument("--start-pose", choices=("json", "npy", "bvh"), default="json")
-    a = ap.parse_args(argv)
-    write_real_example(a.out, motion=a.motion, frames=a.frames, suite=a.suite, seed=a.seed,
-                       images=a.images, calibration=a.calibration, imu_column=a.imu_column,
-                       start_pose=a.start_pose)
-    print(a.out)
-    return 0
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(main())

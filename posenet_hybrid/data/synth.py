@@ -21,13 +21,12 @@ outdoor recordings (ch. 5, §5.5), with the settings fixed in
   background per camera; outdoors ±25 % global illumination changes.
 
 :func:`make_sequence` builds one :class:`~.sequence.SyntheticSequence` from a
-motion; :func:`synthesize` reads mocap files and writes one sequence each;
-:func:`register_cli` adds the ``posenet-hybrid synth`` subcommand.
+motion; :func:`synthesize` reads mocap files and writes one sequence each (the
+``posenet-hybrid synth`` command, :mod:`posenet_hybrid.cli.synth`).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -61,8 +60,7 @@ from .sequence import (
     without_truth,
 )
 
-__all__ = ["CMU_SCALE", "SUITE_SETTINGS", "make_sequence", "read_mocap", "synthesize",
-           "register_cli"]
+__all__ = ["CMU_SCALE", "SUITE_SETTINGS", "make_sequence", "read_mocap", "synthesize"]
 
 CMU_SCALE = 0.056444
 """Metres per CMU length unit (1/0.45 inch) for BVH, ASF/AMC and expmap files."""
@@ -407,36 +405,3 @@ def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
                             images=images, source=str(p))
         out.append(seq.save(out_dir / n))
     return out
-
-
-# --------------------------------------------------------------------------- CLI
-def _cmd_synth(args) -> int:
-    dirs = synthesize(args.mocap, args.suite, args.out, fps=args.fps, frames=args.frames,
-                      seed=args.seed, images=args.images)
-    for d in dirs:
-        print(d)
-    return 0
-
-
-def register_cli(subparsers) -> argparse.ArgumentParser:
-    """Add ``synth`` to the ``posenet-hybrid`` subcommands (an argparse subparsers object).
-
-    ``posenet-hybrid synth --suite indoor|outdoor --mocap FILE... --out DIR
-    [--fps 40] [--frames N] [--seed S] [--images]``; the handler is set as
-    ``func`` (returns the exit code).
-    """
-    p = subparsers.add_parser(
-        "synth", help="generate synthetic multi-view + IMU benchmark sequences from mocap",
-        description="Render the BENCHMARK.md indoor or outdoor suite from mocap files: one "
-                    "sequence directory per file.")
-    p.add_argument("--suite", choices=SUITES, required=True, help="benchmark suite")
-    p.add_argument("--mocap", nargs="+", type=Path, required=True, metavar="FILE",
-                   help=".bvh, .amc, CMU expmap .txt or DeepMimic humanoid3d_*.txt files")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
-    p.add_argument("--fps", type=float, default=40.0, help="frame rate (default 40)")
-    p.add_argument("--frames", type=int, default=None, metavar="N",
-                   help="frames per sequence (default: the whole motion)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
-    p.add_argument("--images", action="store_true", help="also write colour PNG frames")
-    p.set_defaults(func=_cmd_synth)
-    return p

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 import pytest
 
-from posenet_hybrid.annotate.server import main as cli_main
+from posenet_hybrid.cli import main as cli_main
 from posenet_hybrid.posebits.definitions import THESIS_POOL
 
 pytestmark = pytest.mark.slow
@@ -47,7 +47,7 @@ class Server:
 
     def __init__(self, args, log: Path):
         self.log = log.open("a")
-        self.proc = subprocess.Popen([sys.executable, "-m", "posenet_hybrid.annotate.server",
+        self.proc = subprocess.Popen([sys.executable, "-m", "posenet_hybrid.cli",
                                       "annotate", *args], cwd=ROOT, stdout=self.log,
                                      stderr=subprocess.STDOUT)
 

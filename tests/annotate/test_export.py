@@ -16,8 +16,8 @@ from posenet_hybrid.annotate.export import (
     read_labels,
     top_completions,
 )
-from posenet_hybrid.annotate.server import main as cli_main
 from posenet_hybrid.annotate.store import AnnotationStore, Answer
+from posenet_hybrid.cli import main as cli_main
 from posenet_hybrid.errors import FormatError
 from posenet_hybrid.posebits.definitions import THESIS_POOL
 

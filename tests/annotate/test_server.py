@@ -330,7 +330,7 @@ def test_concurrent_http_answers(server):
 def test_port_in_use(server, folder, tmp_path):
     with pytest.raises(ConfigError, match="already in use"):
         AnnotationServer("127.0.0.1", server.port)
-    cmd = [sys.executable, "-m", "posenet_hybrid.annotate.server", "annotate", "--images",
+    cmd = [sys.executable, "-m", "posenet_hybrid.cli", "annotate", "--images",
            str(folder), "--db", str(tmp_path / "x.sqlite"), "--port", str(server.port),
            "--posebits", "thesis:3", "--no-helpers"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)

@@ -1,10 +1,9 @@
 """The benchmark generator end to end: self-consistency of the data (silhouettes re-rendered from
 the ground truth, IMU truth = forward kinematics · R_BS, accelerations = second differences of the
-sensor points), the BENCHMARK.md suite settings, determinism, the CLI and real mocap."""
+sensor points), the BENCHMARK.md suite settings, determinism and real mocap (the command's parser:
+tests/cli/test_synth.py)."""
 
-import argparse
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.data import SyntheticSequence
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.render import render_silhouettes
-from posenet_hybrid.data.synth import make_sequence, read_mocap, register_cli, synthesize
+from posenet_hybrid.data.synth import make_sequence, read_mocap, synthesize
 from posenet_hybrid.errors import ConfigError, FormatError, ShapeError
 from posenet_hybrid.sensors.imu import sensor_rest_positions
 
@@ -239,18 +238,6 @@ def test_read_mocap_errors(tmp_path):
         synthesize([tmp_path / "fine.bvh"], "attic", tmp_path / "out")
 
 
-def test_cli_parser():
-    ap = argparse.ArgumentParser(prog="posenet-hybrid")
-    register_cli(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(["synth", "--suite", "outdoor", "--mocap", "a.bvh", "b.txt", "--out",
-                          "runs/x", "--frames", "50", "--seed", "7", "--images"])
-    assert args.suite == "outdoor" and args.mocap == [Path("a.bvh"), Path("b.txt")]
-    assert args.out == Path("runs/x") and args.frames == 50 and args.seed == 7 and args.images
-    assert args.fps == 40.0 and callable(args.func)
-    with pytest.raises(SystemExit):
-        ap.parse_args(["synth", "--suite", "lunar", "--mocap", "a.bvh", "--out", "x"])
-
-
 # --------------------------------------------------------------------------- real mocap
 
 
@@ -275,10 +262,10 @@ def test_read_mocap_asf_amc(mocap):
 
 @pytest.mark.slow
 def test_synthesize_real_bvh_through_cli(mocap, tmp_path):
+    from posenet_hybrid.cli import build_parser
+
     src = mocap / "cmu_bvh" / "walk" / "07_01.bvh"
-    ap = argparse.ArgumentParser(prog="posenet-hybrid")
-    register_cli(ap.add_subparsers(dest="command", required=True))
-    args = ap.parse_args(["synth", "--suite", "indoor", "--mocap", str(src), "--out",
+    args = build_parser().parse_args(["synth", "--suite", "indoor", "--mocap", str(src), "--out",
                           str(tmp_path), "--frames", "20", "--seed", "5"])
     assert args.func(args) == 0
     seq = SyntheticSequence.load(tmp_path / "indoor_07_01")
