@@ -259,13 +259,14 @@ def main(argv=None):
     if not args.quick and not args.mocap:
         ap.error("--mocap FILE... is required without --quick")
     torch.set_num_threads(1)
-    import yaml
+    from posenet_hybrid.settings import resolve
+    from posenet_hybrid.tracking.local import LHTConfig
+    from posenet_hybrid.tracking.sampling import IKSTConfig
 
     mode = SETTINGS["quick" if args.quick else "default"]
     T, window = mode["frames"], mode["window"]
-    cfgs = {"indoor": {**yaml.safe_load(Path("configs/lht.yaml").read_text())["lht"], **mode["lht"]},
-            "outdoor": {**yaml.safe_load(Path("configs/ikst.yaml").read_text())["ikst"],
-                        **mode["ikst"]}}
+    cfgs = {"indoor": resolve(LHTConfig, "configs/lht.yaml", mode["lht"]).to_dict(),
+            "outdoor": resolve(IKSTConfig, "configs/ikst.yaml", mode["ikst"]).to_dict()}
     motions = ([("procedural_walking", procedural_motion("walking", T / 40 + 0.5, 40))]
                if args.quick else [(Path(p).stem, read_mocap(p)) for p in args.mocap])
     args.out.mkdir(parents=True, exist_ok=True)

@@ -121,9 +121,10 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     root = Path(__file__).resolve().parent.parent
     lht, ikst = root / "configs/lht.yaml", root / "configs/ikst.yaml"
-    import yaml
+    from posenet_hybrid.settings import resolve
+    from posenet_hybrid.tracking.sampling import IKSTConfig
 
-    base = yaml.safe_load(ikst.read_text())["ikst"]
+    base = resolve(IKSTConfig, ikst).to_dict()
     seqs = {Path(p).stem: make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i,
                                         frames=args.frames) for i, p in enumerate(args.mocap)}
     per_seq = {}

@@ -50,12 +50,10 @@ def main(argv=None):
     ap.add_argument("--write", type=Path, help="update the section in this markdown file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    import yaml
+    from posenet_hybrid.settings import resolve
+    from posenet_hybrid.tracking.local import LHTConfig
 
-    cfg = (yaml.safe_load(args.config.read_text()) or {}).get("lht", {})
-    for kv in args.set:
-        k, v = kv.split("=", 1)
-        cfg[k] = yaml.safe_load(v)
+    cfg = resolve(LHTConfig, args.config, args.set).to_dict()  # defaults < --config < --set
     args.out.mkdir(parents=True, exist_ok=True)
     rows, all_err, summary = [], {t: [] for t in TRACKERS}, {"sequences": {}}
     for i, path in enumerate(args.mocap):

@@ -135,10 +135,12 @@ def prefix(seq, n: int):
 
 
 def configs():
-    import yaml
+    from posenet_hybrid.settings import resolve
+    from posenet_hybrid.tracking.local import LHTConfig
+    from posenet_hybrid.tracking.sampling import IKSTConfig
 
-    return {n: {**yaml.safe_load(Path(f"configs/{n}.yaml").read_text())[n], **CHEAP[n]}
-            for n in CHEAP}
+    classes = {"lht": LHTConfig, "ikst": IKSTConfig}
+    return {n: resolve(classes[n], f"configs/{n}.yaml", CHEAP[n]).to_dict() for n in CHEAP}
 
 
 def error_blocks(seq, poses: torch.Tensor, block: int) -> list[dict]:
@@ -157,10 +159,11 @@ def error_blocks(seq, poses: torch.Tensor, block: int) -> list[dict]:
 
 def reference(T: int, seed: int, out: Path) -> None:
     """The first ``T`` frames with the full configs/lht.yaml at 320×240 (is the drift the settings'?)."""
-    import yaml
+    from posenet_hybrid.settings import resolve
+    from posenet_hybrid.tracking.local import LHTConfig
 
     seq = cheap_sequence(T, (320, 240), seed)
-    cfg = yaml.safe_load(Path("configs/lht.yaml").read_text())["lht"]
+    cfg = resolve(LHTConfig, "configs/lht.yaml").to_dict()
     c0 = time.process_time()
     res = make_tracker("lht", seq, cfg).track(seq, progress=False)
     r = {"frames": T, "image_size": [320, 240], "cameras": list(CAMERAS), "config": cfg,
