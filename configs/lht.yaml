@@ -8,7 +8,7 @@ lht:
   per_camera: 80          # occluding-contour points per camera
   max_distance_px: 25.0
   kernel_scale_m: 0.05    # Geman-McClure scale of the point-to-line distances
-  jacobian: analytic      # the faster route; autograd (torch.func, the library default) gives the same Jacobian
+  jacobian: analytic      # the default and faster route; autograd (torch.func) gives the same Jacobian
   damping: 0.001
   pose_tol: 0.001
   seed: 0

@@ -67,5 +67,7 @@ def run(args) -> int:
                        workers=args.workers, threads=args.threads, load_kwargs=load_kwargs,
                        progress=True)
     for k, it in enumerate(items):
-        print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frames at {it.fps:.2f} fps -> {it.out}")
+        speed = f"at {it.fps:.2f} fps" if it.frames > 1 else "(the start pose only)"
+        print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frame{'s' * (it.frames != 1)} {speed} "
+              f"-> {it.out}")
     return 0

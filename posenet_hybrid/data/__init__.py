@@ -7,5 +7,6 @@ loader), :mod:`synth` (the benchmark generator and the ``synth`` command).
 """
 
 from .sequence import SyntheticSequence
+from .types import Observation, Sequence
 
-__all__ = ["SyntheticSequence"]
+__all__ = ["Observation", "Sequence", "SyntheticSequence"]

@@ -18,8 +18,8 @@ pixels), the calibration's world frame is the tracker's (z up, as thesis31),
 quaternions (w, x, y, z), radians.
 
 :func:`load_real_sequence` returns a :class:`RealSequence` with the attributes the
-trackers read (``skeleton``, ``cameras``, ``rig``, ``silhouettes``, ``imu``, ``fps``;
-no ground truth — pass ``x0=seq.start_pose`` to ``track``). :func:`load_sequence`
+trackers read (a :class:`~.types.Sequence`: ``skeleton``, ``cameras``, ``rig``,
+``silhouettes``, ``imu``, ``fps``, ``start_pose``; no ground truth). :func:`load_sequence`
 reads either kind of folder (``meta.json``: a synthetic benchmark sequence).
 :func:`write_real_example` writes a small recording in this layout from a
 procedural synthetic sequence; :func:`export_real` writes any
@@ -30,16 +30,13 @@ runs :func:`write_real_example` from the shell (:mod:`posenet_hybrid.cli.real_ex
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from ..body.skeleton import Skeleton
 from ..errors import ConfigError, FormatError
-from ..geometry.camera import CameraRig
-from ..sensors.imu import IMUData, IMURig
+from ..sensors.imu import IMUData
 from .real_body import read_body, read_start_pose, write_body_json
 from .real_cameras import (
     CALIBRATION_DIR,
@@ -50,64 +47,32 @@ from .real_cameras import (
 )
 from .real_frames import BackgroundSettings, frame_size, list_frames, read_silhouettes, write_masks
 from .real_imu import read_imu_csv, read_imu_table, write_imu_files
-from .sequence import ImageStack, SyntheticSequence
+from .sequence import SyntheticSequence
+from .types import Sequence
 
 __all__ = ["RealSequence", "load_real_sequence", "load_sequence", "sequence_kind",
            "find_sequences", "export_real", "write_real_example", "BackgroundSettings"]
 
 
-@dataclass
-class RealSequence:
-    """A user's recording, as the trackers read it (no ground truth).
+@dataclass(kw_only=True)
+class RealSequence(Sequence):
+    """A user's recording: a :class:`Sequence` (no ground truth) plus its calibration details.
 
-    Attributes:
+    Attributes (besides those of :class:`Sequence`):
         cameras: the calibration (:class:`CameraRig`, float32), ``C`` cameras.
         silhouettes: ``(T, C, H, W)`` bool masks (undistorted where a camera has distortion).
         images: :class:`ImageStack` of the raw (undistorted) colour frames, or None.
         imu: tracking sensors (:class:`IMUData`: ``quats (T, S, 4)`` (w, x, y, z) ``R_TS``,
             NaN rows for dropouts; ``accel (T, S, 3)`` m/s², NaN where not recorded), or None.
-        validation_imu: validation sensors, same layout, or None.
-        rig: :class:`IMURig` (bones of the sensors), or None without IMUs.
-        skeleton: the subject's thesis31 skeleton.
-        start_pose: ``(D,)`` float64 pose of frame 0 (root twist, joint angles).
-        fps: video frame rate (Hz).
+        validation_imu: validation sensors, same layout, or None (the evaluation compares the
+            tracked body with them, ``evaluation.runner``).
+        start_pose: ``(D,)`` float64 pose of frame 0 from ``start_pose.*``.
         camera_names: ``C`` names (the frame folders).
         distortion: per camera the OpenCV distortion coefficients that were removed, or None.
-        meta: where each part came from, the IMU offset, ...
-        path: the folder.
-        ground_truth: always None (a recording has none).
     """
 
-    cameras: CameraRig
-    silhouettes: torch.Tensor
-    images: ImageStack | None
-    imu: IMUData | None
-    validation_imu: IMUData | None
-    rig: IMURig | None
-    skeleton: Skeleton
-    start_pose: torch.Tensor
-    fps: float
-    camera_names: tuple[str, ...]
-    distortion: tuple[np.ndarray | None, ...]
-    meta: dict = field(default_factory=dict)
-    path: Path | None = None
-    ground_truth: None = None
-
-    @property
-    def n_frames(self) -> int:
-        return self.silhouettes.shape[0]
-
-    @property
-    def n_cameras(self) -> int:
-        return self.silhouettes.shape[1]
-
-    @property
-    def camera_imu_offset(self) -> int:
-        """``imu[t]`` was measured at video frame ``t − offset`` (from ``imu.json``; default 0)."""
-        return int(self.meta.get("camera_imu_offset_frames", 0))
-
-    def __len__(self) -> int:
-        return self.n_frames
+    camera_names: tuple[str, ...] = ()
+    distortion: tuple[np.ndarray | None, ...] = ()
 
 
 def _frame_sizes(d: Path) -> dict[str, tuple[int, int]]:
@@ -170,8 +135,10 @@ def load_real_sequence(directory: str | Path, *, fps: float | None = None, bvh_f
     elif not (np.isfinite(fps) and fps > 0):
         raise ConfigError(f"fps must be positive, got {fps}")
     meta["fps"] = float(fps)
-    return RealSequence(calib.rig, sil, images, imu, val, rig, skeleton, start, float(fps),
-                        calib.names, calib.dist, meta, d)
+    return RealSequence(cameras=calib.rig, silhouettes=sil, images=images, imu=imu,
+                        validation_imu=val, rig=rig, skeleton=skeleton, start_pose=start,
+                        fps=float(fps), camera_names=calib.names, distortion=calib.dist, meta=meta,
+                        path=d)
 
 
 def sequence_kind(directory: str | Path) -> str | None:
@@ -225,7 +192,8 @@ def export_real(seq: SyntheticSequence, directory: str | Path, *, images: bool =
     """Write a synthetic sequence in the recording layout (what a user would hand in).
 
     Cameras are the calibration given to the tracker (``seq.cameras``), the IMU
-    streams the tracker's (no truth), the start pose the ground truth of frame 0 and
+    streams the tracker's (no truth), the start pose the one the sequence gives the
+    tracker (``seq.start_pose``; the truth of frame 0 in benchmark version 1) and
     the body the subject's rest positions.
 
     Args:
@@ -272,7 +240,7 @@ def export_real(seq: SyntheticSequence, directory: str | Path, *, images: bool =
     write_imu_files(d, cut(seq.imu), cut(seq.validation_imu), seq.rig, seq.fps, imu_column,
                     camera_imu_offset_frames=seq.camera_imu_offset)
     write_body_json(d / "body.json", seq.skeleton)
-    x0 = seq.ground_truth.poses[0].double()
+    x0 = seq.start_pose
     if start_pose == "json":
         (d / "start_pose.json").write_text(json.dumps({"pose": x0.tolist()}) + "\n")
     elif start_pose == "npy":

@@ -44,10 +44,10 @@ import torch
 
 from .._npz import load_npz
 from ..body.presets import thesis31
-from ..body.skeleton import Skeleton
 from ..errors import ConfigError, FormatError, PosenetError, ShapeError
 from ..geometry.camera import CameraRig
 from ..sensors.imu import IMUData, IMURig
+from .types import Sequence
 
 __all__ = ["BENCHMARK_VERSION", "GroundTruth", "ImageStack", "SyntheticSequence",
            "read_npz", "read_json", "without_truth"]
@@ -249,52 +249,34 @@ class ImageStack:
 
 
 # --------------------------------------------------------------------------- the sequence
-@dataclass
-class SyntheticSequence:
-    """One sequence of the synthetic indoor/outdoor benchmark (BENCHMARK.md).
+@dataclass(kw_only=True)
+class SyntheticSequence(Sequence):
+    """One sequence of the synthetic indoor/outdoor benchmark (BENCHMARK.md): a :class:`Sequence`
+    plus what only a synthetic scene has.
 
-    Attributes:
+    Attributes (besides those of :class:`Sequence`):
         cameras: the calibration given to the tracker (perturbed outdoors).
         cameras_true: the cameras used to render.
         silhouettes: ``(T, C, H, W)`` bool tensor (noisy outdoors).
-        images: :class:`ImageStack` of colour frames, or None.
         imu: tracking sensors (:class:`IMUData`, measured quaternions (w, x, y, z),
             accelerations; no truth).
         validation_imu: validation sensors (outdoor) or None.
-        ground_truth: :class:`GroundTruth`.
-        fps: frames per second of video and IMU.
+        ground_truth: :class:`GroundTruth`, for the evaluation only (trackers get
+            :meth:`Sequence.observed`).
+        start_pose: what the tracker is given for frame 0: in benchmark version 1 the
+            truth of frame 0 (BENCHMARK.md), the default when it is not given.
         meta: the ``meta.json`` content.
         skeleton: thesis31 with the subject's rest positions.
         rig: the :class:`IMURig` (tracking and validation sensors).
     """
 
-    cameras: CameraRig
     cameras_true: CameraRig
-    silhouettes: torch.Tensor
-    images: ImageStack | None
-    imu: IMUData
-    validation_imu: IMUData | None
     ground_truth: GroundTruth
-    fps: float
-    meta: dict
-    skeleton: Skeleton
-    rig: IMURig
 
-    @property
-    def n_frames(self) -> int:
-        return self.silhouettes.shape[0]
-
-    @property
-    def n_cameras(self) -> int:
-        return self.silhouettes.shape[1]
-
-    @property
-    def camera_imu_offset(self) -> int:
-        """``imu[t]`` was measured at video frame ``t − offset``."""
-        return int(self.meta["camera_imu_offset_frames"])
-
-    def __len__(self) -> int:
-        return self.n_frames
+    def __post_init__(self):
+        if self.start_pose is None and int(self.meta.get("benchmark_version", 1)) == 1:
+            self.start_pose = self.ground_truth.poses[0]
+        super().__post_init__()
 
     # ------------------------------------------------------------------ save
     def save(self, directory: str | Path) -> Path:
@@ -367,8 +349,9 @@ class SyntheticSequence:
         except ShapeError as e:
             raise FormatError(d / "ground_truth.npz", f"field 'rest_positions': {e}") from None
         images = ImageStack.from_dir(d / "images", (T, C, H, W)) if meta["images"] else None
-        return cls(cams, cams_true, sil, images, imu, val, gt, float(meta["fps"]), meta, skel,
-                   rig)
+        return cls(cameras=cams, cameras_true=cams_true, silhouettes=sil, images=images, imu=imu,
+                   validation_imu=val, ground_truth=gt, fps=float(meta["fps"]), meta=meta,
+                   skeleton=skel, rig=rig, path=d)
 
 
 def without_truth(imu: IMUData) -> IMUData:

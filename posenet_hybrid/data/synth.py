@@ -258,9 +258,10 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         "images": stack is not None, "generator": f"posenet_hybrid {_version()}",
         "seeds": seeds,
     }
-    return SyntheticSequence(cams, rig_true, sil, stack, imu, val, gt, float(fps), meta,
-                             thesis31().with_rest_positions(rest, name="thesis31_subject"),
-                             imu_rig)
+    return SyntheticSequence(cameras=cams, cameras_true=rig_true, silhouettes=sil, images=stack,
+                             imu=imu, validation_imu=val, ground_truth=gt, fps=float(fps), meta=meta,
+                             skeleton=thesis31().with_rest_positions(rest, name="thesis31_subject"),
+                             rig=imu_rig, name=f"{suite}_{motion.name}")
 
 
 # --------------------------------------------------------------------------- files

@@ -33,12 +33,14 @@ def d_quat(q_val: torch.Tensor, q_track: torch.Tensor) -> torch.Tensor:
     """Mean angle in degrees over frames and validation sensors (Eq. 5.40).
 
     Args:
-        q_val: ``(T, S, 4)`` validation (true) sensor-bone orientations, (w, x, y, z).
+        q_val: ``(T, S, 4)`` validation (true or measured) sensor-bone orientations, (w, x, y, z);
+            a lost sample (a NaN row) is left out of the mean.
         q_track: ``(T, S, 4)`` the tracked ones.
     """
     if q_val.shape != q_track.shape:
         raise ShapeError(f"shapes differ: {tuple(q_val.shape)} vs {tuple(q_track.shape)}")
-    return d_ang(q_val, q_track).mean()
+    ok = torch.isfinite(q_val).all(-1)
+    return d_ang(torch.where(ok[..., None], q_val, q_track), q_track)[ok].mean()
 
 
 def tau(errors_deg: torch.Tensor, threshold_deg: float = 45.0) -> torch.Tensor:

@@ -23,12 +23,12 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
 from ..errors import ConfigError, FormatError
 from .registry import TRACKERS, make_tracker
+from .result import TrackResult
 
 __all__ = ["SequenceFolders", "TrackingModule", "track_sequence", "write_result",  # noqa: F822
            "output_dirs", "track_many", "BatchItem"]
@@ -55,9 +55,9 @@ def track_sequence(path: str | Path, tracker: str, config=None, frames: int | No
                    load_kwargs: dict | None = None, progress: bool = False):
     """Load one sequence (synthetic or recording) and track it; returns ``(sequence, TrackResult)``.
 
-    Recordings (:class:`~posenet_hybrid.data.real.RealSequence`) start from their
-    ``start_pose``; synthetic sequences from the ground truth of frame 0 (the trackers'
-    default, as the thesis initialised by hand).
+    Every sequence starts from its own ``start_pose`` (a recording's ``start_pose.*``; for a
+    synthetic sequence of benchmark version 1 the truth of frame 0, as the thesis initialised
+    by hand); the tracker never sees the ground truth (:func:`~.driver.run`).
 
     Args:
         path: the sequence folder.
@@ -67,29 +67,16 @@ def track_sequence(path: str | Path, tracker: str, config=None, frames: int | No
         load_kwargs: passed to :func:`~posenet_hybrid.data.real.load_real_sequence`.
         progress: show the tracker's tqdm progress bar.
     """
-    from ..data.real import RealSequence, load_sequence
+    from ..data.real import load_sequence
 
     seq = load_sequence(path, **(load_kwargs or {}))
-    trk = make_tracker(tracker, seq, config)
-    x0 = seq.start_pose if isinstance(seq, RealSequence) else None
-    return seq, trk.track(seq, x0=x0, frames=frames, progress=progress)
+    return seq, make_tracker(tracker, seq, config).track(seq, frames=frames, progress=progress)
 
 
-def write_result(out: str | Path, result, sequence, tracker: str) -> Path:
-    """Write ``out/poses.npz`` (poses ``(T, D)``, energy, iterations, converged, flagged, seconds,
-    fps, tracker) and ``out/motion.bvh`` (the poses on the sequence's skeleton); returns ``out``."""
-    from ..body.formats import write_bvh
-    from ..body.motion import Motion
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    r = result
-    np.savez_compressed(out / "poses.npz", poses=r.poses.numpy(), energy=r.energy.numpy(),
-                        iterations=r.iterations.numpy(), converged=r.converged.numpy(),
-                        flagged=r.flagged.numpy(), seconds=r.seconds.numpy(),
-                        fps=np.float64(r.fps), tracker=tracker)
-    write_bvh(Motion(sequence.skeleton, r.poses, fps=sequence.fps, name=tracker), out / "motion.bvh")
-    return out
+def write_result(out: str | Path, result, sequence) -> Path:
+    """:meth:`~.result.TrackResult.save` into ``out`` with the sequence's skeleton and fps
+    (``poses.npz``, ``info.json``, ``motion.bvh``); returns ``out``."""
+    return result.save(out, sequence.skeleton, sequence.fps)
 
 
 def output_dirs(sequences, out: str | Path) -> list[Path]:
@@ -132,7 +119,7 @@ def _first(batch):
 def _run_one(path: str, out: Path, tracker: str, config, frames, load_kwargs,
              progress: bool = False) -> BatchItem:
     seq, res = track_sequence(path, tracker, config, frames, load_kwargs, progress)
-    write_result(out, res, seq, tracker)
+    write_result(out, res, seq)
     return BatchItem(Path(path), out, len(res.poses), res.fps)
 
 
@@ -246,9 +233,8 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         log.setLevel(level)
     items = []
     for s, o in zip(seqs, outs, strict=True):
-        p = o / "poses.npz"
-        if not p.is_file():
-            raise FormatError(p, "a worker did not write its result")
-        with np.load(p, allow_pickle=False) as z:
-            items.append(BatchItem(s, o, int(z["poses"].shape[0]), float(z["fps"])))
+        if not (o / "poses.npz").is_file():
+            raise FormatError(o / "poses.npz", "a worker did not write its result")
+        r = TrackResult.load(o)
+        items.append(BatchItem(s, o, len(r), r.fps))
     return items

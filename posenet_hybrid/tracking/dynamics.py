@@ -58,9 +58,12 @@ def predict(history: torch.Tensor, order: int = 3, window: int = 30, ridge: floa
             ) -> Prediction:
     """Predict the next pose from the previous estimates ``(T, D)`` (oldest first).
 
-    With fewer than ``order + 2`` frames the prediction is constant velocity
-    (one frame: the same pose). ``ridge`` regularises the coefficients toward
-    constant velocity ``a = (1, 0, …)``.
+    Until the history holds ``order + 2`` frames it holds no motion to fit: the
+    prediction is then the last estimate (never an extrapolation of the first
+    frames' corrections of an approximate start pose, which would run away at
+    constant velocity), with the mean squared step so far as its variance (zero
+    for a single frame; callers put a floor under it). ``ridge`` regularises the
+    coefficients toward constant velocity ``a = (1, 0, …)``.
     """
     if history.dim() != 2 or history.shape[0] == 0:
         raise ShapeError(f"history must be (T, D) with T ≥ 1, got {tuple(history.shape)}")
@@ -72,7 +75,7 @@ def predict(history: torch.Tensor, order: int = 3, window: int = 30, ridge: floa
     prior = torch.zeros(order, dtype=history.dtype, device=history.device)
     prior[0] = 1.0
     if d.shape[0] < order + 1:
-        return Prediction(apply_increment(history[-1], d[-1]), zeros, prior)
+        return Prediction(history[-1].clone(), d.square().mean(0), prior)
     # rows: Δ_t (all dims) ≈ Σ_i a_i Δ_{t−i}
     n = d.shape[0] - order
     X = torch.stack([d[order - i - 1: order - i - 1 + n] for i in range(order)], dim=-1)  # (n, D, p)

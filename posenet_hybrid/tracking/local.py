@@ -17,9 +17,9 @@ Per frame, starting from the previous estimate:
    projection (§2.7.1); then new correspondences (ICP-like) until the pose
    stops changing.
 
-The Jacobians come from autograd (``torch.func.jacfwd`` of the residuals of
-``retract(x, dx)`` at ``dx = 0``) by default; ``jacobian="analytic"`` uses the
-twist Jacobians (Eq. 2.58, 4.26–4.28) — tests check both are equal on the
+The Jacobians are the analytic twist Jacobians (Eq. 2.58, 4.26–4.28) by default;
+``jacobian="autograd"`` takes them from autograd (``torch.func.jacfwd`` of the
+residuals of ``retract(x, dx)`` at ``dx = 0``) — tests check both are equal on the
 tracker's real residuals. ``use_sensors=False`` is the video-only tracker of
 the thesis (``video-local``). A NaN sensor quaternion removes that sensor's
 rows for that frame; a frame without silhouettes keeps the prediction and is
@@ -28,8 +28,7 @@ flagged. Several hypotheses ``x0 (B, D)`` run in one call through the same code.
 
 from __future__ import annotations
 
-import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 import torch
@@ -42,7 +41,9 @@ from ..geometry.camera import CameraRig
 from ..observations.correspondences import ContourMatcher
 from ..sensors import imu as imu_mod
 from ..settings import YAMLSettings
+from .driver import run
 from .lm import LinearSystem, levenberg_marquardt
+from .result import Step, TrackResult
 
 
 @dataclass
@@ -58,7 +59,8 @@ class LHTConfig(YAMLSettings):
         per_camera: occluding-contour points per camera.
         max_distance_px: largest image distance of a contour match (pixels).
         kernel_scale_m: ``s`` of the Geman–McClure kernel (metres).
-        jacobian: ``"autograd"`` (default) or ``"analytic"``.
+        jacobian: ``"analytic"`` (default, the faster route) or ``"autograd"`` (tests check both
+            give the same Jacobian).
         damping: initial Levenberg-Marquardt damping.
         pose_tol: stop the ICP rounds when the largest step is below this (rad / m).
         seed: seed of the surface samples.
@@ -68,13 +70,13 @@ class LHTConfig(YAMLSettings):
 
     lambda_sensor: float = 0.5
     use_sensors: bool = True
-    icp_rounds: int = 4
-    lm_iterations: int = 4
+    icp_rounds: int = 3
+    lm_iterations: int = 3
     samples: int = 3000
-    per_camera: int = 150
+    per_camera: int = 80
     max_distance_px: float = 25.0
     kernel_scale_m: float = 0.05
-    jacobian: str = "autograd"
+    jacobian: str = "analytic"
     damping: float = 1e-3
     pose_tol: float = 1e-3
     seed: int = 0
@@ -84,33 +86,6 @@ class LHTConfig(YAMLSettings):
             raise ConfigError(f"jacobian must be 'autograd' or 'analytic', got {self.jacobian!r}")
         if self.lambda_sensor < 0 or self.icp_rounds < 1 or self.lm_iterations < 1:
             raise ConfigError("need lambda_sensor ≥ 0, icp_rounds ≥ 1, lm_iterations ≥ 1")
-
-
-@dataclass
-class TrackResult:
-    """Output of a tracker.
-
-    Attributes:
-        poses: ``(T, D)`` estimates (first hypothesis; all in ``poses_all``).
-        poses_all: ``(T, B, D)``.
-        energy: ``(T, B)`` final energy per frame.
-        iterations: ``(T, B)`` accepted LM steps per frame.
-        converged: ``(T, B)`` bool.
-        flagged: ``(T,)`` bool, frames without silhouettes (prediction kept).
-        seconds: ``(T,)`` wall-clock time per frame.
-        fps: frames per second (mean over the tracked frames).
-        info: free-form extra information (settings, offsets).
-    """
-
-    poses: torch.Tensor
-    poses_all: torch.Tensor
-    energy: torch.Tensor
-    iterations: torch.Tensor
-    converged: torch.Tensor
-    flagged: torch.Tensor
-    seconds: torch.Tensor
-    fps: float
-    info: dict = field(default_factory=dict)
 
 
 class LocalHybridTracker:
@@ -275,54 +250,44 @@ class LocalHybridTracker:
                 break
         return x, E, iters, conv
 
-    def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
-              progress: bool = True) -> TrackResult:
-        """Track a :class:`~posenet_hybrid.data.SyntheticSequence` (or any object with
-        ``silhouettes (T, C, H, W)``, ``imu.quats (T, S, 4)`` (w, x, y, z) and
-        ``ground_truth.poses``).
+    # ------------------------------------------------------------------ driver API
+    @property
+    def name(self) -> str:
+        return "lht" if self.cfg.use_sensors else "video-local"
 
-        Args:
-            x0: ``(D,)`` or ``(B, D)`` start poses for frame 0 (default: the ground truth
-                of frame 0, as the thesis initialised by hand).
-            frames: track only the first ``frames`` frames.
+    uses_images = False
+
+    def reset(self, sequence, x0: torch.Tensor) -> None:
+        """Start on ``sequence`` (a :class:`~posenet_hybrid.data.types.Sequence`) from ``x0 (B, D)``.
+
+        The sensor-to-bone offsets ``R_BS`` (Eq. 4.9) come from the IMU samples of frame 0
+        and the first start hypothesis.
         """
-        from tqdm import tqdm
-
-        sil = sequence.silhouettes
-        T = sil.shape[0] if frames is None else min(frames, sil.shape[0])
-        if x0 is None:
-            x0 = sequence.ground_truth.poses[0]
-        x = torch.as_tensor(x0, dtype=torch.float64).reshape(-1, self.skeleton.pose_dim)
-        quats = None
-        if self.cfg.use_sensors and self.imu_rig is not None:
-            quats = sequence.imu.quats.to(torch.float64)
+        self.x = torch.as_tensor(x0, dtype=torch.float64).reshape(-1, self.skeleton.pose_dim).clone()
+        self.R_BS = None
+        self._use_imu = self.cfg.use_sensors and self.imu_rig is not None and sequence.imu is not None
+        if self._use_imu:
+            quats = sequence.imu.quats
             if quats.shape[1] != len(self.sensor_bones):
                 raise ShapeError(f"the IMU stream has {quats.shape[1]} sensors, the rig "
                                  f"{len(self.sensor_bones)}")
-            R_TB0 = self.chain.bone_rotations(x[:1])[0, self.sensor_bones]
-            self.R_BS = imu_mod.estimate_offsets(quats[0], R_TB0)  # Eq. 4.9 from frame 0
-        B, D = x.shape
-        out = torch.zeros(T, B, D, dtype=torch.float64)
-        energy = torch.zeros(T, B, dtype=torch.float64)
-        its = torch.zeros(T, B, dtype=torch.long)
-        conv = torch.zeros(T, B, dtype=torch.bool)
-        flagged = torch.zeros(T, dtype=torch.bool)
-        secs = torch.zeros(T, dtype=torch.float64)
-        for t in tqdm(range(T), desc="lht" if self.cfg.use_sensors else "video-local",
-                      disable=not progress, unit="frame"):
-            t0 = time.perf_counter()
-            masks = sil[t]
-            if t == 0:
-                out[0] = x
-            elif not bool(masks.any()):
-                flagged[t] = True
-                out[t] = x
-            else:
-                q = quats[t] if quats is not None else None
-                x, E, k, c = self.track_frame(x, masks, q)
-                out[t], energy[t], its[t], conv[t] = x, E, k, c
-            secs[t] = time.perf_counter() - t0
-        fps = float((T - 1) / secs[1:].sum()) if T > 1 else float("nan")
-        return TrackResult(out[:, 0], out, energy, its, conv, flagged, secs, fps,
-                           {"config": asdict(self.cfg),
-                            "R_BS": None if self.R_BS is None else self.R_BS.tolist()})
+            R_TB0 = self.chain.bone_rotations(self.x[:1])[0, self.sensor_bones]
+            self.R_BS = imu_mod.estimate_offsets(quats[0].to(torch.float64), R_TB0)  # Eq. 4.9
+
+    def step(self, t: int, obs) -> Step:
+        """Refine the previous estimate on frame ``t`` (:class:`~posenet_hybrid.data.types.Observation`)."""
+        if not obs.has_silhouettes:
+            return Step.held(self.x, "no silhouettes")
+        q = obs.imu_quats if self._use_imu else None
+        self.x, E, k, c = self.track_frame(self.x, obs.masks, q)
+        return Step(self.x, E, k, c)
+
+    def info(self) -> dict:
+        return {"config": asdict(self.cfg),
+                "R_BS": None if self.R_BS is None else self.R_BS.tolist()}
+
+    def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
+              progress: bool = True) -> TrackResult:
+        """:func:`~.driver.run` with this tracker: ``x0 (D,)`` or ``(B, D)`` (default: the
+        sequence's ``start_pose``), the first ``frames`` frames."""
+        return run(self, sequence, x0, frames, progress)

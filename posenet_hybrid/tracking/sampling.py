@@ -20,7 +20,6 @@ sensor is within 10°, with a time budget per frame); see :mod:`.baselines`.
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -34,13 +33,15 @@ from ..geometry.camera import CameraRig
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors import imu as imu_mod
 from ..settings import YAMLSettings
-from .annealing import AnnealingConfig, anneal, diffuse
-from .baselines import accept_within, global_sensor_energy, rejection_sample, sensor_angle_errors
+from .annealing import AnnealingConfig, anneal
+from .baselines import sensor_angle_errors
+from .driver import run
 from .dynamics import predict
-from .local import TrackResult
 from .manifold import ManifoldMap
+from .result import Step, TrackResult
+from .strategies import STRATEGIES
 
-METHODS = ("ikst", "video-global", "global-sensor-cost", "rejection")
+METHODS = tuple(STRATEGIES)
 
 
 @dataclass
@@ -101,7 +102,7 @@ class IKSTConfig(YAMLSettings):
     @property
     def use_sensors(self) -> bool:
         """Whether the method reads the IMUs (all but G)."""
-        return self.method != "video-global"
+        return STRATEGIES[self.method].uses_sensors
 
     def annealing(self) -> AnnealingConfig:
         return AnnealingConfig(n_particles=self.n_particles, n_layers=self.n_layers, alpha=self.alpha,
@@ -110,7 +111,11 @@ class IKSTConfig(YAMLSettings):
 
 
 class IKSamplingTracker:
-    """Global tracking with particles on the IMU manifold (Alg. 2), or in the full space (G).
+    """Global tracking with particles on the IMU manifold (Alg. 2), or in the full space (G, GS, RS).
+
+    The method is a search strategy (:data:`~.strategies.STRATEGIES`); everything else — the
+    AR(3) prediction, the particle drift and diffusion, the annealer, the silhouette cost —
+    is the same for all of them.
 
     Args:
         body: the subject's :class:`BodyMesh`.
@@ -119,15 +124,25 @@ class IKSamplingTracker:
         config: :class:`IKSTConfig`.
     """
 
+    uses_images = False
+
     def __init__(self, body: BodyMesh, cameras: CameraRig, imu_rig=None,
                  config: IKSTConfig | None = None):
         self.cfg = config or IKSTConfig()
-        if self.cfg.use_sensors and imu_rig is None:
+        self.strategy = STRATEGIES[self.cfg.method]
+        if self.strategy.uses_sensors and imu_rig is None:
             raise ConfigError(f"method {self.cfg.method!r} needs an IMU rig (video-global does not)")
         self.body, self.skeleton, self.cameras, self.imu_rig = body, body.skeleton, cameras, imu_rig
+        self.chain = KinematicChain(self.skeleton, torch.float64)
+        self.bones = imu_rig.bone_index(self.skeleton) if imu_rig is not None else None
         self.manifold: ManifoldMap | None = None
         self.cost: SilhouetteCost | None = None
+        self.R_BS: torch.Tensor | None = None
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
+
+    @property
+    def name(self) -> str:
+        return self.cfg.method
 
     def _fill_dropouts(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``q (S, 4)`` (w, x, y, z) with lost (NaN) samples replaced by ``R_TB(x) R_BS`` of the pose
@@ -135,129 +150,79 @@ class IKSamplingTracker:
         R = imu_mod.sensor_orientations(self.chain, x[None], self.bones, self.R_BS)[0]
         return torch.where(torch.isnan(q).any(-1, keepdim=True), quaternion.from_matrix(R).to(q), q)
 
-    def _angles(self, x, quats):
+    def sensor_angles(self, x, quats):
         """Angles ``(B, S)`` between the poses' and the measured tracking sensors (GS, RS)."""
         return sensor_angle_errors(self.chain, x, self.bones, self.R_BS, quats)
 
-    def _energy_fn(self, quats):
-        """``particles -> (energies, full poses)`` for the annealer."""
+    # ------------------------------------------------------------------ driver API
+    def reset(self, sequence, x0: torch.Tensor) -> None:
+        """Start on ``sequence`` from one start pose ``x0 (1, D)`` (or ``(D,)``): particles spread
+        around it, sensor offsets ``R_BS`` from frame 0 (Eq. 4.9), the silhouette cost built."""
+        x = torch.as_tensor(x0, dtype=torch.float64)
+        if x.dim() == 2:
+            if x.shape[0] != 1:
+                raise ShapeError("the sampling tracker takes one start pose (D,)")
+            x = x[0]
         cfg = self.cfg
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self._use_imu = self.strategy.uses_sensors
+        if self._use_imu:
+            if sequence.imu is None:
+                raise ConfigError(f"method {cfg.method!r} needs IMU data; the sequence has none")
+            self.R_BS = imu_mod.estimate_offsets(sequence.imu.quats[0].double(),
+                                                 self.chain.bone_rotations(x[None])[0, self.bones])
+        self.strategy.prepare(self)
+        self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
+                                   seed=cfg.seed)
+        N, D = cfg.n_particles, self.skeleton.pose_dim
+        self.particles = x[None] + cfg.spread * torch.randn(N, D, generator=self.gen, dtype=torch.float64)
+        self.history = [x]
+        self.rs_stats: list[list] = []
 
-        def full_space(x):
-            x = self.skeleton.clamp_to_limits(x)
-            return self.cost(x.float()).double(), x
-
-        def sensor_cost(x):  # GS: µ1 E_im + µ2 E2_sens
-            x = self.skeleton.clamp_to_limits(x)
-            e_sens = global_sensor_energy(self._angles(x, quats), cfg.sensor_knee_deg, cfg.sensor_slope)
-            return (1 - cfg.sensor_weight) * self.cost(x.float()).double() + cfg.sensor_weight * e_sens, x
-
-        def manifold_space(xa):
-            x = self.manifold.sample_manifold(xa, quats, model=cfg.noise, kappa=cfg.kappa,
-                                              sigma=cfg.sigma, generator=self.gen, limits=True)
-            x = torch.nan_to_num(x.double())
-            return self.cost(x.float()).double(), x
-
-        return {"ikst": manifold_space, "global-sensor-cost": sensor_cost}.get(cfg.method, full_space)
-
-    def _rejection(self, quats, stats: list):
-        """RS: ``propose -> constrained proposals`` and the diffusion that redraws rejected ones.
-
-        All rejection sampling of one frame shares ``rejection_budget_s``; once it is spent,
-        every later call proposes once and keeps what it gets.
-        """
+    def step(self, t: int, obs) -> Step:
+        """One frame of Alg. 2: predict, drift and diffuse the particles, anneal, keep the best."""
         cfg = self.cfg
-        deadline = time.perf_counter() + cfg.rejection_budget_s
+        stats: list = []
+        self.rs_stats.append(stats)
+        if not obs.has_silhouettes:
+            self.history.append(self.history[-1])
+            return Step.held(self.history[-1][None], "no silhouettes")
+        self.cost.set_masks(obs.masks)
+        pred = predict(torch.stack(self.history[-31:]))
+        # drift the particles to the prediction, diffuse with the prediction uncertainty
+        drift = pred.mean - self.history[-1]
+        sd = cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3)
 
-        def accept(x):
-            return accept_within(self._angles(self.skeleton.clamp_to_limits(x), quats), cfg.rejection_tol_deg)
+        def propose(p):
+            return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)
 
-        def constrained(propose, x):
-            left = max(deadline - time.perf_counter(), 1e-9)
-            out, _, st = rejection_sample(propose, accept, x, left, generator=self.gen)
-            stats.append(st)
-            return out
+        q_t = obs.imu_quats if self._use_imu else None
+        if q_t is not None and bool(torch.isnan(q_t).any()):  # IMU dropout: the prediction stands in
+            q_t = self._fill_dropouts(q_t, pred.mean)
+        start, diffusion = self.strategy.start(self, propose, self.particles, q_t, stats)
+        res = anneal(self.strategy.energy(self, q_t), start, cfg.annealing(), self.gen, diffusion=diffusion)
+        est = res.estimate
+        if not bool(torch.isfinite(est).all()):  # never emit NaN/inf: keep the prediction
+            self.history.append(pred.mean)
+            return Step.held(pred.mean[None], "non-finite estimate")
+        self.particles = res.poses
+        self.history.append(est)
+        one = lambda v, dt: torch.full((1,), v, dtype=dt)
+        return Step(est[None], one(float(res.energies.min()), torch.float64),
+                    one(cfg.n_layers, torch.long), one(True, torch.bool))
 
-        def diffusion(x, cov):
-            return constrained(lambda s: diffuse(s, cov, self.gen), x)
-
-        return constrained, diffusion
+    def info(self) -> dict:
+        info = {"config": asdict(self.cfg),
+                "R_BS": None if self.R_BS is None else self.R_BS.tolist()}
+        if self.cfg.method == "rejection":
+            info["rejection"] = _rejection_summary(self.rs_stats)
+        return info
 
     def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
               progress: bool = True) -> TrackResult:
-        """Track a sequence (see :meth:`LocalHybridTracker.track` for the fields used)."""
-        from tqdm import tqdm
-
-        sil = sequence.silhouettes
-        T = sil.shape[0] if frames is None else min(frames, sil.shape[0])
-        x = (sequence.ground_truth.poses[0] if x0 is None else torch.as_tensor(x0)).double()
-        if x.dim() != 1:
-            raise ShapeError("the sampling tracker takes one start pose (D,)")
-        quats = None
-        cfg = self.cfg
-        if cfg.use_sensors:
-            quats = sequence.imu.quats.double()
-            self.chain = KinematicChain(self.skeleton, torch.float64)
-            self.bones = self.imu_rig.bone_index(self.skeleton)
-            self.R_BS = imu_mod.estimate_offsets(quats[0], self.chain.bone_rotations(x[None])[0, self.bones])
-            if cfg.method == "ikst":
-                self.manifold = ManifoldMap(self.skeleton, self.imu_rig, self.R_BS, dtype=torch.float64)
-        self.cost = SilhouetteCost(self.body, self.cameras, sil[0], n_samples=self.cfg.samples,
-                                   seed=self.cfg.seed)
-        N, D = self.cfg.n_particles, self.skeleton.pose_dim
-        particles = x[None] + self.cfg.spread * torch.randn(N, D, generator=self.gen,
-                                                            dtype=torch.float64)
-        out = torch.zeros(T, 1, D, dtype=torch.float64)
-        energy = torch.zeros(T, 1, dtype=torch.float64)
-        flagged = torch.zeros(T, dtype=torch.bool)
-        secs = torch.zeros(T, dtype=torch.float64)
-        out[0, 0] = x
-        history = [x]
-        acfg = self.cfg.annealing()
-        name = cfg.method
-        rs_stats: list[list] = [[] for _ in range(T)]
-        for t in tqdm(range(1, T), desc=name, disable=not progress, unit="frame"):
-            t0 = time.perf_counter()
-            if not bool(sil[t].any()):
-                flagged[t] = True
-                out[t, 0] = history[-1]
-                history.append(history[-1])
-                continue
-            self.cost.set_masks(sil[t])
-            pred = predict(torch.stack(history[-31:]))
-            # drift the particles to the prediction, diffuse with the prediction uncertainty
-            drift = pred.mean - history[-1]
-            sd = self.cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3)
-
-            def propose(p, drift=drift, sd=sd):
-                return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)
-
-            q_t = quats[t] if quats is not None else None
-            if q_t is not None and bool(torch.isnan(q_t).any()):  # IMU dropout: the prediction stands in
-                q_t = self._fill_dropouts(q_t, pred.mean)
-            fn = self._energy_fn(q_t)
-            diffusion = None
-            if cfg.method == "rejection":
-                constrained, diffusion = self._rejection(q_t, rs_stats[t])
-                start = constrained(propose, particles)
-            else:
-                start = propose(particles)
-            search = self.manifold.g(start) if cfg.method == "ikst" else start
-            res = anneal(fn, search, acfg, self.gen, diffusion=diffusion)
-            est = res.estimate
-            if not bool(torch.isfinite(est).all()):  # never emit NaN/inf: keep the prediction
-                est, flagged[t] = pred.mean, True
-            particles = res.poses
-            out[t, 0], energy[t, 0] = est, float(res.energies.min())
-            history.append(est)
-            secs[t] = time.perf_counter() - t0
-        fps = float((T - 1) / secs[1:].sum()) if T > 1 else float("nan")
-        its = torch.full((T, 1), self.cfg.n_layers, dtype=torch.long)
-        info = {"config": asdict(self.cfg)}
-        if cfg.method == "rejection":
-            info["rejection"] = _rejection_summary(rs_stats[1:T])
-        return TrackResult(out[:, 0], out, energy, its, torch.ones(T, 1, dtype=torch.bool), flagged,
-                           secs, fps, info)
+        """:func:`~.driver.run` with this tracker: one start pose ``x0 (D,)`` (default: the
+        sequence's ``start_pose``), the first ``frames`` frames."""
+        return run(self, sequence, x0, frames, progress)
 
 
 def _rejection_summary(per_frame: list[list]) -> dict:

@@ -77,7 +77,8 @@ def test_layout_written(example):
 def test_round_trip_equals_source_arrays(example):
     d, seq = example
     r = load_real_sequence(d)
-    assert r.n_frames == 3 and r.n_cameras == 8 and r.fps == seq.fps and r.ground_truth is None
+    assert r.n_frames == 3 and r.n_cameras == 8 and r.fps == seq.fps
+    assert not hasattr(r, "ground_truth")  # a recording has no truth
     for k in ("K", "R", "t"):
         assert torch.allclose(getattr(r.cameras, k).double(), getattr(seq.cameras, k).double(),
                               atol=1e-6)

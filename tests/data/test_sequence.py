@@ -1,5 +1,6 @@
 """The on-disk sequence format: save/load round trip and FormatError on corrupted files."""
 
+import dataclasses
 import json
 import shutil
 
@@ -94,9 +95,7 @@ def test_round_trip(seq, saved):
 
 
 def test_save_again_without_images(seq, tmp_path):
-    plain = SyntheticSequence(seq.cameras, seq.cameras_true, seq.silhouettes, None, seq.imu,
-                              seq.validation_imu, seq.ground_truth, seq.fps, seq.meta,
-                              seq.skeleton, seq.rig)
+    plain = dataclasses.replace(seq, images=None)
     d = plain.save(tmp_path / "plain")
     back = SyntheticSequence.load(d)
     assert back.images is None and not (d / "images").exists()

@@ -63,3 +63,21 @@ def test_prediction_never_runs_away():
     first = (hist[1:, 6:] - hist[:-1, 6:]).abs().max()
     step = (x[1:, 6:] - x[:-1, 6:]).abs().max()
     assert torch.isfinite(x).all() and step <= first + 1e-9  # steps never grow beyond the history
+
+
+def test_start_up_corrections_are_not_extrapolated():
+    """An approximate start corrected by 0.3 m / 0.5 rad on frame 1 must not be predicted to move on
+    at that speed: until the history holds real motion the prediction is the last estimate, with the
+    squared corrections as a non-zero variance."""
+    D = 31
+    start = torch.zeros(D, dtype=torch.float64)
+    fixed = start.clone()
+    fixed[0], fixed[10] = 0.3, 0.5  # the first frame's correction of the start pose
+    for T in (2, 3, 4):
+        hist = torch.stack([start] + [fixed] * (T - 1))
+        p = predict(hist)
+        assert torch.equal(p.mean, fixed)
+        assert p.variance[10] > 0.0 and torch.isfinite(p.variance).all()
+    # a single frame: the pose itself, zero variance (callers floor it)
+    p = predict(start[None])
+    assert torch.equal(p.mean, start) and (p.variance == 0).all()

@@ -1,5 +1,7 @@
 """Local hybrid tracker: autograd == analytic Jacobians on its real residuals; it tracks a sequence."""
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -61,16 +63,13 @@ def test_tracks_a_walking_sequence_with_sensors(seq):
 def test_missing_silhouettes_and_sensor_dropout(seq):
     trk = _tracker(seq, jacobian="analytic")
 
-    class Broken:
-        silhouettes = seq.silhouettes.clone()
-        imu = seq.imu
-        ground_truth = seq.ground_truth
-
-    Broken.silhouettes[2] = False
-    Broken.imu = type(seq.imu)(seq.imu.quats.clone(), seq.imu.accel, seq.imu.fps, seq.imu.names,
-                               seq.imu.R_BS_true, seq.imu.truth)
-    Broken.imu.quats[1:, 0] = float("nan")  # one sensor lost after frame 0
-    res = trk.track(Broken, frames=4, progress=False)
+    sil = seq.silhouettes.clone()
+    sil[2] = False
+    imu = type(seq.imu)(seq.imu.quats.clone(), seq.imu.accel, seq.imu.fps, seq.imu.names,
+                        seq.imu.R_BS_true, seq.imu.truth)
+    imu.quats[1:, 0] = float("nan")  # one sensor lost after frame 0
+    broken = dataclasses.replace(seq, silhouettes=sil, imu=imu)
+    res = trk.track(broken, frames=4, progress=False)
     assert res.flagged.tolist() == [False, False, True, False]
     assert torch.equal(res.poses[2], res.poses[1])  # prediction kept
     assert torch.isfinite(res.poses).all()

@@ -1,0 +1,219 @@
+"""The one evaluation runner: sequences × trackers × settings → results, metrics, tables and plots.
+
+The CLI (``posenet-hybrid track`` / ``evaluate``), the demo and every evaluation script
+run their experiments through :func:`run_experiment`::
+
+    exp = run_experiment([seq_a, seq_b], ["video-local", "lht"], out="runs/eval",
+                         configs={"lht": {"per_camera": 80}})
+    print(exp.table())          # markdown, one row per (sequence, tracker)
+    exp.plot_curves()           # error_curves_<sequence>.png, error_histogram.png
+
+Each (sequence, tracker) pair is tracked by a freshly built tracker through
+:func:`~posenet_hybrid.tracking.driver.run` (which hands the tracker only the observed
+inputs), scored by :func:`~.report.evaluate_sequence` (against the ground truth where the
+sequence has one, else against its recorded IMUs) and, with ``out``, saved to
+``out/<sequence>/<tracker>/`` (``poses.npz``, ``info.json``, ``motion.bvh``,
+``metrics.json``). :func:`evaluate_result` scores a saved result folder.
+
+Errors in degrees and millimetres; what "error" means per suite: :func:`headline_error`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from ..errors import ConfigError
+from ..tracking.registry import LABELS, make_tracker
+from ..tracking.result import TrackResult
+from .report import evaluate_sequence, plot_error_curves, plot_error_histogram, sensor_errors, write_metrics
+
+__all__ = ["Experiment", "Run", "evaluate_result", "headline_error", "run_experiment"]
+
+
+def headline_error(metrics: dict) -> tuple[str, float]:
+    """The error a table shows first: d_quat of the validation sensors (Eq. 5.40) where the
+    sequence has them (outdoor suite), else the mean d_ang of the tracking sensors (Eq. 4.29)."""
+    if "validation_mean_deg" in metrics:
+        return "validation d_quat (deg)", metrics["validation_mean_deg"]
+    return "tracking d_ang (deg)", metrics.get("mean_deg", math.nan)
+
+
+def evaluate_result(sequence, result: TrackResult) -> dict:
+    """Metrics of ``result`` on ``sequence`` (:func:`~.report.evaluate_sequence`) plus the
+    tracker's name, the sequence's, the flagged frames and the events."""
+    if result.poses.shape[0] > sequence.n_frames:
+        raise ConfigError(f"the result has {result.poses.shape[0]} frames, the sequence "
+                          f"{sequence.n_frames}")
+    if result.poses.shape[1] != sequence.skeleton.pose_dim:
+        raise ConfigError(f"the result's poses have {result.poses.shape[1]} numbers, the sequence's "
+                          f"body {sequence.skeleton.pose_dim}")
+    m = evaluate_sequence(sequence, result.poses, result.fps)
+    m["tracker"] = result.tracker or "tracker"
+    m["sequence"] = sequence.name
+    m["flagged_frames"] = [int(t) for t in result.flagged.nonzero().flatten().tolist()]
+    m["events"] = {str(k): v for k, v in result.events.items()}
+    return m
+
+
+@dataclass
+class Run:
+    """One tracked (sequence, tracker) pair: the sequence, the result, its metrics, wall time."""
+
+    sequence: object
+    tracker: str
+    result: TrackResult
+    metrics: dict
+    wall_s: float
+
+    @property
+    def error(self) -> float:
+        return headline_error(self.metrics)[1]
+
+
+@dataclass
+class Experiment:
+    """What :func:`run_experiment` did: every :class:`Run`, in sequence-major order."""
+
+    runs: list[Run] = field(default_factory=list)
+    out: Path | None = None
+
+    def get(self, sequence: str, tracker: str) -> Run:
+        for r in self.runs:
+            if r.sequence.name == sequence and r.tracker == tracker:
+                return r
+        raise KeyError((sequence, tracker))
+
+    @property
+    def trackers(self) -> list[str]:
+        return list(dict.fromkeys(r.tracker for r in self.runs))
+
+    @property
+    def sequences(self) -> list:
+        seen: dict[str, object] = {}
+        for r in self.runs:
+            seen.setdefault(r.sequence.name, r.sequence)
+        return list(seen.values())
+
+    def average(self, tracker: str, key: str) -> float:
+        """Mean of ``metrics[key]`` over the sequences tracked by ``tracker``."""
+        vals = [r.metrics[key] for r in self.runs if r.tracker == tracker and r.metrics.get(key) is not None]
+        return sum(vals) / len(vals) if vals else math.nan
+
+    def table(self, average: bool = True) -> str:
+        """Markdown table: sequence, tracker (thesis label), frames, error, MPJPE, τ45, fps."""
+        kind = headline_error(self.runs[0].metrics)[0] if self.runs else "error (deg)"
+        lines = [f"| sequence | tracker | frames | {kind} | MPJPE (mm) | τ(45°) % | frames/s |",
+                 "|---|---|---:|---:|---:|---:|---:|"]
+        fmt = lambda v, p=1: "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{p}f}"
+        for r in self.runs:
+            m = r.metrics
+            lines.append(f"| {r.sequence.name} | {_label(r.tracker)} | {m['frames']} | {fmt(r.error)} | "
+                         f"{fmt(m.get('mpjpe_mm'))} | {fmt(m.get('tau45_percent'))} | "
+                         f"{fmt(m.get('fps'), 2)} |")
+        if average and len(self.sequences) > 1:
+            for t in self.trackers:
+                err = [r.error for r in self.runs if r.tracker == t]
+                avg = lambda k, p=1, t=t: fmt(self.average(t, k), p)
+                lines.append(f"| **average** | {_label(t)} | | {fmt(sum(err) / len(err))} | "
+                             f"{avg('mpjpe_mm')} | {avg('tau45_percent')} | {avg('fps', 2)} |")
+        return "\n".join(lines)
+
+    def curves(self, sequence, which: str | None = None) -> dict[str, torch.Tensor]:
+        """Tracker → ``(T, S)`` per-frame sensor errors (degrees) on ``sequence``: the validation
+        sensors where it has them, else the tracking sensors (``which`` to choose)."""
+        which = which or ("validation" if sequence.rig is not None and sequence.rig.validation
+                          else "tracking")
+        return {r.tracker: sensor_errors(sequence, r.result.poses, which)
+                for r in self.runs if r.sequence is sequence}
+
+    def plot_curves(self, out: str | Path | None = None) -> list[Path]:
+        """``error_curves_<sequence>.png`` per sequence (one panel per sensor, one line per tracker,
+        loss/recovery events marked) and ``error_histogram.png``; returns the paths."""
+        out = Path(out or self.out or ".")
+        out.mkdir(parents=True, exist_ok=True)
+        paths, hist = [], {}
+        for seq in self.sequences:
+            curves = self.curves(seq)
+            which = "validation" if seq.rig.validation else "tracking"
+            f0 = 1 if int(seq.meta.get("benchmark_version", 1)) == 1 else 0
+            marks = {r.tracker: sorted(r.result.events) for r in self.runs if r.sequence is seq}
+            paths.append(plot_error_curves(curves, seq.rig.names(which), out / f"error_curves_{seq.name}.png",
+                                           seq.fps, title=f"{seq.name}: {which} sensor error per frame",
+                                           marks=marks))
+            for k, e in curves.items():
+                hist.setdefault(k, []).append(e[f0:])
+        paths.append(plot_error_histogram({k: torch.cat(v) for k, v in hist.items()},
+                                          out / "error_histogram.png"))
+        return paths
+
+    def summary(self) -> dict:
+        """JSON-ready: per sequence and tracker the metrics, and the per-tracker averages."""
+        keys = ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "validation_mean_deg", "fps")
+        return {"sequences": {s.name: {r.tracker: {**r.metrics, "wall_s": r.wall_s}
+                                       for r in self.runs if r.sequence is s} for s in self.sequences},
+                "average": {t: {k: self.average(t, k) for k in keys} for t in self.trackers}}
+
+    def write_summary(self, out: str | Path | None = None) -> Path:
+        out = Path(out or self.out or ".")
+        out.mkdir(parents=True, exist_ok=True)
+        p = out / "summary.json"
+        p.write_text(json.dumps(_finite(self.summary()), indent=1) + "\n")
+        return p
+
+
+def _label(tracker: str) -> str:
+    return f"{tracker} ({LABELS[tracker]})" if tracker in LABELS else tracker
+
+
+def _finite(x):
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return None if isinstance(x, float) and not math.isfinite(x) else x
+
+
+def run_experiment(sequences, trackers, out: str | Path | None = None, configs: dict | None = None,
+                   frames: int | None = None, progress: bool = True, save: bool = True) -> Experiment:
+    """Track every sequence with every tracker and score each result.
+
+    Args:
+        sequences: :class:`~posenet_hybrid.data.types.Sequence` objects (synthetic with their
+            ground truth, or recordings).
+        trackers: names of :data:`~posenet_hybrid.tracking.registry.TRACKERS`.
+        out: where to write each result (``out/<sequence>/<tracker>/``) and ``metrics.json``;
+            None keeps everything in memory.
+        configs: tracker name → settings (dict or YAML path); a name not given uses the
+            dataclass defaults.
+        frames: track only the first ``frames`` frames of each sequence.
+        progress: the trackers' progress bars.
+        save: with ``out``, write the result folders.
+
+    Returns:
+        :class:`Experiment`.
+    """
+    trackers = list(trackers)
+    if not trackers:
+        raise ConfigError("run_experiment needs at least one tracker")
+    configs = dict(configs or {})
+    exp = Experiment(out=None if out is None else Path(out))
+    for seq in sequences:
+        for name in trackers:
+            trk = make_tracker(name, seq, configs.get(name))
+            t0 = time.perf_counter()
+            res = trk.track(seq, frames=frames, progress=progress)
+            wall = time.perf_counter() - t0
+            m = evaluate_result(seq, res)
+            m["wall_s"] = wall
+            if exp.out is not None and save:
+                d = exp.out / seq.name / name
+                res.save(d, seq.skeleton, seq.fps)
+                write_metrics(_finite(m), d)
+            exp.runs.append(Run(seq, name, res, m, wall))
+    return exp
