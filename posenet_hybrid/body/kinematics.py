@@ -46,6 +46,36 @@ class ChainState:
         return self.positions - (self.R @ self.rest[..., None])[..., 0]
 
 
+def _mm3(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """Products of ``(m, 3, 3, P)`` matrix stacks (particles last)."""
+    C = A[:, :, 0, None] * B[:, None, 0]
+    C = C + A[:, :, 1, None] * B[:, None, 1]
+    return C + A[:, :, 2, None] * B[:, None, 2]
+
+
+def _mv3(A: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``(m, 3, 3, P) × (m, 3, P or 1) -> (m, 3, P)``."""
+    return A[:, :, 0] * v[:, None, 0] + A[:, :, 1] * v[:, None, 1] + A[:, :, 2] * v[:, None, 2]
+
+
+def _root_motion_batch_last(xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``se3.exp`` of root twists ``xi (B, 6)`` (Eq. 2.19) as ``R (1, 3, 3, B)``, ``t (1, 3, B)``.
+
+    ``R = I + A ŵ + B ŵ²``, ``t = v + B (w × v) + C (w × (w × v))`` with the
+    coefficients (and their small-angle series) of :func:`~posenet_hybrid.geometry.so3.theta_coefficients`.
+    """
+    v, w = xi[:, :3].t(), xi[:, 3:].t()                                   # (3, B)
+    A, Bc, Cc = so3.theta_coefficients((w * w).sum(0))
+    zero = torch.zeros_like(w[0])
+    W = torch.stack([torch.stack([zero, -w[2], w[1]]), torch.stack([w[2], zero, -w[0]]),
+                     torch.stack([-w[1], w[0], zero])])                   # (3, 3, B)
+    W2 = w[:, None] * w[None] - (w * w).sum(0) * torch.eye(3, dtype=w.dtype, device=w.device)[..., None]
+    R = torch.eye(3, dtype=w.dtype, device=w.device)[..., None] + A * W + Bc * W2
+    wv = torch.linalg.cross(w, v, dim=0)
+    t = v + Bc * wv + Cc * torch.linalg.cross(w, wv, dim=0)
+    return R[None], t[None]
+
+
 class KinematicChain(nn.Module):
     """Forward kinematics of a :class:`Skeleton` with analytic and autograd Jacobians.
 
@@ -59,28 +89,15 @@ class KinematicChain(nn.Module):
         super().__init__()
         self.skeleton = skeleton
         J, n = skeleton.n_joints, skeleton.n_dofs
-        axes = skeleton.axes(dtype)
-        K = so3.hat(axes)
-        self.register_buffer("axes", axes)
-        self.register_buffer("K", K)
-        self.register_buffer("K2", K @ K)
-        self.register_buffer("rest", skeleton.rest_positions.to(dtype))
         # The recursion runs over the "moving" joints only: the root and the joints with DoFs.
         # Every other joint (0-DoF joints, end sites) is rigid with its nearest moving ancestor
-        # (its anchor) and is placed in one batched step at the end.
-        moving = [0] + [j for j in range(1, J) if any(d.joint == j for d in skeleton.dofs)]
+        # (its anchor, Skeleton.rigid_anchors) and is placed in one batched step at the end.
+        anchor = list(skeleton.rigid_anchors)
+        moving = sorted(set(anchor))
         pos_of = {j: k for k, j in enumerate(moving)}
-        anchor = []
-        for j in range(J):
-            a_ = j
-            while a_ not in pos_of:
-                a_ = skeleton.parents[a_]
-            anchor.append(a_)
         JA = len(moving)
         self.register_buffer("_moving", torch.tensor(moving, dtype=torch.long))
         self.register_buffer("_anchor_pos", torch.tensor([pos_of[a_] for a_ in anchor]))
-        self.register_buffer("_anchor_offset", skeleton.rest_positions.to(dtype)
-                             - skeleton.rest_positions.to(dtype)[anchor])
         self._anchor = anchor
         # DoF slots per moving joint: slot k holds its (k+1)-th DoF; the root's empty slot 0
         # points at an identity rotation (index n).
@@ -116,9 +133,6 @@ class KinematicChain(nn.Module):
                 self.register_buffer(f"_parent_pos{d}",
                                      torch.tensor([prev[mparent[k]] for k in lev], dtype=torch.long))
         self._mparent = mparent
-        mp0 = [moving[max(m_, 0)] for m_ in mparent]
-        self.register_buffer("offsets", skeleton.rest_positions.to(dtype)[moving]
-                             - skeleton.rest_positions.to(dtype)[mp0])
         order = [k for lev in levels for k in lev]
         self.register_buffer("_unsort", torch.argsort(torch.tensor(order)))
         # ancestor[j, i]: DoF i moves joint j's bone (its joint is j or an ancestor of j).
@@ -130,23 +144,36 @@ class KinematicChain(nn.Module):
         self.register_buffer("ancestor", anc)
         self.register_buffer("bone_joints", torch.tensor(skeleton.bone_joints, dtype=torch.long))
         self.register_buffer("joint_bone", torch.tensor(skeleton.joint_bone, dtype=torch.long))
+        # Particles-last layout (bone_frames_batch_last): each bone's anchor in level order.
+        self.register_buffer("_bone_level_pos", torch.tensor(
+            [order.index(pos_of[anchor[j]]) for j in skeleton.bone_joints], dtype=torch.long))
+        self._set_float_constants(dtype, None)
 
-    def _apply(self, fn, recurse=True):
-        # Re-derive the float constants from the skeleton's float64 values, so that
-        # chain.double() after a float32 construction keeps full precision.
-        super()._apply(fn, recurse)
-        dtype, device = self.rest.dtype, self.rest.device
+    def _set_float_constants(self, dtype: torch.dtype, device) -> None:
+        """(Re-)derive the float buffers from the skeleton's float64 values, then cast.
+
+        Used at construction and by :meth:`_apply`, so that ``chain.double()`` after a float32
+        construction keeps full precision and every dtype holds the correctly rounded constants.
+        """
         axes = self.skeleton.axes(torch.float64)
         K = so3.hat(axes)
-        self.axes = axes.to(device, dtype)
-        self.K = K.to(device, dtype)
-        self.K2 = (K @ K).to(device, dtype)
-        rest = self.skeleton.rest_positions
-        self.rest = rest.to(device, dtype)
+        rest = self.skeleton.rest_positions.to(torch.float64)
         moving = self._moving.tolist()
         mp0 = [moving[max(m_, 0)] for m_ in self._mparent]
-        self.offsets = (rest[moving] - rest[mp0]).to(device, dtype)
-        self._anchor_offset = (rest - rest[self._anchor]).to(device, dtype)
+        anchor_offset = rest - rest[self._anchor]
+        values = {"axes": axes, "K": K, "K2": K @ K, "rest": rest,
+                  "offsets": rest[moving] - rest[mp0], "_anchor_offset": anchor_offset,
+                  "_bone_anchor_offset": anchor_offset[list(self.skeleton.bone_joints)]}
+        for name, v in values.items():
+            v = v.to(device=device, dtype=dtype)
+            if name in self._buffers:
+                setattr(self, name, v)
+            else:
+                self.register_buffer(name, v)
+
+    def _apply(self, fn, recurse=True):
+        super()._apply(fn, recurse)
+        self._set_float_constants(self.rest.dtype, self.rest.device)
         return self
 
     # ------------------------------------------------------------ helpers
@@ -247,6 +274,53 @@ class KinematicChain(nn.Module):
         """World rotations of the bones ``(..., n_bones, 3, 3)``."""
         xf, lead = self._flat(x)
         return self.state(xf, axes=False).R[:, self.bone_joints].reshape(*lead, self.skeleton.n_bones, 3, 3)
+
+    # ------------------------------------------------ particles-last layout
+    def bone_frames_batch_last(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """World rotations ``(n_bones, 3, 3, B)`` and joint positions ``(n_bones, 3, B)`` of the
+        bones (``skeleton.bone_names`` order) for poses ``x (B, D)``, particles last.
+
+        The same map as :meth:`state` (same tree levels and DoF slots), evaluated on
+        ``(joints, 3, 3, B)`` stacks so that every element-wise op is vectorised over the
+        particles: the layout of the silhouette cost
+        (:class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost`). Differentiable.
+        """
+        if x.dim() != 2 or x.shape[1] != self.pose_dim:
+            raise ShapeError(f"pose must have shape (B, {self.pose_dim}), got {tuple(x.shape)}")
+        B = x.shape[0]
+        th = x[:, 6:].t().contiguous()
+        eye = torch.eye(3, dtype=x.dtype, device=x.device)[None, :, :, None]
+        K, K2 = self.K[..., None], self.K2[..., None]                      # (n, 3, 3, 1)
+        Rd = eye + K * th.sin()[:, None, None] + K2 * (1 - th.cos())[:, None, None]
+        Rd = torch.cat([Rd, eye.expand(1, 3, 3, B)], 0)                   # identity slot at index n
+        Rl = Rd.index_select(0, self.slot0)                                # (moving, 3, 3, B)
+        for k in range(1, self.width):
+            sel = getattr(self, f"_multi{k}")
+            prod = _mm3(Rl.index_select(0, sel), Rd.index_select(0, getattr(self, f"_slot{k}")))
+            Rl.index_copy_(0, sel, prod)
+        R0, t0 = _root_motion_batch_last(x[:, :6])
+        Rs, ps = [], []
+        for d in range(self._n_levels):
+            lev = getattr(self, f"_level{d}")
+            if d == 0:
+                Rp, pp = R0, _mv3(R0, self.rest[0, None, :, None]) + t0
+            else:
+                par = getattr(self, f"_parent_pos{d}")
+                Rp = Rs[-1].index_select(0, par)
+                pp = _mv3(Rp, self.offsets.index_select(0, lev)[..., None]) + ps[-1].index_select(0, par)
+            Rs.append(_mm3(Rp.expand(len(lev), 3, 3, B), Rl.index_select(0, lev)))
+            ps.append(pp)
+        # every bone from its anchor: R_b = R_a, q'_b = R_a (q_b − q_a) + q'_a
+        R = torch.cat(Rs).index_select(0, self._bone_level_pos)
+        p = _mv3(R, self._bone_anchor_offset[..., None]) + torch.cat(ps).index_select(0, self._bone_level_pos)
+        return R, p
+
+    def bone_transforms_batch_last(self, x: torch.Tensor) -> torch.Tensor:
+        """Bone transforms ``[R | t]`` as ``(n_bones, 3, 4, B)`` for poses ``x (B, D)``: the
+        first three rows of :meth:`forward`, particles last (:meth:`bone_frames_batch_last`)."""
+        R, p = self.bone_frames_batch_last(x)
+        t = p - _mv3(R, self.rest.index_select(0, self.bone_joints)[..., None])
+        return torch.cat([R, t[:, :, None]], 2)
 
     @staticmethod
     def _check_points(points: torch.Tensor, bone_index: torch.Tensor) -> None:

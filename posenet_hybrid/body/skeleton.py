@@ -66,6 +66,11 @@ class Skeleton:
         bone_names: optional ``J`` names of the bone each joint drives
             (defaults to the joint names); ignored for end sites.
         name: a label.
+
+    Attributes (besides the arguments): ``children``, ``is_end_site``, ``bone_joints`` (the
+    joint of each bone), ``bone_names``, ``joint_bone`` (the bone each joint moves with) and
+    ``rigid_anchors``: per joint, the nearest joint at or above it that moves on its own (the
+    root or a joint with DoFs), with which it moves rigidly.
     """
 
     def __init__(
@@ -117,6 +122,15 @@ class Skeleton:
         self.is_end_site = tuple(
             j != 0 and not self.children[j] and j not in has_dof for j in range(J)
         )
+        # rigid_anchors[j]: the nearest joint at or above j that moves on its own (the root or a
+        # joint with DoFs); j moves rigidly with it (forward kinematics, rigid sample groups)
+        anchors = []
+        for j in range(J):
+            a = j
+            while a != 0 and a not in has_dof:
+                a = self.parents[a]
+            anchors.append(a)
+        self.rigid_anchors = tuple(anchors)
         names = tuple(bone_names) if bone_names is not None else self.joint_names
         if len(names) != J:
             raise ShapeError(f"bone_names has {len(names)} entries, expected {J}")
@@ -227,10 +241,11 @@ class Skeleton:
     def with_rest_positions(self, rest_positions, name: str | None = None) -> Skeleton:
         """Same tree and DoFs with other joint locations (another subject's bone lengths)."""
         return Skeleton(self.joint_names, self.parents, rest_positions, self.dofs,
-                        bone_names=[self._bone_name_of_joint(j) for j in range(self.n_joints)],
+                        bone_names=[self.bone_name_of_joint(j) for j in range(self.n_joints)],
                         name=name or self.name)
 
-    def _bone_name_of_joint(self, j: int) -> str:
+    def bone_name_of_joint(self, j: int) -> str:
+        """Name of the bone joint ``j`` drives, or of the end site itself (the URDF link names)."""
         if self.is_end_site[j]:
             return self.joint_names[j]
         return self.bone_names[self.joint_bone[j]]

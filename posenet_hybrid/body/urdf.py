@@ -14,9 +14,11 @@ and ``q_0`` the root's.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 from xml.sax.saxutils import quoteattr
 
-from .skeleton import Skeleton
+if TYPE_CHECKING:  # annotations only: skeleton.py imports this module (Skeleton.to_urdf)
+    from .skeleton import Skeleton
 
 
 def _vec(v) -> str:
@@ -25,7 +27,7 @@ def _vec(v) -> str:
 
 def link_names(skeleton: Skeleton) -> list[str]:
     """URDF link name of every joint (bone name, or end-site name)."""
-    return [skeleton._bone_name_of_joint(j) for j in range(skeleton.n_joints)]
+    return [skeleton.bone_name_of_joint(j) for j in range(skeleton.n_joints)]
 
 
 def to_urdf(skeleton: Skeleton) -> str:

@@ -1,8 +1,9 @@
-"""Fast rigid/LBS kinematics of surface-sample blocks for the silhouette cost (§2.4.1, §5.4.4).
+"""Surface-sample blocks for the silhouette cost (§2.4.1, §5.4.4).
 
 Samples are grouped in blocks of about 20 points; each block moves with its
-bones (linear blend skinning, Eq. 2.60, or rigidly, Eq. 2.50). Used by
-:class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost`.
+bones (linear blend skinning, Eq. 2.60, or rigidly, Eq. 2.50), whose transforms
+come from :meth:`~posenet_hybrid.body.kinematics.KinematicChain.bone_transforms_batch_last`.
+Used by :class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost`.
 """
 
 from __future__ import annotations
@@ -13,143 +14,6 @@ from torch import nn
 from ..body.mesh import BodyMesh
 from ..body.skeleton import Skeleton
 from ..errors import ShapeError
-from ..geometry import so3
-
-
-# --------------------------------------------------------------------------- kinematics
-def _mm3(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """Products of ``(m, 3, 3, P)`` matrix stacks (particles last)."""
-    C = A[:, :, 0, None] * B[:, None, 0]
-    C = C + A[:, :, 1, None] * B[:, None, 1]
-    return C + A[:, :, 2, None] * B[:, None, 2]
-
-
-def _mv3(A: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """``(m, 3, 3, P) × (m, 3, P or 1) -> (m, 3, P)``."""
-    return A[:, :, 0] * v[:, None, 0] + A[:, :, 1] * v[:, None, 1] + A[:, :, 2] * v[:, None, 2]
-
-
-def _root_motion(xi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``se3.exp`` of root twists ``xi (B, 6)`` (Eq. 2.19) as ``R (1, 3, 3, B)``, ``t (1, 3, B)``.
-
-    ``R = I + A ŵ + B ŵ²``, ``t = v + B (w × v) + C (w × (w × v))`` with the
-    coefficients (and their small-angle series) of :mod:`~posenet_hybrid.geometry.so3`.
-    """
-    v, w = xi[:, :3].t(), xi[:, 3:].t()                                   # (3, B)
-    A, Bc, Cc = so3.theta_coefficients((w * w).sum(0))
-    zero = torch.zeros_like(w[0])
-    W = torch.stack([torch.stack([zero, -w[2], w[1]]), torch.stack([w[2], zero, -w[0]]),
-                     torch.stack([-w[1], w[0], zero])])                   # (3, 3, B)
-    W2 = w[:, None] * w[None] - (w * w).sum(0) * torch.eye(3, dtype=w.dtype, device=w.device)[..., None]
-    R = torch.eye(3, dtype=w.dtype, device=w.device)[..., None] + A * W + Bc * W2
-    wv = torch.linalg.cross(w, v, dim=0)
-    t = v + Bc * wv + Cc * torch.linalg.cross(w, wv, dim=0)
-    return R[None], t[None]
-
-
-class FastKinematics(nn.Module):
-    """Product-of-exponentials forward kinematics (Eq. 2.50) with particles as the last axis.
-
-    The same map as :class:`~posenet_hybrid.body.kinematics.KinematicChain`
-    (root ``G = se3.exp(x[:6])``, revolute DoFs ``exp(θ_i ω̂_i)`` about their
-    joints, applied in listed order), evaluated level by level over the tree on
-    ``(joints, 3, 3, B)`` stacks so that every elementwise op is vectorised over
-    the particles. Differentiable.
-    """
-
-    def __init__(self, skeleton: Skeleton, dtype: torch.dtype | None = None):
-        super().__init__()
-        dtype = dtype or torch.get_default_dtype()
-        self.skeleton = skeleton
-        J, n = skeleton.n_joints, skeleton.n_dofs
-        K = so3.hat(skeleton.axes(torch.float64))
-        self.register_buffer("K", K.to(dtype)[..., None])                 # (n, 3, 3, 1)
-        self.register_buffer("K2", (K @ K).to(dtype)[..., None])
-        rest = skeleton.rest_positions.to(torch.float64)
-        self.register_buffer("rest", rest.to(dtype))
-        # moving joints (the root and joints with DoFs) are chained level by level; a rigid
-        # joint moves with its nearest moving ancestor (its anchor)
-        has = {d.joint for d in skeleton.dofs}
-        moving = [j for j in range(J) if j == 0 or j in has]
-        mpos = {j: i for i, j in enumerate(moving)}
-
-        def anchor(j):
-            a = skeleton.parents[j]
-            while a not in mpos:
-                a = skeleton.parents[a]
-            return a
-
-        per_joint = [[i for i, d in enumerate(skeleton.dofs) if d.joint == j] for j in moving]
-        self.width = max([len(p) for p in per_joint] + [1])
-        # slot k: moving joints with more than k DoFs and their (k+1)-th DoF (index n = identity)
-        for k in range(self.width):
-            sel = [i for i, p in enumerate(per_joint) if len(p) > k] if k else list(range(len(moving)))
-            dof = [per_joint[i][k] if len(per_joint[i]) > k else n for i in sel]
-            self.register_buffer(f"_sel{k}", torch.tensor(sel, dtype=torch.long))
-            self.register_buffer(f"_dof{k}", torch.tensor(dof, dtype=torch.long))
-        mdepth = {0: 0}
-        for j in moving[1:]:
-            mdepth[j] = mdepth[anchor(j)] + 1
-        levels = [[j for j in moving if mdepth[j] == d] for d in range(max(mdepth.values()) + 1)]
-        self._n_levels = len(levels)
-        for d, lev in enumerate(levels):
-            if d:
-                pos = {j: i for i, j in enumerate(levels[d - 1])}
-                par = [anchor(j) for j in lev]
-                self.register_buffer(f"_par{d}", torch.tensor([pos[q] for q in par]))
-                self.register_buffer(f"_off{d}", (rest[lev] - rest[par]).to(dtype)[..., None])
-            self.register_buffer(f"_lev{d}", torch.tensor([mpos[j] for j in lev]))
-        order = [j for lev in levels for j in lev]
-        bj = list(skeleton.bone_joints)
-        rigid = [j for j in bj if j not in mpos]
-        self.register_buffer("_anchor", torch.tensor([order.index(anchor(j)) for j in rigid],
-                                                     dtype=torch.long))
-        self.register_buffer("_rigid_off", (rest[rigid] - rest[[anchor(j) for j in rigid]]
-                                            ).to(dtype)[..., None] if rigid else torch.zeros(0, 3, 1))
-        out = order + rigid
-        self.register_buffer("_bone_pos", torch.tensor([out.index(j) for j in bj]))
-        self.register_buffer("bone_rest", rest[bj].to(dtype))
-        self.register_buffer("_root_rest", rest[0].to(dtype)[None, :, None])
-
-    def bone_frames(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """World rotations ``(n_bones, 3, 3, B)`` and joint positions ``(n_bones, 3, B)`` of the
-        bones (``skeleton.bone_names`` order) for poses ``x (B, D)``."""
-        if x.dim() != 2 or x.shape[1] != self.skeleton.pose_dim:
-            raise ShapeError(f"pose must have shape (B, {self.skeleton.pose_dim}), got "
-                             f"{tuple(x.shape)}")
-        B = x.shape[0]
-        th = x[:, 6:].t().contiguous()
-        eye = torch.eye(3, dtype=x.dtype, device=x.device)[None, :, :, None]
-        Rd = eye + self.K * th.sin()[:, None, None] + self.K2 * (1 - th.cos())[:, None, None]
-        Rd = torch.cat([Rd, eye.expand(1, 3, 3, B)], 0)
-        Rl = Rd.index_select(0, self._dof0)                                # (moving, 3, 3, B)
-        for k in range(1, self.width):
-            sel = getattr(self, f"_sel{k}")
-            prod = _mm3(Rl.index_select(0, sel), Rd.index_select(0, getattr(self, f"_dof{k}")))
-            Rl.index_copy_(0, sel, prod)
-        R0, t0 = _root_motion(x[:, :6])
-        Rs, ps = [], []
-        for d in range(self._n_levels):
-            lev = getattr(self, f"_lev{d}")
-            if d == 0:
-                Rp, pp = R0, _mv3(R0, self._root_rest) + t0
-            else:
-                par = getattr(self, f"_par{d}")
-                Rp = Rs[-1].index_select(0, par)
-                pp = _mv3(Rp, getattr(self, f"_off{d}")) + ps[-1].index_select(0, par)
-            Rs.append(_mm3(Rp.expand(len(lev), 3, 3, B), Rl.index_select(0, lev)))
-            ps.append(pp)
-        R, p = torch.cat(Rs), torch.cat(ps)
-        Ra = R.index_select(0, self._anchor)
-        R = torch.cat([R, Ra])
-        p = torch.cat([p, _mv3(Ra, self._rigid_off) + p.index_select(0, self._anchor)])
-        return R.index_select(0, self._bone_pos), p.index_select(0, self._bone_pos)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Bone transforms ``[R | t]`` as ``(n_bones, 3, 4, B)`` (rest-pose world → posed world)."""
-        Rb, pb = self.bone_frames(x)
-        t = pb - _mv3(Rb, self.bone_rest[..., None])
-        return torch.cat([Rb, t[:, :, None]], 2)
 
 
 # --------------------------------------------------------------------------- sample blocks
@@ -219,17 +83,12 @@ def _assemble(groups, n_mix: int, dtype, n_bones: int) -> SampleBlocks:
 
 
 def rigid_groups(skeleton: Skeleton) -> list[int]:
-    """Per bone, the first bone up the tree whose joint has a DoF (or the root bone).
+    """Per bone, the bone of its joint's rigid anchor (:attr:`Skeleton.rigid_anchors`: the first
+    joint up the tree with a DoF, or the root).
 
     Bones of one group always move together (a joint without DoFs is rigid).
     """
-    has_dof = {d.joint for d in skeleton.dofs}
-    out = []
-    for j in skeleton.bone_joints:
-        while j not in has_dof and skeleton.parents[j] >= 0:
-            j = skeleton.parents[j]
-        out.append(skeleton.joint_bone[j])
-    return out
+    return [skeleton.joint_bone[skeleton.rigid_anchors[j]] for j in skeleton.bone_joints]
 
 
 def make_sample_blocks(body: BodyMesh, n: int = 500, block_size: int = 20, skinning: bool = True,

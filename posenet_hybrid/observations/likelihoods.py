@@ -35,7 +35,8 @@ both benchmark rigs 0.05 px on average, 0.3 px at the 99th percentile, 0.6
 px at most). One batched GEMM then gives all ``grid_sample``
 coordinates, and one nearest lookup in a map storing ``cell id + ½·min(D, τ)/τ``
 gives the distance (fraction) and the occupancy cell (integer part).
-Forward kinematics use the same layout (:class:`FastKinematics`).
+Forward kinematics use the same layout
+(:meth:`~posenet_hybrid.body.kinematics.KinematicChain.bone_transforms_batch_last`).
 
 Under autograd the model → image term uses bilinear lookups in the plain
 distance map (differentiable w.r.t. ``x``); the image → model term is then
@@ -51,26 +52,15 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh, SurfaceSamples
 from ..body.skeleton import Skeleton
 from ..errors import ShapeError
 from ..geometry.camera import CameraRig
-from .blocks import (  # noqa: F401  (some are re-exported for the tests and docs)
-    FastKinematics,
-    SampleBlocks,
-    _assemble,
-    _farthest_first,
-    _mm3,
-    _mv3,
-    _root_motion,
-    _split,
-    blocks_from_samples,
-    make_sample_blocks,
-    rigid_groups,
-)
+from .blocks import SampleBlocks, blocks_from_samples, make_sample_blocks, rigid_groups
 from .silhouettes import distance_transform, silhouette_samples
 
-__all__ = ["FastKinematics", "SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
+__all__ = ["SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
            "SilhouetteCost", "AppearanceCost"]
 
 
@@ -208,7 +198,7 @@ class SilhouetteCost(nn.Module):
                              if isinstance(samples, SurfaceSamples) else samples)
                 blocks = blocks_from_samples(pts, bone, skeleton.n_bones, block_size)
         self.skeleton = skeleton
-        self.fk = FastKinematics(skeleton, dtype)
+        self.fk = KinematicChain(skeleton, dtype)
         self.blocks = blocks.to(dtype)
         self.rig = copy.deepcopy(rig)          # .to()/.double() must not change the caller's rig
         self.tau, self.cell, self.levels = float(tau), int(cell), int(levels)
@@ -259,7 +249,7 @@ class SilhouetteCost(nn.Module):
     # ------------------------------------------------------------------ evaluation
     def _block_transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Block transforms ``(nblk, 3, 4, B)`` and posed block centres ``(nblk, 3, B)``."""
-        G = self.fk(x)
+        G = self.fk.bone_transforms_batch_last(x)
         nb, B = G.shape[0], G.shape[-1]
         Gb = (self.blocks.blend @ G.reshape(nb, -1)).view(-1, 3, 4, B)
         c = self.blocks.centers[:, None, :3, None]

@@ -178,3 +178,49 @@ def test_gradients_finite_at_zero_pose(skel):
     x = torch.zeros(2, skel.pose_dim, requires_grad=True)
     chain.joint_positions(x).sum().backward()
     assert torch.isfinite(x.grad).all()
+
+
+# ---------------------------------------------------------------- particles-last layout
+def test_batch_last_layout_matches_forward():
+    """bone_transforms_batch_last (the silhouette cost's layout) is forward() transposed."""
+    sk = thesis31()
+    chain = KinematicChain(sk).double()
+    x = torch.randn(7, sk.pose_dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    x[0] = 0                                            # zero root rotation: small-angle branch
+    x[1, 3:6] = torch.tensor([3.0, 0.5, -1.0])          # large root rotation
+    G = chain.bone_transforms_batch_last(x)             # (nb, 3, 4, B)
+    torch.testing.assert_close(G.permute(3, 0, 1, 2), chain(x)[:, :, :3], atol=1e-12, rtol=0)
+
+
+def test_batch_last_layout_generic_skeleton():
+    """Random axes, a DoF on the root, a rigid joint inside a chain, an end site."""
+    from posenet_hybrid.body.skeleton import Dof, Skeleton
+
+    g = torch.Generator().manual_seed(8)
+    axes = torch.nn.functional.normalize(torch.randn(7, 3, generator=g, dtype=torch.float64), dim=-1)
+    dofs = [Dof(f"d{i}", j, tuple(axes[i].tolist())) for i, j in
+            enumerate([0, 1, 1, 3, 4, 4, 4])]
+    sk = Skeleton(["r", "a", "b", "c", "d", "e"], [-1, 0, 1, 2, 0, 4],
+                  torch.randn(6, 3, generator=g, dtype=torch.float64), dofs)
+    x = torch.randn(4, sk.pose_dim, generator=g, dtype=torch.float64)
+    chain = KinematicChain(sk).double()
+    G = chain.bone_transforms_batch_last(x)
+    torch.testing.assert_close(G.permute(3, 0, 1, 2), chain(x)[:, :, :3], atol=1e-12, rtol=0)
+    assert sk.rigid_anchors == (0, 1, 1, 3, 4, 4)
+
+
+def test_batch_last_layout_gradients_match_forward():
+    sk = thesis31()
+    chain = KinematicChain(sk).double()
+    x = (torch.randn(3, sk.pose_dim, dtype=torch.float64) * 0.4).requires_grad_(True)
+    w = torch.randn(sk.n_bones, 3, 4, 3, dtype=torch.float64)
+    g1, = torch.autograd.grad((chain.bone_transforms_batch_last(x) * w).sum(), x)
+    g2, = torch.autograd.grad((chain(x)[:, :, :3].permute(1, 2, 3, 0) * w).sum(), x)
+    torch.testing.assert_close(g1, g2, atol=1e-10, rtol=1e-10)
+
+
+def test_float32_constants_are_rounded_from_float64(skel):
+    """A float32 chain holds the float64 constants rounded once, as .float() of a float64 chain."""
+    a, b = KinematicChain(skel, torch.float32), KinematicChain(skel, torch.float64).float()
+    for name, buf in a.named_buffers():
+        assert torch.equal(buf, dict(b.named_buffers())[name]), name

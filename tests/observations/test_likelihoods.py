@@ -21,7 +21,6 @@ from posenet_hybrid.data.synth import make_sequence, read_mocap
 from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.observations.likelihoods import (
     AppearanceCost,
-    FastKinematics,
     SilhouetteCost,
     blocks_from_samples,
     make_sample_blocks,
@@ -93,43 +92,7 @@ def _check_gt_beats_perturbations(seq, frame: int = 0, n: int = 200):
     return cost
 
 
-# --------------------------------------------------------------------------- kinematics, blocks
-def test_fast_kinematics_matches_kinematic_chain():
-    sk = thesis31()
-    fk, chain = FastKinematics(sk, torch.float64), KinematicChain(sk).double()
-    x = torch.randn(7, sk.pose_dim, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
-    x[0] = 0                                            # zero root rotation: small-angle branch
-    x[1, 3:6] = torch.tensor([3.0, 0.5, -1.0])          # large root rotation
-    G = fk(x)                                           # (nb, 3, 4, B)
-    torch.testing.assert_close(G.permute(3, 0, 1, 2), chain(x)[:, :, :3], atol=1e-12, rtol=0)
-
-
-def test_fast_kinematics_generic_skeleton():
-    """Random axes, a DoF on the root, a rigid joint inside a chain, an end site."""
-    from posenet_hybrid.body.skeleton import Dof, Skeleton
-
-    g = torch.Generator().manual_seed(8)
-    axes = torch.nn.functional.normalize(torch.randn(7, 3, generator=g, dtype=torch.float64), dim=-1)
-    dofs = [Dof(f"d{i}", j, tuple(axes[i].tolist())) for i, j in
-            enumerate([0, 1, 1, 3, 4, 4, 4])]
-    sk = Skeleton(["r", "a", "b", "c", "d", "e"], [-1, 0, 1, 2, 0, 4],
-                  torch.randn(6, 3, generator=g, dtype=torch.float64), dofs)
-    x = torch.randn(4, sk.pose_dim, generator=g, dtype=torch.float64)
-    G = FastKinematics(sk, torch.float64)(x)
-    torch.testing.assert_close(G.permute(3, 0, 1, 2), KinematicChain(sk).double()(x)[:, :, :3],
-                               atol=1e-12, rtol=0)
-
-
-def test_fast_kinematics_gradients_match_chain():
-    sk = thesis31()
-    fk, chain = FastKinematics(sk, torch.float64), KinematicChain(sk).double()
-    x = (torch.randn(3, sk.pose_dim, dtype=torch.float64) * 0.4).requires_grad_(True)
-    w = torch.randn(sk.n_bones, 3, 4, 3, dtype=torch.float64)
-    g1, = torch.autograd.grad((fk(x) * w).sum(), x)
-    g2, = torch.autograd.grad((chain(x)[:, :, :3].permute(1, 2, 3, 0) * w).sum(), x)
-    torch.testing.assert_close(g1, g2, atol=1e-10, rtol=1e-10)
-
-
+# --------------------------------------------------------------------------- blocks
 def test_sample_blocks_cover_the_body():
     body = BodyMesh(thesis31())
     bl = make_sample_blocks(body, 500, 20, skinning=True, generator=1)
@@ -174,7 +137,7 @@ def test_linearised_projection_is_close_to_exact(walk_seq):
         4, walk_seq.skeleton.pose_dim, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     uv = cost.project(x)                                               # (B, C, S, 2)
     bl = cost.blocks
-    G = cost.fk(x)                                                     # exact blended positions
+    G = cost.fk.bone_transforms_batch_last(x)                     # exact blended positions
     Gb = torch.einsum("jn,nklb->jklb", bl.blend, G)
     p0 = torch.cat([bl.points(), torch.ones(bl.points().shape[0], 1, dtype=torch.float64)], 1)
     blk = torch.arange(bl.offsets.shape[0]).repeat_interleave(bl.offsets.shape[1])
