@@ -14,6 +14,7 @@ anatomical motion on both (flexion, abduction, internal twist).
 
 from __future__ import annotations
 
+import functools
 import math
 
 from .skeleton import Dof, Skeleton
@@ -98,6 +99,20 @@ def thesis31(height: float = 1.75) -> Skeleton:
 
 
 PRESETS = {"thesis31": thesis31}
+
+
+@functools.lru_cache(maxsize=1)
+def _thesis31_layout() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    sk = thesis31()
+    return sk.joint_names, sk.dof_names
+
+
+def is_thesis31(skeleton: Skeleton) -> bool:
+    """Whether ``skeleton`` is a :func:`thesis31` of any proportions: its joints and DoFs (names,
+    in order) are thesis31's, so a pose vector means the same rotations on it (a subject's
+    body, a retargeted motion). Its name and rest positions do not matter."""
+    names, dofs = _thesis31_layout()
+    return skeleton.joint_names == names and skeleton.dof_names == dofs
 
 
 def get_preset(name: str) -> Skeleton:

@@ -31,7 +31,7 @@ from ..errors import ShapeError
 from ..geometry import so3
 from .kinematics import KinematicChain
 from .motion import Motion
-from .presets import thesis31
+from .presets import is_thesis31, thesis31
 from .skeleton import Skeleton
 
 # Source axes → thesis31 axes (x forward, y left, z up).
@@ -304,3 +304,9 @@ def retarget(motion: Motion, target: Skeleton | None = None, refine_steps: int =
     err = (chain.transform_points(x, pts, bone) - target_pos).norm(dim=-1).mean(-1)
     out = Motion(skel, x, fps=motion.fps, name=motion.name)
     return RetargetResult(out, list(mapping), err, float(err.mean()))
+
+
+def to_thesis31(motion: Motion) -> Motion:
+    """``motion`` on thesis31: as it is if its skeleton already is one (:func:`is_thesis31`), else
+    the motion of :func:`retarget` (the subject's proportions)."""
+    return motion if is_thesis31(motion.skeleton) else retarget(motion).motion

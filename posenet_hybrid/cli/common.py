@@ -137,11 +137,7 @@ def check_device(device: str) -> None:
 
 def load_thesis31_motions(paths) -> list:
     """The mocap files ``paths`` as thesis31 motions (retargeted where they are not)."""
-    from ..body.retarget import retarget
-    from ..data.synth import read_mocap
+    from ..body.formats import read_motion
+    from ..body.retarget import to_thesis31
 
-    out = []
-    for p in paths:
-        m = read_mocap(p)
-        out.append(m if m.skeleton.name.startswith("thesis31") else retarget(m).motion)
-    return out
+    return [to_thesis31(read_motion(p)) for p in paths]

@@ -35,11 +35,12 @@ import numpy as np
 import torch
 import trimesh
 
+from ..body.formats import motion_source, read_motion
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..body.motion import Motion
-from ..body.presets import thesis31
-from ..errors import ConfigError, FormatError, ShapeError
+from ..body.presets import is_thesis31, thesis31
+from ..errors import ConfigError, ShapeError
 from ..geometry import quaternion
 from ..sensors.imu import IMUData, IMUNoise, IMURig, simulate_imu
 from .noise import (
@@ -60,10 +61,8 @@ from .sequence import (
     without_truth,
 )
 
-__all__ = ["CMU_SCALE", "SUITE_SETTINGS", "make_sequence", "read_mocap", "synthesize"]
+__all__ = ["SUITE_SETTINGS", "make_sequence", "read_mocap", "synthesize"]
 
-CMU_SCALE = 0.056444
-"""Metres per CMU length unit (1/0.45 inch) for BVH, ASF/AMC and expmap files."""
 SUITE_SETTINGS = {
     "indoor": {"camera_imu_offset_frames": 0, "perturb": None, "silhouette_noise": False,
                "illumination": 0.0},
@@ -90,19 +89,13 @@ def _seeds(seed: int) -> dict[str, int]:
     return {k: int(s) >> 1 for k, s in zip(_STREAMS, state, strict=True)}
 
 
-def _is_thesis31(motion: Motion) -> bool:
-    base = thesis31()
-    sk = motion.skeleton
-    return sk.joint_names == base.joint_names and sk.dof_names == base.dof_names
-
-
 def _prepare_motion(motion: Motion, fps: float, need: int | None) -> tuple[Motion, float | None]:
     """thesis31 motion at ``fps`` (retargeted if needed); only the first ``need`` frames matter."""
     if need is not None:  # cut the source first: retargeting is the slow step
         n_src = int(math.ceil((need - 1) * motion.fps / fps)) + 2
         motion = motion.slice(0, n_src)
     err = None
-    if not _is_thesis31(motion):
+    if not is_thesis31(motion.skeleton):
         from ..body.retarget import retarget
 
         res = retarget(motion)
@@ -265,100 +258,16 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
 
 
 # --------------------------------------------------------------------------- files
-def _find_upwards(start: Path, name: str, levels: int = 3) -> Path | None:
-    d = start
-    for _ in range(levels):
-        if (d / name).is_file():
-            return d / name
-        d = d.parent
-    return None
-
-
-def _mocap_source(path: Path) -> tuple[str, Path | None]:
-    """``(kind, skeleton file)`` of a mocap file by its extension and location; FormatError if
-    it is missing, of an unknown kind, or lacks its skeleton file."""
-    p = Path(path)
-    if not p.is_file():
-        raise FormatError(p, "no such mocap file")
-    ext = p.suffix.lower()
-    if ext == ".bvh":
-        return "bvh", None
-    if ext == ".amc":
-        asf = p.with_suffix(".asf")
-        if not asf.is_file():
-            cands = sorted(p.parent.glob("*.asf"))
-            if len(cands) != 1:
-                raise FormatError(p, f"need the .asf skeleton next to it ({asf.name} or a single "
-                                     f".asf in {p.parent}), found {len(cands)}")
-            asf = cands[0]
-        return "asf_amc", asf
-    if ext == ".txt" and p.name.startswith("humanoid3d_"):
-        char = p.parent / "humanoid3d_character.json"
-        if not char.is_file():
-            raise FormatError(p, f"DeepMimic clip without {char.name} next to it")
-        return "deepmimic", char
-    if ext == ".txt":
-        sk = _find_upwards(p.parent, "cmu38_skeleton.json")
-        if sk is None:
-            raise FormatError(p, "CMU expmap file without cmu38_skeleton.json in its folder or "
-                                 "the two above it")
-        return "cmu_expmap", sk
-    raise FormatError(p, "unknown mocap format; expected .bvh, .amc, CMU expmap .txt or "
-                         "DeepMimic humanoid3d_*.txt")
-
-
 def read_mocap(path: str | Path) -> Motion:
-    """Read a mocap file of ``../shared/data/mocap`` by its extension and location (metres).
-
-    * ``*.bvh``: :func:`~posenet_hybrid.body.formats.read_bvh` with the CMU scale;
-    * ``*.amc``: :func:`~posenet_hybrid.body.formats.read_asf_amc` with the ``.asf``
-      of the same stem next to it (or the only ``.asf`` in its folder), CMU scale;
-    * ``humanoid3d_*.txt``: :func:`~posenet_hybrid.body.formats.read_deepmimic` with
-      ``humanoid3d_character.json`` next to it;
-    * other ``*.txt``: CMU expmap CSV
-      (:func:`~posenet_hybrid.body.formats.read_cmu_expmap`) with the
-      ``cmu38_skeleton.json`` found in its folder or up to two folders above
-      (``cmu38_expmap/train/<action>/file.txt``), CMU scale.
-
-    Leading frames that are discontinuous with the rest are dropped (see
-    :func:`trim_leading_glitches`): every shared CMU expmap file starts with
-    one frame 0.2–0.3 m away from the next (an artefact of that export).
+    """Read a mocap file of ``../shared/data/mocap`` by its extension and location (metres):
+    :func:`posenet_hybrid.body.formats.read_motion` (CMU scale, skeleton file found next to it,
+    leading glitch frames dropped).
 
     Raises:
         FormatError: missing file, unknown format, no skeleton file beside it, or a
             malformed file (from the reader).
     """
-    from ..body.formats import read_asf_amc, read_bvh, read_cmu_expmap, read_deepmimic
-
-    p = Path(path)
-    kind, aux = _mocap_source(p)
-    if kind == "bvh":
-        m = read_bvh(p, CMU_SCALE)
-    elif kind == "asf_amc":
-        m = read_asf_amc(aux, p, CMU_SCALE)
-    elif kind == "deepmimic":
-        m = read_deepmimic(p, aux)
-    else:
-        m = read_cmu_expmap(p, aux, CMU_SCALE)
-    return trim_leading_glitches(m)
-
-
-def trim_leading_glitches(motion: Motion, max_frames: int = 3, speed_limit: float = 8.0) -> Motion:
-    """Drop up to ``max_frames`` leading frames whose mean joint speed to the next exceeds
-    ``speed_limit`` m/s (no human moves all joints that fast) while the motion after them does not.
-    """
-    from ..body.kinematics import KinematicChain
-
-    n = min(len(motion), max_frames + 2)
-    if n < 3:
-        return motion
-    j = KinematicChain(motion.skeleton, torch.float64).joint_positions(
-        motion.poses[:n].to(torch.float64))
-    speed = (j[1:] - j[:-1]).norm(dim=-1).mean(-1) * motion.fps  # (n-1,) m/s
-    k = 0
-    while k < max_frames and k < len(speed) - 1 and speed[k] > speed_limit >= speed[k + 1]:
-        k += 1
-    return motion if k == 0 else motion.slice(k)
+    return read_motion(path)
 
 
 def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
@@ -388,7 +297,7 @@ def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
     if not paths:
         raise ConfigError("synthesize needs at least one mocap file")
     for p in paths:  # fail before the first (slow) sequence, not in the middle of the run
-        _mocap_source(p)
+        motion_source(p)
     out_dir = Path(out_dir)
     names: list[str] = []
     for p in paths:

@@ -34,8 +34,6 @@ from ..errors import FormatError, ShapeError
 from ..geometry import se3, so3
 from .definitions import THESIS_POOL, Posebit, evaluate
 
-CMU_SCALE = 0.056444
-
 
 def pack_bits(bits: torch.Tensor) -> torch.Tensor:
     """Posebyte index ``Σ_i a_i 2^i`` ``(...)`` int64 of bool posebits ``(..., m)`` (bit 0 first)."""
@@ -91,11 +89,6 @@ def normalise_poses(poses: torch.Tensor, template: Skeleton) -> torch.Tensor:
     out = poses.clone()
     out[:, :6] = se3.log(se3.from_rt(R0, t))
     return out
-
-
-def _is_thesis31(skeleton: Skeleton, template: Skeleton) -> bool:
-    return (skeleton.joint_names == template.joint_names
-            and skeleton.dof_names == template.dof_names)
 
 
 def _min_distance_subsample(joints: torch.Tensor, min_distance: float) -> torch.Tensor:
@@ -299,7 +292,7 @@ class MoCapDatabase:
             template: template skeleton (default :func:`thesis31`).
             progress: show a tqdm progress bar.
         """
-        from ..body.retarget import retarget
+        from ..body.retarget import to_thesis31
 
         template = template or thesis31()
         if categories is not None and len(categories) != len(motions):
@@ -318,9 +311,7 @@ class MoCapDatabase:
             it = tqdm(motions, desc="MoCap database", unit="motion")
         for s, motion in enumerate(it):
             frames = torch.arange(0, len(motion), steps[s])
-            m = motion.slice(0, None, steps[s])
-            if not _is_thesis31(m.skeleton, template):
-                m = retarget(m).motion
+            m = to_thesis31(motion.slice(0, None, steps[s]))
             x = normalise_poses(m.poses.to(torch.float64), template)
             P = chain.joint_positions(x)
             if min_distance is not None:
@@ -357,7 +348,7 @@ class MoCapDatabase:
             min_distance: see :meth:`from_motions`.
             progress: tqdm progress bar over files.
         """
-        from ..body.formats import read_asf_amc, read_bvh, read_cmu_expmap, read_deepmimic
+        from ..body.formats import motion_source, read_motion
 
         root = Path(directory)
         if not root.is_dir():
@@ -380,17 +371,11 @@ class MoCapDatabase:
         for path in it:
             if not path.is_file():
                 raise FormatError(path, "motion file not found")
-            if path.suffix == ".bvh":
-                m, c = read_bvh(path, scale=CMU_SCALE), path.parent.name
-            elif path.suffix == ".amc":
-                m = read_asf_amc(path.with_suffix(".asf"), path, scale=CMU_SCALE)
-                m.name, c = path.stem, "asfamc"
-            elif path.parent.name == "deepmimic" or path.name.startswith("humanoid3d_"):
-                m = read_deepmimic(path, path.parent / "humanoid3d_character.json")
-                c = path.stem.removeprefix("humanoid3d_")
-            else:
-                skel = path.parents[2] / "cmu38_skeleton.json"
-                m, c = read_cmu_expmap(path, skel, scale=CMU_SCALE), path.parent.name
+            kind = motion_source(path)[0]
+            # the database keeps every frame of the files (no leading-glitch trimming)
+            m = read_motion(path, trim_glitches=False)
+            c = {"asf_amc": "asfamc", "deepmimic": path.stem.removeprefix("humanoid3d_")}.get(
+                kind, path.parent.name)
             steps.append(max(1, int(round(m.fps / fps))))
             motions.append(m)
             cats.append(c)

@@ -355,8 +355,7 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
         ``train_label_rate`` per pool posebit, ``train_bit_accuracy`` of the SSVM, ``counts``,
         ``timings_s`` and the settings.
     """
-    from ..body.presets import thesis31
-    from ..body.retarget import retarget
+    from ..body.retarget import to_thesis31
     from .evaluation import stacked_margins
     from .render import render_posebit_images
     from .selection import select_posebits
@@ -370,8 +369,7 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
     cats = list(categories) if categories is not None else names
     if len(cats) != len(motions):
         raise ConfigError(f"{len(cats)} categories for {len(motions)} motions")
-    ref = thesis31().joint_names
-    motions = [m if m.skeleton.joint_names == ref else retarget(m).motion for m in motions]
+    motions = [to_thesis31(m) for m in motions]
     tm, t0 = {}, time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         root = render_posebit_images(motions, Path(out_images or tmp) / "train", pool, per_motion,
