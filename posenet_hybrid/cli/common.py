@@ -26,7 +26,7 @@ from ..errors import ConfigError
 #: the one-line note of commands that compute on the CPU whatever ``--device`` says
 CPU_NOTE = "posenet-hybrid: note: '{command}' computes on the CPU; --device {device} has no effect"
 #: options that are never read from a ``--config`` file
-_NOT_IN_CONFIG = ("help", "config", "set", "device_checked")
+_NOT_IN_CONFIG = ("help", "config", "set")
 
 
 def add_common(p: argparse.ArgumentParser, config_help: str | None = None) -> None:
@@ -113,7 +113,10 @@ def apply_option_config(sub: argparse.ArgumentParser, command: str, path: str | 
     for dest, value in data.items():
         a = actions[dest]
         if value is not None and a.type is not None and a.nargs != 0:
-            value = [a.type(v) for v in value] if isinstance(value, list) else a.type(value)
+            try:
+                value = [a.type(v) for v in value] if isinstance(value, list) else a.type(value)
+            except (TypeError, ValueError) as e:
+                raise ConfigError(f"{path}: option {dest} = {value!r}: {e}") from None
         a.required = False
         for group in sub._mutually_exclusive_groups:
             if a in group._group_actions:
