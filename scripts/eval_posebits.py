@@ -75,10 +75,15 @@ from posenet_hybrid.posebits.evaluation import (  # noqa: E402
 )
 from posenet_hybrid.posebits.hog import SpatialPyramidHOG  # noqa: E402
 from posenet_hybrid.posebits.imageset import load_image_set  # noqa: E402
+from posenet_hybrid.posebits.model import (  # noqa: E402
+    fit_one_bit_svms,
+    fit_pairwise_ssvm,
+    posebit_features,
+    rank_posebits,
+    validation_split,
+)
 from posenet_hybrid.posebits.proposals import proposals  # noqa: E402
 from posenet_hybrid.posebits.render import render_posebit_images  # noqa: E402
-from posenet_hybrid.posebits.selection import select_posebits  # noqa: E402
-from posenet_hybrid.posebits.ssvm import StructuredSVM  # noqa: E402
 
 SECTION = "Posebits (Fig. 6.9–6.12)"
 N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10
@@ -108,14 +113,13 @@ def split_files(train: list[Path], test: list[Path] | None) -> tuple[list[Path],
 
 def load_motions(paths: list[Path], fps: float):
     """thesis31 motions (retargeted, subsampled to about ``fps``) named by file stem, and categories."""
-    from posenet_hybrid.body.retarget import retarget
-    from posenet_hybrid.data.synth import read_mocap
+    from posenet_hybrid.body.formats import read_motion
+    from posenet_hybrid.body.retarget import to_thesis31
 
     out = []
     for p in tqdm(paths, desc="read + retarget", unit="file"):
-        m = read_mocap(p)
-        m = m.slice(0, None, max(1, int(round(m.fps / fps))))
-        m = m if m.skeleton.name.startswith("thesis31") else retarget(m).motion
+        m = read_motion(p)
+        m = to_thesis31(m.slice(0, None, max(1, int(round(m.fps / fps)))))
         m.name = p.stem
         out.append(m)
     names = [m.name for m in out]
@@ -133,19 +137,6 @@ def procedural_motions(fps: float, kinds):
     for m in test:
         m.name = f"{m.name}_test"
     return (train, list(kinds)), (test, list(kinds))
-
-
-def hog_features(images: torch.Tensor, batch: int = 256) -> torch.Tensor:
-    """``(N, d + 1)`` spatial-pyramid HOG of ``(N, H, W, 3)`` uint8 images plus a constant 1."""
-    hog = SpatialPyramidHOG(cells=CELLS)
-    F = torch.cat([hog(images[i:i + batch]) for i in range(0, len(images), batch)])
-    return torch.cat([F, torch.ones(len(F), 1, dtype=F.dtype)], 1)
-
-
-def fit_one_bit_svms(F, y, C, desc):
-    """One one-bit :class:`StructuredSVM` per column of ``y`` ``(N, M)``."""
-    return [StructuredSVM(1, F.shape[1], C=C, pairwise=False).fit(F, y[:, [i]], progress=False)
-            for i in tqdm(range(y.shape[1]), desc=desc, unit="posebit")]
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -235,8 +226,7 @@ def time_pipeline(images, svm, cols, db, det, batch: int, max_points: int = 1000
     def run():
         for s in range(0, len(imgs), batch):
             t = [time.perf_counter()]
-            F = hog(imgs[s:s + batch])
-            F = torch.cat([F, torch.ones(len(F), 1)], 1)
+            F = posebit_features(hog, imgs[s:s + batch], batch)
             t.append(time.perf_counter())
             lab, sc = svm.top_k(F, N_MIX)
             t.append(time.perf_counter())
@@ -344,35 +334,18 @@ def main(argv=None) -> dict:
     # 3. features -----------------------------------------------------------------
     t0 = time.perf_counter()
     te_images = te_set.read_images()
-    F_tr, F_te = hog_features(tr_set.read_images()), hog_features(te_images)
+    hog = SpatialPyramidHOG(cells=CELLS)
+    F_tr, F_te = posebit_features(hog, tr_set.read_images()), posebit_features(hog, te_images)
     tm["hog"] = time.perf_counter() - t0
 
     # 4. one-bit SVMs, selection, final classifiers ---------------------------------
     t0 = time.perf_counter()
-    cnt: dict[str, int] = {}
-    for c in train_c:
-        cnt[c] = cnt.get(c, 0) + 1
-    seen: dict[str, int] = {}
-    val_src = set()
-    for m, c in zip(train_m, train_c, strict=True):
-        seen[c] = seen.get(c, 0) + 1
-        if cnt[c] >= 3 and seen[c] == cnt[c]:
-            val_src.add(m.name)
-    val = torch.tensor([s in val_src for s in src_tr])
-    if not val.any() or val.all():  # no category with three files: a random quarter of the images
-        g = torch.Generator().manual_seed(args.seed)
-        val = torch.rand(len(src_tr), generator=g) < 0.25
-    svms = fit_one_bit_svms(F_tr[~val], y_tr[~val], args.C, "one-bit SVMs (fit split)")
-    pred_val = stacked_margins(svms, F_tr[val]) > 0
-    conf = torch.ones(len(names), 2, 2, dtype=torch.float64)  # +1 (Laplace) per cell
-    for u in (0, 1):
-        for v in (0, 1):
-            conf[:, u, v] += ((y_tr[val] == bool(u)) & (pred_val == bool(v))).sum(0)
-    val_acc = (pred_val == y_tr[val]).double().mean(0)
+    val = validation_split([m.name for m in train_m], train_c, src_tr, args.seed)
     n_rank = min(15, len(names))
-    sel_res = select_posebits(db.posebits(THESIS_POOL), db.joints, conf, n_select=n_rank, mu=args.mu,
-                              seed=args.seed, names=names)
-    order = sel_res.order
+    ranking = rank_posebits(F_tr, y_tr, val, THESIS_POOL, db, C=args.C, n_select=n_rank, mu=args.mu,
+                            seed=args.seed, progress="one-bit SVMs (fit split)")
+    val_acc = ranking.validation_accuracy(y_tr[val])
+    order = ranking.selection.order
     sel10 = order[:N_SEL]
     learning = {}  # test accuracy of the one-bit SVMs vs number of training images
     g = torch.Generator().manual_seed(args.seed + 3)
@@ -389,9 +362,7 @@ def main(argv=None) -> dict:
     const = torch.where(y_tr.double().mean(0) >= 0.5, y_te.double().mean(0), 1 - y_te.double().mean(0))
     tm["one_bit_svms_and_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    svm10 = StructuredSVM(N_SEL, F_tr.shape[1], C=args.C_ssvm, pairwise=True,
-                          prior=db.posebits([THESIS_POOL[c] for c in sel10]))
-    svm10.fit(F_tr, y_tr[:, sel10], progress=True)
+    svm10 = fit_pairwise_ssvm(F_tr, y_tr, sel10, THESIS_POOL, db, args.C_ssvm, progress=True)
     lab10, sc10 = svm10.top_k(F_te, N_MIX)
     pred10 = lab10[:, 0]
     acc10 = (pred10 == y_te[:, sel10]).double().mean(0)

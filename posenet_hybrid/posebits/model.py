@@ -6,8 +6,10 @@ posebit definitions, the spatial-pyramid HOG settings and image size (:mod:`.hog
 feature is the HOG plus a constant 1, since Eq. 6.2 has no bias), the MoCap database with
 its class medoids (:mod:`.database`) and the proposal / fit settings ``N``, ``K``, ``τ``
 and the number of yaws (§6.7.3: 4, 10, 0.5, 32). :func:`train_posebit_model` builds one
-from motions as ``scripts/eval_posebits.py`` does: rendered training images, one-bit SVMs
-whose validation confusion drives the selection (§6.3.4), then the pairwise SSVM.
+from motions: rendered training images, one-bit SVMs whose validation confusion drives the
+selection (§6.3.4), then the pairwise SSVM. Its steps (:func:`posebit_features`,
+:func:`validation_split`, :func:`rank_posebits`, :func:`fit_one_bit_svms`,
+:func:`fit_pairwise_ssvm`) are what ``scripts/eval_posebits.py`` runs too.
 
 Folder layout (:meth:`PosebitModel.save`; no pickle: tensors by ``torch.save`` and read
 with ``torch.load(weights_only=True)``, settings as JSON)::
@@ -39,6 +41,7 @@ from .hog import SpatialPyramidHOG
 from .imageset import ImageSet, load_image_set
 from .proposals import Proposals, proposals
 from .retrieval import Retrieval, retrieve
+from .selection import SelectionResult, select_posebits
 from .ssvm import MAX_BITS, StructuredSVM
 
 FORMAT, VERSION = "posenet_hybrid.PosebitModel", 1
@@ -156,10 +159,7 @@ class PosebitModel:
 
     def features(self, images, batch: int = 256) -> torch.Tensor:
         """``(B, d + 1)`` float32 spatial-pyramid HOG plus a constant 1 of ``(B, H, W, 3)`` uint8 images."""
-        x = self._check_images(images)
-        F = torch.cat([self.hog(x[i:i + batch]) for i in range(0, len(x), batch)]) if len(x) else \
-            torch.zeros(0, self.hog.feature_dim())
-        return torch.cat([F, torch.ones(len(F), 1, dtype=F.dtype)], 1)
+        return posebit_features(self.hog, self._check_images(images), batch)
 
     def top_k(self, images, n: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``n`` (default ``N``, at most ``2^m``) best posebytes ``(B, n, m)`` bool and their
@@ -324,6 +324,111 @@ def _load_medoids(path: Path, bits, n_db: int) -> ClassMedoids | None:
     return ClassMedoids(tuple(bits), c.long(), m.long(), n.long(), s.long())
 
 
+# ---------------------------------------------------------------------------- training steps
+# The steps of the training pipeline (§6.3.2–6.3.4), shared by train_posebit_model and
+# scripts/eval_posebits.py.
+def posebit_features(hog: SpatialPyramidHOG, images: torch.Tensor, batch: int = 256) -> torch.Tensor:
+    """``(N, d + 1)`` float32 spatial-pyramid HOG of ``(N, H, W, 3)`` uint8 images plus a constant 1
+    (Eq. 6.2 has no bias), computed ``batch`` images at a time."""
+    F = torch.cat([hog(images[i:i + batch]) for i in range(0, len(images), batch)]) if len(images) \
+        else torch.zeros(0, hog.feature_dim())
+    return torch.cat([F, torch.ones(len(F), 1, dtype=F.dtype)], 1)
+
+
+def validation_split(motion_names: Sequence[str], categories: Sequence[str], sources: Sequence[str],
+                     seed: int = 0) -> torch.Tensor:
+    """``(N,)`` bool: the training images (``sources[i]`` = the motion name of image ``i``) held
+    out to measure the one-bit SVMs' reliabilities.
+
+    The images of the last motion of each category with at least 3 motions; if that holds out
+    none or all, a random quarter (``torch.rand(N, generator=Generator().manual_seed(seed)) < ¼``).
+
+    Raises:
+        ConfigError: the images are too few to split.
+    """
+    cats = list(categories)
+    last = {c: name for name, c in zip(motion_names, cats, strict=True)}
+    held = {last[c] for c in last if cats.count(c) >= 3}
+    val = torch.tensor([s in held for s in sources], dtype=torch.bool)
+    if not val.any() or val.all():
+        val = torch.rand(len(sources), generator=torch.Generator().manual_seed(seed)) < 0.25
+    if val.all() or not val.any():
+        raise ConfigError(f"{len(sources)} training images are too few to split off a validation part")
+    return val
+
+
+def fit_one_bit_svms(F: torch.Tensor, y: torch.Tensor, C: float, progress: str | None = None
+                     ) -> list[StructuredSVM]:
+    """One one-bit :class:`~.ssvm.StructuredSVM` (no pairwise term) per column of ``y (N, M)`` on
+    the features ``F (N, d)`` (§6.7.2); ``progress``: a tqdm label (None: no bar)."""
+    cols = range(y.shape[1])
+    if progress:
+        from tqdm import tqdm
+
+        cols = tqdm(cols, desc=progress, unit="posebit")
+    return [StructuredSVM(1, F.shape[1], C=C, pairwise=False).fit(F, y[:, [i]], progress=False)
+            for i in cols]
+
+
+@dataclass
+class PosebitRanking:
+    """Result of :func:`rank_posebits`.
+
+    Attributes:
+        svms: the one-bit SVMs, fitted without the validation images.
+        predictions: ``(V, M)`` bool, their predictions on the validation images.
+        confusion: ``(M, 2, 2)`` float64 confusion counts ``[true, predicted]`` + 1 per cell.
+        selection: the greedy selection (:class:`~.selection.SelectionResult`; ``order``: pool
+            indices, best first).
+    """
+
+    svms: list
+    predictions: torch.Tensor
+    confusion: torch.Tensor
+    selection: SelectionResult
+
+    def validation_accuracy(self, y_val: torch.Tensor) -> torch.Tensor:
+        """``(M,)`` float64 accuracy of each posebit on the validation labels ``y_val (V, M)``."""
+        return (self.predictions == y_val).double().mean(0)
+
+
+def rank_posebits(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, pool: Sequence[Posebit],
+                  database: MoCapDatabase, C: float = 10.0, n_select: int = 10, mu: float = 1.0,
+                  seed: int = 0, progress: str | None = None) -> PosebitRanking:
+    """Rank the ``pool`` by reliability-weighted information gain (§6.3.4).
+
+    One one-bit SVM per pool posebit on the images outside ``val``
+    (:func:`fit_one_bit_svms`); their confusion on the ``val`` images (+1 per cell) are the
+    reliabilities of the greedy selection ``I = I^C + µ I^R`` of ``n_select`` posebits over the
+    database poses (:func:`~.selection.select_posebits`).
+
+    Args:
+        F: ``(N, d + 1)`` features (:func:`posebit_features`); y: ``(N, M)`` bool labels of the pool.
+        val: ``(N,)`` bool validation images (:func:`validation_split`).
+    """
+    from .evaluation import stacked_margins
+
+    pool = list(pool)
+    svms = fit_one_bit_svms(F[~val], y[~val], C, progress)
+    pred = stacked_margins(svms, F[val]) > 0
+    conf = torch.ones(len(pool), 2, 2, dtype=torch.float64)  # +1 (Laplace) per cell
+    for u in (0, 1):
+        for v in (0, 1):
+            conf[:, u, v] += ((y[val] == bool(u)) & (pred == bool(v))).sum(0)
+    sel = select_posebits(database.posebits(pool), database.joints, conf, n_select=n_select, mu=mu,
+                          seed=seed, names=[p.name for p in pool])
+    return PosebitRanking(svms, pred, conf, sel)
+
+
+def fit_pairwise_ssvm(F: torch.Tensor, y: torch.Tensor, order: Sequence[int], pool: Sequence[Posebit],
+                      database: MoCapDatabase, C: float, progress: bool = True) -> StructuredSVM:
+    """The pairwise structural SVM (Eq. 6.3) over the pool posebits ``order`` (indices, in bit
+    order), with the co-occurrence prior of the database posebits, on all training images."""
+    bits = [pool[c] for c in order]
+    svm = StructuredSVM(len(bits), F.shape[1], C=C, pairwise=True, prior=database.posebits(bits))
+    return svm.fit(F, y[:, order], progress=progress)
+
+
 # ---------------------------------------------------------------------------- training
 def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
                         pool: Sequence[Posebit] = THESIS_POOL, n_select: int = 10, per_motion: int = 40,
@@ -356,9 +461,7 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
         ``timings_s`` and the settings.
     """
     from ..body.retarget import to_thesis31
-    from .evaluation import stacked_margins
     from .render import render_posebit_images
-    from .selection import select_posebits
 
     pool = list(pool)
     if not (isinstance(n_select, int) and 1 <= n_select <= min(MAX_BITS, len(pool))):
@@ -380,38 +483,22 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
     t0 = time.perf_counter()
     db = database or MoCapDatabase.from_motions(motions, cats, step=db_step)
     hog = SpatialPyramidHOG(cells=tuple(cells), image_size=tuple(image_size))
-    F = torch.cat([hog(images[i:i + 256]) for i in range(0, len(images), 256)])
-    F = torch.cat([F, torch.ones(len(F), 1)], 1)
+    F = posebit_features(hog, images)
     y = ds.labels
     tm["database_and_hog"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    count = {c: cats.count(c) for c in cats}
-    last = {c: m.name for m, c in zip(motions, cats, strict=True)}  # the last motion of each category
-    held = {last[c] for c in count if count[c] >= 3}
-    val = torch.tensor([s in held for s in ds.meta["sources"]])
-    if not val.any() or val.all():
-        val = torch.rand(len(y), generator=torch.Generator().manual_seed(seed)) < 0.25
-    if val.all() or not val.any():
-        raise ConfigError(f"{len(y)} training images are too few to split off a validation part")
-    svms = [StructuredSVM(1, F.shape[1], C=C, pairwise=False).fit(F[~val], y[~val][:, [i]], progress=False)
-            for i in range(len(pool))]
-    pred = stacked_margins(svms, F[val]) > 0
-    conf = torch.ones(len(pool), 2, 2, dtype=torch.float64)  # +1 (Laplace) per cell
-    for u in (0, 1):
-        for v in (0, 1):
-            conf[:, u, v] += ((y[val] == bool(u)) & (pred == bool(v))).sum(0)
-    sel = select_posebits(db.posebits(pool), db.joints, conf, n_select=n_select, mu=mu, seed=seed,
-                          names=[p.name for p in pool])
+    val = validation_split(names, cats, ds.meta["sources"], seed)
+    rank = rank_posebits(F, y, val, pool, db, C=C, n_select=n_select, mu=mu, seed=seed)
+    sel = rank.selection
     tm["one_bit_svms_and_selection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bits = [pool[c] for c in sel.order]
     C_ssvm = C / n_select if C_ssvm is None else C_ssvm
-    svm = StructuredSVM(n_select, F.shape[1], C=C_ssvm, pairwise=True, prior=db.posebits(bits))
-    svm.fit(F, y[:, sel.order], progress=progress)
+    svm = fit_pairwise_ssvm(F, y, sel.order, pool, db, C_ssvm, progress)
     tm["pairwise_ssvm"] = time.perf_counter() - t0
     report = {
         "selected": [p.name for p in bits],
-        "validation_accuracy": {p.name: float(a) for p, a in zip(pool, (pred == y[val]).double().mean(0),
+        "validation_accuracy": {p.name: float(a) for p, a in zip(pool, rank.validation_accuracy(y[val]),
                                                                   strict=True)},
         "train_label_rate": {p.name: float(r) for p, r in zip(pool, y.double().mean(0), strict=True)},
         "train_bit_accuracy": svm.score(F, y[:, sel.order]).bit_accuracy,
@@ -428,5 +515,6 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
     return model, report
 
 
-__all__ = ["FORMAT", "ImageMatches", "PosebitEstimate", "PosebitModel", "posebit_from_dict",
-           "posebit_to_dict", "train_posebit_model"]
+__all__ = ["FORMAT", "ImageMatches", "PosebitEstimate", "PosebitModel", "PosebitRanking",
+           "fit_one_bit_svms", "fit_pairwise_ssvm", "posebit_features", "posebit_from_dict",
+           "posebit_to_dict", "rank_posebits", "train_posebit_model", "validation_split"]

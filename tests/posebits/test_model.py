@@ -326,3 +326,30 @@ def test_posebits_help_on_held_out_images():
     e_bits = joint_errors_mm(chain, est.pose.double(), gt, det).mean()
     e_uni = joint_errors_mm(chain, uni.pose.double(), gt, det).mean()
     assert e_bits < e_uni
+
+
+# ------------------------------------------------------------------------------- pipeline steps
+def test_validation_split_holds_out_the_last_motion_of_large_categories():
+    from posenet_hybrid.errors import ConfigError
+    from posenet_hybrid.posebits.model import validation_split
+
+    names, cats = ["w1", "w2", "w3", "j1", "j2"], ["walk", "walk", "walk", "jump", "jump"]
+    sources = ["w1", "w3", "w3", "j2", "w2", "j1"]
+    val = validation_split(names, cats, sources, seed=0)
+    assert val.tolist() == [False, True, True, False, False, False]      # only walk has ≥ 3
+    # no category with 3 motions: a seeded random quarter of the images
+    few = validation_split(names[3:], cats[3:], ["j1"] * 40 + ["j2"] * 40, seed=5)
+    assert torch.equal(few, torch.rand(80, generator=torch.Generator().manual_seed(5)) < 0.25)
+    with pytest.raises(ConfigError, match="too few"):
+        validation_split(["a"], ["c"], ["a"], seed=0)
+
+
+def test_posebit_features_are_hog_plus_a_constant(tiny):
+    from posenet_hybrid.posebits.model import posebit_features
+
+    model, images = tiny["model"], tiny["images"][:5]
+    F = posebit_features(model.hog, images, batch=2)
+    assert F.shape == (5, model.hog.feature_dim() + 1) and bool((F[:, -1] == 1).all())
+    torch.testing.assert_close(F[:, :-1], model.hog(images), rtol=0, atol=0)
+    torch.testing.assert_close(F, model.features(images), rtol=0, atol=0)
+    assert posebit_features(model.hog, images[:0]).shape == (0, model.hog.feature_dim() + 1)
