@@ -23,6 +23,25 @@ from ..geometry import se3, so3
 from .skeleton import Skeleton
 
 
+def root_twist(R: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Root twist coordinates ``x[:6]`` of a root at position ``p`` with orientation ``R``.
+
+    The root bone's motion maps its rest pose (position ``q``, identity
+    orientation) to the posed one: ``G = T(p) · R · T(−q)``, and
+    ``x[:6] = se3.log(G)`` (Eq. 2.20–2.23).
+
+    Args:
+        R: ``(..., 3, 3)`` root orientations in the world frame.
+        p: ``(..., 3)`` root positions.
+        q: ``(3,)`` rest position of the root joint.
+
+    Returns:
+        ``(..., 6)`` twist coordinates ``(v, ω)``.
+    """
+    t = p - (R @ q.to(R.dtype)[..., None])[..., 0]
+    return se3.log(se3.from_rt(R, t))
+
+
 @dataclass
 class ChainState:
     """Global joint frames of a batch of poses.

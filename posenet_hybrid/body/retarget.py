@@ -29,7 +29,7 @@ import torch
 
 from ..errors import ShapeError
 from ..geometry import so3
-from .kinematics import KinematicChain
+from .kinematics import KinematicChain, root_twist
 from .motion import Motion
 from .presets import is_thesis31, thesis31
 from .skeleton import Skeleton
@@ -228,10 +228,7 @@ def retarget(motion: Motion, target: Skeleton | None = None, refine_steps: int =
     F0 = _frame(R0[J["left_hip"]] - R0[J["right_hip"]],
                 R0[J[up_name]] - 0.5 * (R0[J["left_hip"]] + R0[J["right_hip"]]), 1, 2)
     R_root = F @ F0.T
-    t_root = pos["root"] - (R_root @ R0[0][:, None])[..., 0]
-    from ..geometry import se3
-
-    x[:, :6] = se3.log(se3.from_rt(R_root, t_root))
+    x[:, :6] = root_twist(R_root, pos["root"], R0[0])
     # 2. spine: chest frame (shoulder line = y, neck direction = z).
     top = "neck" if "neck" in pos else "head"
     Fc = _frame(pos["left_shoulder"] - pos["right_shoulder"],

@@ -13,11 +13,11 @@ import math
 
 import torch
 
-from ..body.kinematics import KinematicChain
+from ..body.kinematics import KinematicChain, root_twist
 from ..body.motion import Motion
 from ..body.presets import thesis31
 from ..body.skeleton import Skeleton
-from ..geometry import se3, so3
+from ..geometry import so3
 
 MOTIONS = ("walking", "jogging", "turning", "jumping", "arm_circles", "kicks", "sitting_down")
 
@@ -123,6 +123,5 @@ def procedural_motion(kind: str = "walking", seconds: float = 4.0, fps: float = 
     q0 = skel.rest_positions[0]
     Rz = so3.exp(torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), yaw], -1))
     p = torch.stack([xy[:, 0], xy[:, 1], lift], -1) + q0
-    t_root = p - (Rz @ q0[:, None])[..., 0]
-    x[:, :6] = se3.log(se3.from_rt(Rz, t_root))
+    x[:, :6] = root_twist(Rz, p, q0)
     return Motion(skel, x, fps=fps, name=kind)

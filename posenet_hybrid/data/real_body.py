@@ -48,7 +48,7 @@ import numpy as np
 import torch
 
 from ..body.formats import read_bvh
-from ..body.formats._common import root_twist
+from ..body.kinematics import root_twist
 from ..body.presets import thesis31
 from ..body.skeleton import Skeleton
 from ..errors import FormatError, PosenetError, PosenetWarning, ShapeError

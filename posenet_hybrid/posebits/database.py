@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..body.kinematics import KinematicChain
+from ..body.kinematics import KinematicChain, root_twist
 from ..body.motion import Motion
 from ..body.presets import thesis31
 from ..body.skeleton import Skeleton
 from ..errors import FormatError, ShapeError
-from ..geometry import se3, so3
+from ..geometry import so3
 from .definitions import THESIS_POOL, Posebit, evaluate
 
 
@@ -84,10 +84,8 @@ def normalise_poses(poses: torch.Tensor, template: Skeleton) -> torch.Tensor:
         raise ShapeError(f"poses must have shape (T, {template.pose_dim}), got {tuple(poses.shape)}")
     R = so3.exp(poses[:, 3:6])
     R0, _ = remove_yaw(R)
-    q = template.rest_positions[0].to(poses)
-    t = -(R0 @ q)
     out = poses.clone()
-    out[:, :6] = se3.log(se3.from_rt(R0, t))
+    out[:, :6] = root_twist(R0, torch.zeros_like(R0[:, :, 0]), template.rest_positions[0].to(poses))
     return out
 
 

@@ -8,7 +8,6 @@ import numpy as np
 import torch
 
 from ...errors import FormatError
-from ...geometry import se3
 
 
 def require_finite(path: str | Path, values, what: str, labels=None, lines=None) -> None:
@@ -35,25 +34,6 @@ def require_finite(path: str | Path, values, what: str, labels=None, lines=None)
         raise FormatError(path, f"{what} {label}: a value is too large or too small: the result "
                                 f"in metres/radians is not finite (expected values a float64 "
                                 f"holds after unit conversion)", None if lines is None else lines[i])
-
-
-def root_twist(R: torch.Tensor, p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
-    """Root twist coordinates ``x[:6]`` of a root at position ``p`` with orientation ``R``.
-
-    The root bone's motion maps its rest pose (position ``q``, identity
-    orientation) to the posed one: ``G = T(p) · R · T(−q)``, and
-    ``x[:6] = se3.log(G)`` (Eq. 2.20–2.23).
-
-    Args:
-        R: ``(..., 3, 3)`` root orientations in the world frame.
-        p: ``(..., 3)`` root positions.
-        q: ``(3,)`` rest position of the root joint.
-
-    Returns:
-        ``(..., 6)`` twist coordinates ``(v, ω)``.
-    """
-    t = p - (R @ q.to(R.dtype)[..., None])[..., 0]
-    return se3.log(se3.from_rt(R, t))
 
 
 def ball_dofs(joint: int, prefix: str, axes, suffixes, limits=None):

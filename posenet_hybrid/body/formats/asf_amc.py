@@ -33,9 +33,10 @@ import numpy as np
 import torch
 
 from ...errors import FormatError
+from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite, root_twist
+from ._common import ball_dofs, require_finite
 
 __all__ = ["read_asf_amc", "euler_matrix"]
 

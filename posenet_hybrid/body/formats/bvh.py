@@ -14,7 +14,7 @@ rest position (Eq. 2.50, 2.53). The reader therefore turns each rotation
 channel of a non-root joint into one revolute :class:`Dof` named
 ``<joint>_<channel>`` (e.g. ``LeftUpLeg_Zrotation``), in channel order, and
 the root's channels into the root twist (Eq. 2.20–2.23) via
-:func:`~posenet_hybrid.body.formats._common.root_twist`. ``End Site`` blocks
+:func:`~posenet_hybrid.body.kinematics.root_twist`. ``End Site`` blocks
 become 0-DoF joints named ``<parent>_end``.
 """
 
@@ -29,9 +29,10 @@ import torch
 
 from ...errors import FormatError
 from ...geometry import se3, so3
+from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite, root_twist
+from ._common import ball_dofs, require_finite
 
 __all__ = ["read_bvh", "write_bvh", "CHANNEL_NAMES"]
 

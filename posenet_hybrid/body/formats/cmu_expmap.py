@@ -27,9 +27,10 @@ import torch
 
 from ...errors import ConfigError, FormatError, ShapeError
 from ...geometry import so3
+from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite, root_twist
+from ._common import ball_dofs, require_finite
 
 __all__ = ["read_cmu_expmap", "cmu38_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -158,7 +159,7 @@ def read_cmu_expmap(path: str | Path, skeleton_json: str | Path, scale: float = 
     the world x, y, z axes, in that order; root and ``*_end`` sites have none).
     Per frame the root orientation ``A_root = R_rootᵀ`` and position
     ``p_root = (o_root + t)·scale`` become the root twist ``x[:6]`` (Eq.
-    2.20–2.23 via :func:`~._common.root_twist`), and each ball joint's local
+    2.20–2.23 via :func:`~posenet_hybrid.body.kinematics.root_twist`), and each ball joint's local
     rotation ``R_jᵀ`` is split into ``Rx(θ1) Ry(θ2) Rz(θ3)`` with
     :func:`posenet_hybrid.geometry.so3.euler_angles` (middle angle in
     ``[−π/2, π/2]``; gimbal lock handled there). The rotations of end sites in

@@ -27,9 +27,10 @@ import torch
 
 from ...errors import FormatError, ShapeError
 from ...geometry import quaternion, so3
+from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite, root_twist
+from ._common import ball_dofs, require_finite
 
 __all__ = ["read_deepmimic", "deepmimic_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -192,7 +193,7 @@ def read_deepmimic(clip: str | Path, character: str | Path) -> Motion:
     """Read a DeepMimic clip into a :class:`Motion` of :func:`deepmimic_skeleton`.
 
     Per frame the root quaternion (w, x, y, z) and position become the root
-    twist ``x[:6]`` (Eq. 2.20–2.23 via :func:`~._common.root_twist`); each
+    twist ``x[:6]`` (Eq. 2.20–2.23 via :func:`~posenet_hybrid.body.kinematics.root_twist`); each
     spherical joint's local quaternion (w, x, y, z), normalised, is split into
     ``Rx(θ1) Ry(θ2) Rz(θ3)`` with :func:`posenet_hybrid.geometry.so3.euler_angles`
     (middle angle in ``[−π/2, π/2]``, gimbal lock handled there); a revolute
