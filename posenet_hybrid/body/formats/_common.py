@@ -2,12 +2,42 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ...errors import FormatError
+
+
+def read_text_lines(path: str | Path) -> list[str]:
+    """The lines of a text file: UTF-8, else Latin-1 (which decodes any bytes); FormatError if it
+    holds NUL bytes (a binary file)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        text = path.read_text(encoding="latin-1")
+    if "\x00" in text:
+        raise FormatError(path, "not a text file (contains NUL bytes)")
+    return text.splitlines()
+
+
+def read_json(path: str | Path):
+    """The JSON value in a UTF-8 file; FormatError (with the line) if it is not UTF-8, empty or
+    not valid JSON."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise FormatError(path, "not a UTF-8 text file") from None
+    if not text.strip():
+        raise FormatError(path, "empty file")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise FormatError(path, f"invalid JSON: {e.msg}", e.lineno) from None
 
 
 def require_finite(path: str | Path, values, what: str, labels=None, lines=None) -> None:
@@ -34,6 +64,19 @@ def require_finite(path: str | Path, values, what: str, labels=None, lines=None)
         raise FormatError(path, f"{what} {label}: a value is too large or too small: the result "
                                 f"in metres/radians is not finite (expected values a float64 "
                                 f"holds after unit conversion)", None if lines is None else lines[i])
+
+
+def axis_rotations(axis: int, angle) -> np.ndarray:
+    """``(..., 3, 3)`` rotations by ``angle (...)`` radians about coordinate axis ``axis``
+    (0, 1, 2 = x, y, z), float64: the Euler-angle channels of BVH and ASF/AMC files."""
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros(angle.shape + (3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R[..., axis, axis] = 1.0
+    R[..., i, i], R[..., j, j] = c, c
+    R[..., i, j], R[..., j, i] = -s, s
+    return R
 
 
 def ball_dofs(joint: int, prefix: str, axes, suffixes, limits=None):

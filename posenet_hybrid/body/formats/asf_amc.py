@@ -36,7 +36,7 @@ from ...errors import FormatError
 from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite
+from ._common import axis_rotations, ball_dofs, read_text_lines, require_finite
 
 __all__ = ["read_asf_amc", "euler_matrix"]
 
@@ -46,18 +46,6 @@ _ROOT_TOKENS = {"tx": ("t", 0), "ty": ("t", 1), "tz": ("t", 2),
 _FPS_KEYS = {"samples-per-second", "samples_per_second", "frames-per-second", "frame-rate",
              "framerate", "fps"}
 _LIMIT_RE = re.compile(r"\(\s*([^\s()]+)\s+([^\s()]+)\s*\)")
-
-
-def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` rotations by ``angle`` radians about coordinate axis ``axis``."""
-    angle = np.asarray(angle, dtype=np.float64)
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros(angle.shape + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i], R[..., j, j] = c, c
-    R[..., i, j], R[..., j, i] = -s, s
-    return R
 
 
 def euler_matrix(angles, order: str) -> np.ndarray:
@@ -76,7 +64,7 @@ def euler_matrix(angles, order: str) -> np.ndarray:
     R = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3)).copy()
     for ch in order.upper():
         k = "XYZ".index(ch)
-        R = _axis_rotation(k, a[..., k]) @ R
+        R = axis_rotations(k, a[..., k]) @ R
     return R
 
 
@@ -127,7 +115,7 @@ def _order(path: Path, tok: str, line: int) -> str:
 
 def _parse_asf(path: Path):
     """Root settings, bones (file order) and ``{child: parent}`` of an ASF file."""
-    lines = _read(path)
+    lines = read_text_lines(path)
     section = None
     angle_unit = "deg"
     root: dict = {"order": [], "axis": "XYZ", "position": [0.0, 0.0, 0.0],
@@ -283,16 +271,6 @@ def _parse_asf(path: Path):
     return root, bones, parent, angle_unit
 
 
-def _read(path: Path) -> list[str]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        text = path.read_text(encoding="latin-1")
-    if "\x00" in text:
-        raise FormatError(path, "not a text file (contains NUL bytes)")
-    return text.splitlines()
-
-
 def _layout(path: Path, bones: list[_Bone], parent: dict[str, str]) -> list[int]:
     """Bone indices in ASF order if parents precede children, else depth-first order."""
     index = {b.name: i for i, b in enumerate(bones)}
@@ -404,7 +382,7 @@ def read_asf_amc(asf: str | Path, amc: str | Path, scale: float = 1.0,
         if kind == "t":
             p[:, ax] = rv[:, k] * scale
         else:
-            M = _axis_rotation(ax, aconv(rv[:, k])) @ M
+            M = axis_rotations(ax, aconv(rv[:, k])) @ M
     C = euler_matrix([conv(a) for a in root["orientation"]], root["axis"])
     R = C @ M @ C.T
     twist = root_twist(torch.from_numpy(R), torch.from_numpy(p), torch.from_numpy(q))
@@ -419,7 +397,7 @@ def read_asf_amc(asf: str | Path, amc: str | Path, scale: float = 1.0,
 
 def _parse_amc(path: Path, counts: dict[str, int]):
     """Per bone ``(T, n_values)`` arrays, ``T``, header fps (or None), angle unit (or None)."""
-    lines = _read(path)
+    lines = read_text_lines(path)
     fps, angle = None, None
     with_values = [b for b, c in counts.items() if c > 0]
     rows: dict[str, list[list[str]]] = {b: [] for b in with_values}

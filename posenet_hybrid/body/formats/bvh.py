@@ -32,7 +32,7 @@ from ...geometry import se3, so3
 from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite
+from ._common import axis_rotations, ball_dofs, read_text_lines, require_finite
 
 __all__ = ["read_bvh", "write_bvh", "CHANNEL_NAMES"]
 
@@ -54,19 +54,6 @@ class _Joint:
         self.name, self.parent, self.line, self.is_end = name, parent, line, is_end
         self.offset: np.ndarray | None = None
         self.channels: list[str] = []
-
-
-def _read_lines(path: Path) -> list[str]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        try:
-            text = path.read_text(encoding="latin-1")
-        except UnicodeDecodeError:  # pragma: no cover - latin-1 decodes any bytes
-            raise FormatError(path, "not a text file") from None
-    if "\x00" in text:
-        raise FormatError(path, "not a text file (contains NUL bytes)")
-    return text.splitlines()
 
 
 def _parse_float(path: Path, tok: str, line: int, what: str) -> float:
@@ -267,18 +254,6 @@ def _parse_motion(path: Path, lines: list[str], start: int, n_channels: int):
     return data.reshape(n_frames, n_channels), 1.0 / dt, line_no
 
 
-def _axis_rotations(axis: int, deg: np.ndarray) -> np.ndarray:
-    """``(T, 3, 3)`` rotations by ``deg`` degrees about coordinate axis ``axis``."""
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i], R[..., j, j] = c, c
-    R[..., i, j], R[..., j, i] = -s, s
-    return R
-
-
 def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
     """Read a BVH file into a :class:`Motion` (product-of-exponentials pose vector, Eq. 2.54).
 
@@ -302,7 +277,7 @@ def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
             translation channels on a non-root joint (unsupported).
     """
     path = Path(path)
-    lines = _read_lines(path)
+    lines = read_text_lines(path)
     motion_idx = next((n for n, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
     if motion_idx is None:
         if not any(ln.strip() for ln in lines):
@@ -345,7 +320,7 @@ def read_bvh(path: str | Path, scale: float = 1.0) -> Motion:
         if kind == "position":
             p = p + R[:, :, ax] * (data[:, m] * scale)[:, None]
         else:
-            R = R @ _axis_rotations(ax, data[:, m])
+            R = R @ axis_rotations(ax, np.radians(data[:, m]))
     twist = root_twist(torch.from_numpy(R), torch.from_numpy(p), torch.from_numpy(rest[0]))
     angles = torch.from_numpy(np.radians(data[:, cols]))
     poses = torch.cat([twist, angles], dim=1)

@@ -17,7 +17,6 @@ frame, ``G_sb(0) = I``) is ``R_jᵀ``.
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 from pathlib import Path
@@ -30,7 +29,7 @@ from ...geometry import so3
 from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite
+from ._common import ball_dofs, read_json, require_finite
 
 __all__ = ["read_cmu_expmap", "cmu38_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -43,12 +42,7 @@ BALL_SUFFIXES = ("rx", "ry", "rz")
 
 def _load_skeleton_json(path: Path) -> tuple[list[str], list[int], np.ndarray]:
     """Names, parents and ``(J, 3)`` offsets from ``cmu38_skeleton.json``."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise FormatError(path, f"invalid JSON: {e.msg}", e.lineno) from None
-    except UnicodeDecodeError:
-        raise FormatError(path, "not a UTF-8 text file") from None
+    data = read_json(path)
     if not isinstance(data, dict):
         raise FormatError(path, "expected a JSON object with 'names', 'parent', 'offsets'")
     for key in ("names", "parent", "offsets"):

@@ -18,7 +18,6 @@ this package's world-aligned rest frame (``G_sb(0) = I``, §2.1.8).
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -30,7 +29,7 @@ from ...geometry import quaternion, so3
 from ..kinematics import root_twist
 from ..motion import Motion
 from ..skeleton import Skeleton
-from ._common import ball_dofs, require_finite
+from ._common import ball_dofs, read_json, require_finite
 
 __all__ = ["read_deepmimic", "deepmimic_skeleton", "BALL_AXES", "BALL_SUFFIXES"]
 
@@ -45,19 +44,6 @@ _VALUES_PER_TYPE = {"spherical": 4, "revolute": 1, "fixed": 0}
 
 def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-def _load_json(path: Path):
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise FormatError(path, "not a UTF-8 text file") from None
-    if not text.strip():
-        raise FormatError(path, "empty file")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise FormatError(path, f"invalid JSON: {e.msg}", e.lineno) from None
 
 
 def _number(path: Path, obj: dict, key: str, where: str, default=None) -> float:
@@ -125,7 +111,7 @@ def deepmimic_skeleton(character: str | Path) -> Skeleton:
 
 def _character(path: Path) -> tuple[Skeleton, list[str]]:
     """Skeleton and joint types of a character file."""
-    data = _load_json(path)
+    data = read_json(path)
     try:
         joints = data["Skeleton"]["Joints"]
     except (TypeError, KeyError):
@@ -223,7 +209,7 @@ def read_deepmimic(clip: str | Path, character: str | Path) -> Motion:
     """
     path = Path(clip)
     skeleton, types = _character(Path(character))
-    data = _load_json(path)
+    data = read_json(path)
     if not isinstance(data, dict) or "Frames" not in data:
         raise FormatError(path, "missing key 'Frames'")
     frames = data["Frames"]
