@@ -13,13 +13,10 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from posenet_hybrid.body.formats import CMU_SCALE
 from posenet_hybrid.body.formats.asf_amc import read_asf_amc
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.errors import FormatError
-
-CMU_SCALE = 0.056444
-
-
 
 
 @pytest.fixture(scope="module")

@@ -13,16 +13,13 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from posenet_hybrid.body.formats import CMU_SCALE
 from posenet_hybrid.body.formats.bvh import read_bvh, write_bvh
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.body.motion import Motion
 from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.body.skeleton import Dof, Skeleton
 from posenet_hybrid.errors import FormatError
-
-CMU_SCALE = 0.056444
-
-
 
 
 # ---------------------------------------------------------------- independent reference
