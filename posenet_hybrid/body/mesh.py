@@ -82,6 +82,50 @@ _BLENDS = {
 }
 
 
+def primitive_anchors(points, bone_index) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """For rest-pose points on ``BodyMesh(thesis31())``: the primitive each lies on and its anchor.
+
+    Each point gets the primitive of its bone whose surface is nearest; its anchor is the
+    point's projection onto the primitive's axis segment ``a → b`` (cones, cylinders) or the
+    centre (ellipsoids). A body with other lengths and radius factors moves the point to
+    ``q'_{j0} + s (c − q_{j0}) + s f (p − c)`` (``s`` the ratio of the primitive's reference
+    segment ``j0 → j1``, ``f`` its radius factor), which is how the primitives are built.
+
+    Args:
+        points: ``(N, 3)`` rest points (metres) of the template thesis31(1.75).
+        bone_index: ``(N,)`` bone of each point.
+
+    Returns:
+        ``j0 (N,)``, ``j1 (N,)`` joint indices of the reference segment, ``anchor (N, 3)`` float64.
+    """
+    from .presets import thesis31
+
+    sk = thesis31()
+    rows, _ = _anatomy()
+    parts, _ = _anatomy_parts(sk, np.ones(sk.n_bones))
+    p = np.asarray(torch.as_tensor(points, dtype=torch.float64))
+    bone = np.asarray(torch.as_tensor(bone_index)).astype(np.int64)
+    best = np.full(len(p), np.inf)
+    j0, j1, anchor = np.zeros(len(p), np.int64), np.zeros(len(p), np.int64), p.copy()
+    for row, part in zip(rows, parts, strict=True):
+        sel = np.nonzero(bone == part.bone)[0]
+        if not len(sel):
+            continue
+        d = np.abs(part.sdf(p[sel]))
+        win = d < best[sel]
+        idx = sel[win]
+        best[idx] = d[win]
+        j0[idx], j1[idx] = sk.joint_index(row[1]), sk.joint_index(row[2])
+        if part.kind == "ell":
+            anchor[idx] = part.a
+        else:
+            u = part.b - part.a
+            L = float(np.linalg.norm(u))
+            t = np.clip((p[idx] - part.a) @ u / L, 0.0, L)
+            anchor[idx] = part.a + t[:, None] * (u / L)
+    return torch.from_numpy(j0), torch.from_numpy(j1), torch.from_numpy(anchor)
+
+
 def _sided(name: str, side: str) -> str:
     return f"{side}_{name[1:]}" if name.startswith("~") else name
 

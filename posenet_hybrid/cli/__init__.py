@@ -33,6 +33,7 @@ from . import (
     demo,
     estimate,
     evaluate,
+    fit_body,
     posebit_model,
     real_example,
     render_posebits,
@@ -46,7 +47,7 @@ from .common import CPU_NOTE, apply_option_config, check_device, prescan
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: the command modules, in the order of ``--help``
-MODULES = (demo, synth, real_example, track, evaluate, render_posebits, annotate, train_posebits,
+MODULES = (demo, synth, real_example, track, fit_body, evaluate, render_posebits, annotate, train_posebits,
            posebit_model, estimate, retrieve, bench)
 #: command name → module
 COMMANDS = {m.NAME: m for m in MODULES}

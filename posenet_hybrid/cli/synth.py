@@ -30,6 +30,9 @@ def register(subparsers):
                    help="frames per sequence (default: the whole motion)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
     p.add_argument("--images", action="store_true", help="also write colour PNG frames")
+    p.add_argument("--version", type=int, choices=(1, 2), default=1,
+                   help="benchmark version: 1 gives the tracker the subject's body and the true first "
+                        "pose; 2 the template body and an approximate start pose (BENCHMARK.md)")
     add_common(p)
     return p
 
@@ -38,7 +41,7 @@ def run(args) -> int:
     from ..data.synth import synthesize
 
     dirs = synthesize(args.mocap, args.suite, args.out, fps=args.fps, frames=args.frames,
-                      seed=args.seed, images=args.images)
+                      seed=args.seed, images=args.images, version=args.version)
     for d in dirs:
         print(d)
     return 0

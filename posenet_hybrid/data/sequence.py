@@ -52,8 +52,9 @@ from .types import Sequence
 __all__ = ["BENCHMARK_VERSION", "GroundTruth", "ImageStack", "SyntheticSequence",
            "read_npz", "read_json", "without_truth"]
 
-BENCHMARK_VERSION = 1
-"""Version of the benchmark protocol (BENCHMARK.md) that this code writes and reads."""
+BENCHMARK_VERSION = 2
+"""Newest version of the benchmark protocol (BENCHMARK.md); versions 1 and 2 are written and read."""
+BENCHMARK_VERSIONS = (1, 2)
 SUITES = ("indoor", "outdoor")
 _META_FIELDS = {"benchmark_version": int, "suite": str, "fps": (int, float), "frames": int,
                 "seed": int, "source": str, "image_size": list, "n_cameras": int,
@@ -114,6 +115,8 @@ class GroundTruth:
         sensor_names: ``S`` names, same order.
         R_BS: ``(S, 3, 3)`` true sensor-to-bone mountings.
         rest_positions: ``(J, 3)`` the subject's rest joint positions (metres).
+        radius_scale: ``(n_bones,)`` factors of the subject's part radii on top of the template
+            primitives (:class:`~posenet_hybrid.body.mesh.BodyMesh`'s ``shape``; 1 in version 1).
     """
 
     poses: torch.Tensor
@@ -123,13 +126,18 @@ class GroundTruth:
     sensor_names: tuple[str, ...]
     R_BS: torch.Tensor
     rest_positions: torch.Tensor
+    radius_scale: torch.Tensor | None = None
+
+    def __post_init__(self):
+        if self.radius_scale is None:
+            self.radius_scale = torch.ones(thesis31().n_bones, dtype=torch.float64)
 
     def save(self, path: Path) -> None:
         """Write ``ground_truth.npz`` (compressed)."""
         base = thesis31()
         arrays = {k: getattr(self, k).detach().cpu().double().numpy()
                   for k in ("poses", "joints", "bone_rotations", "sensor_quats", "R_BS",
-                            "rest_positions")}
+                            "rest_positions", "radius_scale")}
         with open(path, "wb") as f:
             np.savez_compressed(f, **arrays, sensor_names=np.array(self.sensor_names, dtype=str),
                                 joint_names=np.array(base.joint_names, dtype=str))
@@ -153,6 +161,10 @@ class GroundTruth:
                   "sensor_quats": _field(path, d, "sensor_quats", (T, S, 4), "f"),
                   "R_BS": _field(path, d, "R_BS", (S, 3, 3), "f"),
                   "rest_positions": _field(path, d, "rest_positions", (J, 3), "f")}
+        if "radius_scale" in d:  # written since benchmark version 2; older files: all 1
+            arrays["radius_scale"] = _field(path, d, "radius_scale", (nb,), "f")
+            if not (arrays["radius_scale"] > 0).all():
+                raise FormatError(path, "field 'radius_scale' must be positive")
         norm = np.linalg.norm(arrays["sensor_quats"], axis=-1)
         if S and np.abs(norm - 1).max() > 1e-6:
             raise FormatError(path, "field 'sensor_quats' holds non-unit quaternions")
@@ -301,6 +313,8 @@ class SyntheticSequence(Sequence):
         if self.validation_imu is not None:
             without_truth(self.validation_imu).save(d / "validation_imu.npz")
         self.ground_truth.save(d / "ground_truth.npz")
+        if int(meta["benchmark_version"]) >= 2:
+            (d / "start_pose.json").write_text(json.dumps({"pose": self.start_pose.tolist()}) + "\n")
         if self.images is not None:
             self.images.write(d / "images")
         return d
@@ -344,14 +358,27 @@ class SyntheticSequence(Sequence):
             raise FormatError(d / "ground_truth.npz",
                               f"field 'sensor_names' is {list(gt.sensor_names)}, meta.json's "
                               f"rig has {list(rig.names('all'))}")
-        try:
-            skel = thesis31().with_rest_positions(gt.rest_positions, name="thesis31_subject")
-        except ShapeError as e:
-            raise FormatError(d / "ground_truth.npz", f"field 'rest_positions': {e}") from None
+        start = None
+        if meta["benchmark_version"] == 1:  # the tracker gets the subject's body (and the truth at 0)
+            try:
+                skel = thesis31().with_rest_positions(gt.rest_positions, name="thesis31_subject")
+            except ShapeError as e:
+                raise FormatError(d / "ground_truth.npz", f"field 'rest_positions': {e}") from None
+            radius = None
+        else:  # version 2: the template body and an approximate start pose only
+            skel, radius = thesis31(), None
+            p = d / "start_pose.json"
+            sp = read_json(p)
+            if not isinstance(sp, dict) or "pose" not in sp:
+                raise FormatError(p, "must hold {\"pose\": [31 numbers]}")
+            start = np.asarray(sp["pose"], dtype=np.float64)
+            if start.shape != (skel.pose_dim,) or not np.isfinite(start).all():
+                raise FormatError(p, f"field 'pose' must be {skel.pose_dim} finite numbers")
+            start = torch.from_numpy(start)
         images = ImageStack.from_dir(d / "images", (T, C, H, W)) if meta["images"] else None
         return cls(cameras=cams, cameras_true=cams_true, silhouettes=sil, images=images, imu=imu,
                    validation_imu=val, ground_truth=gt, fps=float(meta["fps"]), meta=meta,
-                   skeleton=skel, rig=rig, path=d)
+                   skeleton=skel, rig=rig, path=d, start_pose=start, radius_scale=radius)
 
 
 def without_truth(imu: IMUData) -> IMUData:
@@ -369,9 +396,9 @@ def _check_meta(path: Path) -> dict:
         v = meta[k]
         if not isinstance(v, typ) or (typ is int and isinstance(v, bool)):
             raise FormatError(path, f"field {k!r} has the wrong type ({type(v).__name__})")
-    if meta["benchmark_version"] != BENCHMARK_VERSION:
+    if meta["benchmark_version"] not in BENCHMARK_VERSIONS:
         raise FormatError(path, f"field 'benchmark_version' is {meta['benchmark_version']}; "
-                                f"this reader knows version {BENCHMARK_VERSION}")
+                                f"this reader knows versions {BENCHMARK_VERSIONS}")
     if meta["suite"] not in SUITES:
         raise FormatError(path, f"field 'suite' must be one of {SUITES}, got {meta['suite']!r}")
     if not (math.isfinite(meta["fps"]) and meta["fps"] > 0):

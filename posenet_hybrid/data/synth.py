@@ -39,9 +39,12 @@ from ..body.formats import motion_source, read_motion
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..body.motion import Motion
+from ..body.pose import heading, upright_pose
 from ..body.presets import is_thesis31, thesis31
+from ..body.shape import length_groups, radius_groups, shaped_rest, side_less
+from ..body.skeleton import Skeleton
 from ..errors import ConfigError, ShapeError
-from ..geometry import quaternion
+from ..geometry import quaternion, se3
 from ..sensors.imu import IMUData, IMUNoise, IMURig, simulate_imu
 from .noise import (
     SilhouetteNoise,
@@ -53,7 +56,7 @@ from .noise import (
 from .render import DEFAULT_AMBIENT, DEFAULT_LIGHT, make_background, render_colour, render_silhouettes
 from .rigs import indoor_rig, outdoor_rig, perturb_calibration
 from .sequence import (
-    BENCHMARK_VERSION,
+    BENCHMARK_VERSIONS,
     SUITES,
     GroundTruth,
     ImageStack,
@@ -71,7 +74,7 @@ SUITE_SETTINGS = {
 }
 """Per-suite settings of BENCHMARK.md that live here (cameras in :mod:`.rigs`, IMU noise in
 :class:`~posenet_hybrid.sensors.imu.IMUNoise`, silhouette noise in :mod:`.noise`)."""
-_STREAMS = ("rig", "perturb", "imu", "silhouettes", "background", "illumination", "sun")
+_STREAMS = ("rig", "perturb", "imu", "silhouettes", "background", "illumination", "sun", "body", "start")
 
 
 def _version() -> str:
@@ -121,10 +124,58 @@ def _visibility(rig, verts: torch.Tensor, batch: int = 32) -> list[float]:
     return torch.cat(ok).double().mean(0).tolist()
 
 
+def subject_body(skeleton: Skeleton, seed: int) -> tuple[Skeleton, dict[str, float], dict]:
+    """The subject body of benchmark version 2 (BENCHMARK.md), drawn from ``seed``.
+
+    ``skeleton`` (the template ``thesis31()`` in version 2, so that the subject differs from
+    the template the tracker is given by these factors only) with its height scaled by
+    U(0.92, 1.08), each bone length further by U(0.95, 1.05) and each body part's radii by
+    U(0.75, 1.30), the same on the left and right side; the draws are a
+    :class:`~posenet_hybrid.body.shape.BodyShape`.
+
+    Returns:
+        ``(skeleton, radius factors {bone: f} for BodyMesh, the draws as a JSON-ready dict)``.
+    """
+    rng = np.random.default_rng(int(seed))
+    s = float(rng.uniform(0.92, 1.08))
+    lengths = {g: float(rng.uniform(0.95, 1.05)) for g in length_groups(skeleton)}
+    radii = {g: float(rng.uniform(0.75, 1.30)) for g in radius_groups(skeleton)}
+    f = torch.tensor([1.0] + [lengths[side_less(n)] for n in skeleton.joint_names[1:]], dtype=torch.float64)
+    rest = shaped_rest(skeleton.rest_positions.double(), skeleton.parents,
+                       torch.tensor(s, dtype=torch.float64), f)
+    sk = skeleton.with_rest_positions(rest, name="thesis31_subject")
+    return sk, {b: radii[side_less(b)] for b in sk.bone_names}, {"height_scale": s, "lengths": lengths,
+                                                                   "radii": radii}
+
+
+def rebase_root(poses: torch.Tensor, old: Skeleton, new: Skeleton) -> torch.Tensor:
+    """Poses ``(T, D)`` of ``old`` re-expressed for the skeleton ``new``: the same joint angles and
+    root orientation, the root joint where it was, moved up or down by the difference of the two
+    skeletons' rest root heights above their lowest joint (so the feet stay on the ground)."""
+    G = se3.exp(poses[:, :6].double())
+    R = G[:, :3, :3]
+    q_old, q_new = old.rest_positions[0].double(), new.rest_positions[0].double()
+    lift = float((q_new[2] - new.rest_positions[:, 2].min()) - (q_old[2] - old.rest_positions[:, 2].min()))
+    G[:, :3, 3] = G[:, :3, 3] + R @ (q_old - q_new) + torch.tensor([0.0, 0.0, lift], dtype=torch.float64)
+    out = poses.clone().double()
+    out[:, :6] = se3.log(G)
+    return out.to(poses.dtype)
+
+
+def approximate_start(x0: torch.Tensor, root_position: torch.Tensor, seed: int) -> torch.Tensor:
+    """The start pose of benchmark version 2: the neutral upright template pose (all joint angles 0)
+    at the true root position moved by N(0, 10 cm) in x, y and N(0, 5 cm) in z, turned from the true
+    heading of ``x0`` by U(−30°, 30°), no root tilt (BENCHMARK.md)."""
+    rng = np.random.default_rng(int(seed))
+    dp = torch.tensor(rng.normal(0.0, [0.10, 0.10, 0.05]), dtype=torch.float64)
+    dyaw = math.radians(float(rng.uniform(-30.0, 30.0)))
+    return upright_pose(thesis31(), root_position.double() + dp, float(heading(x0.double())) + dyaw)
+
+
 def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: int | None = None,
                   fps: float = 40.0, images: bool = False, source: str | None = None,
-                  skinning: bool = True) -> SyntheticSequence:
-    """One synthetic benchmark sequence of ``motion`` (BENCHMARK.md, version 1).
+                  skinning: bool = True, version: int = 1) -> SyntheticSequence:
+    """One synthetic benchmark sequence of ``motion`` (BENCHMARK.md, version 1 or 2).
 
     Args:
         motion: any :class:`Motion` the retargeter knows (CMU BVH/ASF/expmap,
@@ -137,6 +188,9 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         images: also render colour images (rendered lazily, frame by frame, when read).
         source: the source file, for ``meta.json`` (default: the motion's name).
         skinning: pose the mesh with linear blend skinning (Eq. 2.60) instead of rigidly.
+        version: 1 (the tracker gets the subject's body and the true first pose) or 2 (it gets
+            the template body and an approximate start pose; the subject's body is drawn from
+            the seed, :func:`subject_body`, and stored with the ground truth).
 
     Returns:
         A :class:`SyntheticSequence` (``save`` writes it to disk).
@@ -151,6 +205,8 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         raise ConfigError(f"fps must be a positive number, got {fps!r}")
     if frames is not None and (not isinstance(frames, int) or frames < 1):
         raise ConfigError(f"frames must be a positive integer or None, got {frames!r}")
+    if version not in BENCHMARK_VERSIONS:
+        raise ConfigError(f"version must be one of {BENCHMARK_VERSIONS}, got {version!r}")
     cfg = SUITE_SETTINGS[suite]
     seeds = _seeds(seed)
     off = cfg["camera_imu_offset_frames"]
@@ -161,6 +217,11 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         raise ShapeError(f"motion {motion.name!r} has {len(motion)} frames at {fps} fps; "
                          f"{T} frames + {off} IMU offset frame(s) needed")
     skel = motion.skeleton
+    radius, subject = None, None
+    if version == 2:  # the subject: the template with its own height, bone lengths, part radii
+        old = skel
+        skel, radius, subject = subject_body(thesis31(), seeds["body"])
+        motion = Motion(skel, rebase_root(motion.poses, old, skel), motion.fps, motion.name)
     x = motion.poses[off:T + off]  # video clock: video frame t is motion frame t + off
     chain = KinematicChain(skel).double()
     with torch.no_grad():
@@ -197,10 +258,12 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
     imu = without_truth(sim.select(imu_rig.names("tracking")))
     val = without_truth(sim.select(imu_rig.names("validation"))) if imu_rig.validation else None
     gt = GroundTruth(x.clone(), joints, bone_R, sensor_quats, imu_rig.names("all"),
-                     sim.R_BS_true.clone(), rest.clone())
+                     sim.R_BS_true.clone(), rest.clone(),
+                     None if radius is None else torch.tensor([radius[b] for b in skel.bone_names],
+                                                              dtype=torch.float64))
 
     # ---- body, silhouettes
-    mesh = BodyMesh(skel)
+    mesh = BodyMesh(skel, shape=radius)
     closed = bool(trimesh.Trimesh(mesh.vertices.numpy(), mesh.faces.numpy(),
                                   process=False).is_watertight)
     verts = _posed_vertices(mesh, x.to(mesh.vertices.dtype), skinning)
@@ -234,7 +297,7 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         stack = ImageStack(frame, (T, C, H, W))
 
     meta = {
-        "benchmark_version": BENCHMARK_VERSION, "suite": suite, "fps": float(fps), "frames": T,
+        "benchmark_version": int(version), "suite": suite, "fps": float(fps), "frames": T,
         "seed": int(seed), "source": str(source if source is not None else motion.name),
         "image_size": [W, H], "n_cameras": C, "camera_imu_offset_frames": off,
         "camera_imu_offset_note": "imu[t] was measured at video frame t - offset",
@@ -246,15 +309,19 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         "illumination_gains": None if gains is None else [round(float(g), 6) for g in gains],
         "render": {"light_dir": list(DEFAULT_LIGHT), "ambient": DEFAULT_AMBIENT},
         "body": {"height": height, "skinning": bool(skinning), "n_vertices": mesh.n_vertices,
-                 "n_faces": mesh.n_faces, "watertight": closed},
+                 "n_faces": mesh.n_faces, "watertight": closed, "given": version == 1,
+                 **({"subject": subject} if subject is not None else {})},
+        "start_pose": "exact" if version == 1 else "approximate",
         "retarget_error_m": retarget_err, "body_fully_visible": visibility,
         "images": stack is not None, "generator": f"posenet_hybrid {_version()}",
         "seeds": seeds,
     }
+    start = None if version == 1 else approximate_start(x[0], joints[0, 0], seeds["start"])
+    given = thesis31().with_rest_positions(rest, name="thesis31_subject") if version == 1 else thesis31()
     return SyntheticSequence(cameras=cams, cameras_true=rig_true, silhouettes=sil, images=stack,
                              imu=imu, validation_imu=val, ground_truth=gt, fps=float(fps), meta=meta,
-                             skeleton=thesis31().with_rest_positions(rest, name="thesis31_subject"),
-                             rig=imu_rig, name=f"{suite}_{motion.name}")
+                             skeleton=given, rig=imu_rig, start_pose=start,
+                             name=f"{suite}_{motion.name}" + ("_v2" if version == 2 else ""))
 
 
 # --------------------------------------------------------------------------- files
@@ -272,7 +339,7 @@ def read_mocap(path: str | Path) -> Motion:
 
 def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
                frames: int | None = None, seed: int = 0, images: bool = False,
-               progress: bool = True) -> list[Path]:
+               progress: bool = True, version: int = 1) -> list[Path]:
     """Write one sequence per mocap file to ``out_dir/<suite>_<file stem>`` (BENCHMARK.md).
 
     File ``i`` gets seed ``seed + i`` (stored in its ``meta.json``); names that
@@ -282,7 +349,7 @@ def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
         paths: mocap files (see :func:`read_mocap`).
         suite: ``"indoor"`` or ``"outdoor"``.
         out_dir: output folder (created).
-        fps, frames, images: see :func:`make_sequence`.
+        fps, frames, images, version: see :func:`make_sequence`.
         seed: base seed.
         progress: show a tqdm progress bar.
 
@@ -312,6 +379,6 @@ def synthesize(paths, suite: str, out_dir: str | Path, fps: float = 40.0,
     for i, (p, n) in enumerate(tqdm(list(zip(paths, names, strict=True)), desc=f"synth {suite}",
                                     unit="seq", disable=not progress)):
         seq = make_sequence(read_mocap(p), suite, seed=seed + i, frames=frames, fps=fps,
-                            images=images, source=str(p))
+                            images=images, source=str(p), version=version)
         out.append(seq.save(out_dir / n))
     return out

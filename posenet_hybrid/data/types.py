@@ -70,6 +70,8 @@ class Sequence:
         fps: video frame rate (Hz); the IMU streams are resampled to it.
         start_pose: ``(D,)`` float64 pose of frame 0 given to the tracker, or None when the
             sequence has none (the tracker must then find the person).
+        radius_scale: bone name → factor of that part's radii (the thickness of the body;
+            :class:`~posenet_hybrid.body.mesh.BodyMesh`'s ``shape``), or None for the template's.
         meta: provenance (suite, benchmark version, IMU offset, where each part came from).
         path: the folder it was read from, or None.
         name: a short name for reports (the folder name by default).
@@ -84,6 +86,7 @@ class Sequence:
     skeleton: Skeleton
     fps: float
     start_pose: torch.Tensor | None = None
+    radius_scale: dict[str, float] | None = None
     meta: dict = field(default_factory=dict)
     path: Path | None = None
     name: str = ""
@@ -118,6 +121,13 @@ class Sequence:
 
     def __len__(self) -> int:
         return self.n_frames
+
+    def body(self):
+        """The tracker's body: :class:`~posenet_hybrid.body.mesh.BodyMesh` of ``skeleton`` with
+        ``radius_scale``."""
+        from ..body.mesh import BodyMesh
+
+        return BodyMesh(self.skeleton, shape=self.radius_scale)
 
     def observation(self, t: int, images: bool = False) -> Observation:
         """The measurements of frame ``t`` (``images``: also read the colour frames, if any)."""

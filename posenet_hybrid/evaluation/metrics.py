@@ -4,6 +4,7 @@
 - ``d_quat`` (Eq. 5.40): mean of that angle over the validation sensors and frames, ch. 5.
 - ``tau`` (Table 4.1): share of frames in which any sensor's error exceeds a threshold.
 - ``mpjpe``: mean per-joint position error.
+- ``mask_iou``: intersection over union of the rendered body and the silhouettes, per camera.
 
 Quaternions are (w, x, y, z); ``q`` and ``−q`` give the same error.
 """
@@ -78,3 +79,17 @@ def bone_orientation_errors(chain: KinematicChain, poses_est: torch.Tensor,
     R_est = chain.bone_rotations(poses_est)[:, bone_index]
     R_true = chain.bone_rotations(poses_true)[:, bone_index]
     return d_ang(quaternion.from_matrix(R_true), quaternion.from_matrix(R_est))
+
+
+def mask_iou(body, cameras, pose: torch.Tensor, masks: torch.Tensor,
+             skinning: bool = True) -> torch.Tensor:
+    """IoU ``(C,)`` of the rendered body at ``pose (D,)`` with the masks ``(C, H, W)`` (NaN where both
+    are empty)."""
+    from ..data.render import render_silhouettes
+
+    v = body.posed_vertices(torch.as_tensor(pose, dtype=body.vertices.dtype)[None], skinning=skinning)[0]
+    model = render_silhouettes(v.detach(), body.faces, cameras)
+    m = torch.as_tensor(masks).bool()
+    inter = (model & m).flatten(1).sum(-1).double()
+    union = (model | m).flatten(1).sum(-1).double()
+    return torch.where(union > 0, inter / union.clamp_min(1), torch.full_like(union, float("nan")))

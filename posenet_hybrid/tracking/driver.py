@@ -98,4 +98,5 @@ def run(tracker, sequence, x0=None, frames: int | None = None, progress: bool = 
     info = dict(tracker.info())
     info["events"] = events
     info["sequence"] = seq.name
+    info["body"] = {"rest_positions": seq.skeleton.rest_positions.tolist(), "radius_scale": seq.radius_scale}
     return TrackResult(out[:, 0].clone(), out, energy, its, conv, flagged, secs, fps, info, tracker.name)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..body.mesh import BodyMesh
 from ..errors import ConfigError
 from .local import LHTConfig, LocalHybridTracker
 from .sampling import METHODS, IKSamplingTracker, IKSTConfig
@@ -34,8 +33,8 @@ def make_tracker(name: str, sequence, config: str | Path | dict | None = None):
     if name in METHODS:
         icfg = IKSTConfig.load(config)
         icfg.method = name
-        return IKSamplingTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, icfg)
+        return IKSamplingTracker(sequence.body(), sequence.cameras, sequence.rig, icfg)
     cfg = LHTConfig.load(config)
     if name == "video-local":
         cfg.use_sensors = False
-    return LocalHybridTracker(BodyMesh(sequence.skeleton), sequence.cameras, sequence.rig, cfg)
+    return LocalHybridTracker(sequence.body(), sequence.cameras, sequence.rig, cfg)

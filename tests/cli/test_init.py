@@ -12,7 +12,7 @@ from posenet_hybrid.cli import COMMANDS, build_parser, main
 
 ROOT = Path(__file__).resolve().parents[2]
 ALL = ("demo", "synth", "annotate", "track", "evaluate", "render-posebits", "train-posebits", "bench",
-       "estimate", "retrieve", "posebit-model", "example-recording")
+       "estimate", "retrieve", "posebit-model", "example-recording", "fit-body")
 
 
 def subparser(command):

@@ -290,3 +290,48 @@ def test_synthesize_outdoor_mixed_formats(mocap, tmp_path):
         assert seq.meta["seed"] == 3 + i and seq.validation_imu is not None
         check_ground_truth(seq)
         assert np.allclose(seq.imu.accel.numpy()[2:], expected_accel(seq)[:, :5], atol=1e-5)
+
+
+# --------------------------------------------------------------------------- benchmark version 2
+def test_version_2_gives_the_template_and_an_approximate_start(tmp_path):
+    import math
+
+    from posenet_hybrid.body.pose import heading
+    from posenet_hybrid.body.presets import thesis31
+    from posenet_hybrid.body.shape import BodyShape
+    from posenet_hybrid.data.procedural import procedural_motion
+    from posenet_hybrid.data.sequence import SyntheticSequence
+    from posenet_hybrid.data.synth import make_sequence
+
+    seq = make_sequence(procedural_motion("walking", 0.3), "indoor", seed=5, frames=3, version=2)
+    m = seq.meta
+    assert m["benchmark_version"] == 2 and m["start_pose"] == "approximate" and m["body"]["given"] is False
+    t = thesis31()
+    assert torch.equal(seq.skeleton.rest_positions, t.rest_positions)  # the tracker gets the template
+    sub = BodyShape.from_dict(m["body"]["subject"])
+    assert 0.92 <= sub.height_scale <= 1.08
+    assert all(0.95 <= v <= 1.05 for v in sub.lengths.values())
+    assert all(0.75 <= v <= 1.30 for v in sub.radii.values())
+    gt = seq.ground_truth
+    assert torch.allclose(gt.rest_positions, sub.rest_positions())  # the subject's body, stored
+    assert torch.allclose(gt.radius_scale, torch.tensor([sub.radii[b.replace("left_", "").replace(
+        "right_", "")] for b in t.bone_names], dtype=torch.float64))
+    # the start: neutral angles, no tilt, root within 4 sigma, heading within 30 degrees
+    x0 = seq.start_pose
+    assert (x0[6:] == 0).all()
+    from posenet_hybrid.body.kinematics import KinematicChain
+
+    root = KinematicChain(t, torch.float64).joint_positions(x0[None])[0, 0]
+    off = root - gt.joints[0, 0]
+    assert float(off[:2].abs().max()) < 0.4 and abs(float(off[2])) < 0.2
+    dyaw = (float(heading(x0) - heading(gt.poses[0])) + math.pi) % (2 * math.pi) - math.pi
+    assert abs(math.degrees(dyaw)) <= 30.0 + 1e-6
+    # the subject's feet stay on the ground (the root was re-based for the subject's legs)
+    assert float(gt.joints[0, :, 2].min()) < 0.08
+    back = SyntheticSequence.load(seq.save(tmp_path / "v2"))
+    assert torch.equal(back.start_pose, seq.start_pose) and back.meta["benchmark_version"] == 2
+    assert torch.equal(back.skeleton.rest_positions, t.rest_positions)
+    assert torch.allclose(back.ground_truth.radius_scale, gt.radius_scale)
+    # version 1 is unchanged: the subject's body and the true first pose
+    v1 = make_sequence(procedural_motion("walking", 0.3), "indoor", seed=5, frames=3)
+    assert v1.meta["start_pose"] == "exact" and torch.equal(v1.start_pose, v1.ground_truth.poses[0])

@@ -1,0 +1,36 @@
+"""Pose vectors from a root placement: upright poses at a position and heading, and the heading of a pose.
+
+Pose vectors are ``x = (θξ, θ_1 … θ_n)`` (root twist ``(v, ω)``, then joint angles; Eq. 2.54);
+the root twist's ``G = exp(ξ̂)`` maps rest-pose world points to posed ones, so the root joint
+``q_0`` goes to ``R q_0 + t``. Heading is the angle (radians) of the root's x axis (forward in
+the thesis31 rest pose) about the vertical z axis.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..geometry import se3, so3
+from .skeleton import Skeleton
+
+__all__ = ["heading", "upright_pose"]
+
+
+def upright_pose(skeleton: Skeleton, root_position, yaw: float, angles=None) -> torch.Tensor:
+    """Pose ``(D,)`` float64 with the root joint at ``root_position`` (3, metres), no tilt, turned by
+    ``yaw`` (radians about z), joint angles ``angles`` (``(n,)``; default 0: arms down, legs straight)."""
+    R = so3.exp(torch.tensor([0.0, 0.0, float(yaw)], dtype=torch.float64))
+    G = torch.eye(4, dtype=torch.float64)
+    G[:3, :3] = R
+    G[:3, 3] = torch.as_tensor(root_position, dtype=torch.float64) - R @ skeleton.rest_positions[0].double()
+    x = torch.zeros(skeleton.pose_dim, dtype=torch.float64)
+    x[:6] = se3.log(G)
+    if angles is not None:
+        x[6:] = torch.as_tensor(angles, dtype=torch.float64)
+    return x
+
+
+def heading(x: torch.Tensor) -> torch.Tensor:
+    """Yaw (radians, in (−π, π]) of the root orientation of poses ``(..., D)``."""
+    R = se3.exp(x[..., :6])[..., :3, :3]
+    return torch.atan2(R[..., 1, 0], R[..., 0, 0])

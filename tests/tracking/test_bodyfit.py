@@ -1,0 +1,80 @@
+"""Body fit: the smooth silhouette energy is lowest near the truth, and the fit recovers a perturbed
+pose and the subject's height from masks rendered by the package's rasteriser."""
+
+import math
+
+import pytest
+import torch
+
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.shape import BodyShape
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.render import render_silhouettes
+from posenet_hybrid.data.rigs import indoor_rig
+from posenet_hybrid.errors import ConfigError, ShapeError
+from posenet_hybrid.tracking.bodyfit import FitSettings, SilhouetteFitEnergy, fit_body
+
+CHEAP = dict(samples=500, observed=120, iterations=60, lr=0.02)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    truth = BodyShape(1.05, {}, {"thigh": 1.2, "chest": 1.15})
+    body = truth.body()
+    x = procedural_motion("walking", 0.5).poses[8:9].double()
+    rig = indoor_rig(seed=0, centre=(float(x[0, 0]), float(x[0, 1])), aim_height=0.9).double()
+    masks = render_silhouettes(body.posed_vertices(x.float(), skinning=True), body.faces, rig)
+    return truth, x, rig, masks
+
+
+def test_energy_prefers_the_truth(scene):
+    truth, x, rig, masks = scene
+    from posenet_hybrid.body.mesh import BodyMesh
+
+    body = truth.body()
+    E0 = SilhouetteFitEnergy(rig, masks, 150, 20.0, (0.5, 0.5), 0, torch.float64)
+    spacing = math.sqrt(float(body.face_geometry()[1].sum()) / 600)
+    E = lambda p: E0(p, spacing=spacing)
+    S = body.surface_samples(600, 0)
+    p0 = body.pose_samples(S, x.float())[0].double()
+    moved = x.clone()
+    moved[0, :3] += torch.tensor([0.08, 0.0, 0.0], dtype=torch.float64)
+    p1 = body.pose_samples(S, moved.float())[0].double()
+    bent = x.clone()
+    bent[0, 6 + 20] += 0.8  # one joint far off
+    p2 = body.pose_samples(S, bent.float())[0].double()
+    e = E(torch.stack([p0, p1, p2]))
+    assert e.shape == (3,) and bool(e[0] < e[1]) and bool(e[0] < e[2])
+    thin = BodyMesh(truth.skeleton(), shape=0.7)
+    p3 = thin.pose_samples(thin.surface_samples(600, 0), x.float())[0].double()
+    sp = math.sqrt(float(thin.face_geometry()[1].sum()) / 600)
+    assert float(E0(p3[None], spacing=sp)[0]) > float(e[0])  # too thin: the image → model term grows
+    # without the sample discs a thin body scores better than the true one (the bias they remove)
+    assert float(E0(p3[None])[0]) < float(E0(p0[None])[0])
+
+
+def test_fit_recovers_pose_and_height(scene):
+    truth, x, rig, masks = scene
+    start = x[0].clone()
+    start[6:] = 0.0                   # limbs neutral
+    start[:3] += torch.tensor([0.05, -0.04, 0.0], dtype=torch.float64)
+    res = fit_body(rig, masks, start, FitSettings(**CHEAP, frames=1), fit_shape=True)
+    assert res.energy < 0.6 * res.energy_start and res.poses.shape == (1, 31)
+    sk = res.shape.skeleton()
+    j_fit = KinematicChain(sk, torch.float64).joint_positions(res.poses)
+    j_true = KinematicChain(truth.skeleton(), torch.float64).joint_positions(x)
+    j_start = KinematicChain(sk, torch.float64).joint_positions(start[None])
+    err = float((j_fit - j_true).norm(dim=-1).mean())
+    assert err < 0.6 * float((j_start - j_true).norm(dim=-1).mean())
+    assert abs(res.shape.height_scale / truth.height_scale - 1) < 0.06
+    assert torch.isfinite(res.poses).all() and all(math.isfinite(v) for v in res.history)
+
+
+def test_bad_input(scene):
+    truth, x, rig, masks = scene
+    with pytest.raises(ShapeError):
+        fit_body(rig, masks, torch.zeros(2, 31), FitSettings(**CHEAP))
+    with pytest.raises(ShapeError):
+        SilhouetteFitEnergy(rig, masks[:, :3], 10)
+    with pytest.raises(ConfigError):
+        FitSettings(weights=[0.0, 0.0])
