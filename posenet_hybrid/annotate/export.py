@@ -4,11 +4,15 @@ CSV format (what a posebit trainer reads, :func:`read_labels`)
 ----------------------------------------------------------------
 UTF-8, comma separated, one header line then one line per image::
 
-    image,right_wrist_above_hips,right_ankle_front_of_torso,...
-    people/0001.jpg,1,0,
-    people/0002.jpg,0,,1
+    image,annotators,right_wrist_above_hips,right_ankle_front_of_torso,...
+    people/0001.jpg,3,1,0,
+    people/0002.jpg,1,0,,1
 
 * ``image``: the image's path relative to the annotated image folder, ``/`` separated.
+* ``annotators``: how many annotators answered at least one question of the image (yes, no
+  or skip), so a label of one person can be told from a majority of three. Readers
+  (:func:`read_labels`, :func:`posenet_hybrid.posebits.imageset.load_image_set`) skip it;
+  files without it read as before.
 * one column per posebit, named as the posebit, in the order the posebits were first
   registered in the database (the page order of the annotation tool);
 * values: ``1`` (yes), ``0`` (no) or empty (unknown: nobody answered yes or no, or as
@@ -41,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
+from ..posebits.imageset import ANNOTATORS_COLUMN
 from .store import AnnotationStore, Answer
 
 
@@ -55,6 +60,8 @@ class MergedLabels:
         no: ``(N, m)`` int number of no answers.
         skipped: ``(N, m)`` int number of skipped questions.
         label: ``(N, m)`` int8 majority: 1 yes, 0 no, −1 unknown (no votes or a tie).
+        annotators: ``(N,)`` int number of annotators who answered (or skipped) at least
+            one of the posebits on the image.
     """
 
     images: list[str]
@@ -63,6 +70,7 @@ class MergedLabels:
     no: np.ndarray
     skipped: np.ndarray
     label: np.ndarray
+    annotators: np.ndarray | None = None
 
 
 def merge_answers(answers: Iterable[Answer], images: Sequence[str] | None = None,
@@ -82,14 +90,17 @@ def merge_answers(answers: Iterable[Answer], images: Sequence[str] | None = None
     col = {n: j for j, n in enumerate(posebits)}
     shape = (len(images), len(posebits))
     yes, no, skipped = (np.zeros(shape, dtype=np.int64) for _ in range(3))
+    who = [set() for _ in images]
     for a in answers:
         i, j = row.get(a.image), col.get(a.posebit)
         if i is None or j is None:
             continue
+        who[i].add(a.annotator)
         target = skipped if a.answer is None else yes if a.answer else no
         target[i, j] += 1
     label = np.where(yes > no, 1, np.where(no > yes, 0, -1)).astype(np.int8)
-    return MergedLabels(images, posebits, yes, no, skipped, label)
+    return MergedLabels(images, posebits, yes, no, skipped, label,
+                        np.array([len(w) for w in who], dtype=np.int64))
 
 
 def fleiss_kappa(counts) -> float:
@@ -190,21 +201,35 @@ def agreement(merged: MergedLabels, answers: Iterable[Answer]) -> dict:
 def format_agreement(stats: dict) -> str:
     """A plain-text table of :func:`agreement`'s statistics."""
     def f(x, fmt):
-        return "-" if x is None else format(x, fmt)
+        if x is None:
+            return "-"
+        text = format(x, fmt)
+        return text.lstrip("-") if float(text) == 0 else text  # no "-0.000"
 
-    lines = [f"{stats['images']} images, {stats['posebits']} posebits, "
-             f"{len(stats['annotators'])} annotators ({', '.join(stats['annotators'])})",
-             f"{'posebit':<42} {'annot.':>6} {'imgs≥2':>6} {'agree%':>7} {'kappa':>6} "
-             f"{'yes':>5} {'no':>5} {'unk.':>5}"]
+    heads = ("annotators", "images with 2+ answers", "agreement %", "Fleiss' kappa", "yes", "no",
+             "unknown")
+    width = max([len("posebit"), *map(len, stats["per_posebit"])])
+    lines = [f"{plural(stats['images'], 'image')}, {plural(stats['posebits'], 'posebit')}, "
+             f"{plural(len(stats['annotators']), 'annotator')} ({', '.join(stats['annotators'])})",
+             f"{'posebit':<{width}}  " + "  ".join(heads),
+             "(yes / no / unknown: merged labels, by majority; agreement over the images with "
+             "2+ answers)"]
     for name, v in stats["per_posebit"].items():
-        lines.append(f"{name:<42} {v['annotators']:>6} {v['images_with_2_or_more']:>6} "
-                     f"{f(v['percent_agreement'], '.1f'):>7} {f(v['fleiss_kappa'], '.3f'):>6} "
-                     f"{v['yes']:>5} {v['no']:>5} {v['unknown']:>5}")
+        cells = (v["annotators"], v["images_with_2_or_more"], f(v["percent_agreement"], ".1f"),
+                 f(v["fleiss_kappa"], ".3f"), v["yes"], v["no"], v["unknown"])
+        lines.append(f"{name:<{width}}  " + "  ".join(f"{c!s:>{len(h)}}"
+                                                   for c, h in zip(cells, heads, strict=True)))
     lines.append(f"mean percent agreement {f(stats['mean_percent_agreement'], '.1f')}, "
                  f"mean Fleiss' kappa {f(stats['mean_fleiss_kappa'], '.3f')}")
     for who, t in stats["seconds_per_image"].items():
-        lines.append(f"{who}: {t['images']} complete images, median {t['median']:.1f} s per image")
+        lines.append(f"{who}: {plural(t['images'], 'complete image')}, median {t['median']:.1f} s "
+                     "per image")
     return "\n".join(lines)
+
+
+def plural(n: int, word: str) -> str:
+    """``plural(1, "image")`` → ``"1 image"``, ``plural(3, "image")`` → ``"3 images"``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 def write_csv(merged: MergedLabels, path: str | Path) -> Path:
@@ -213,9 +238,11 @@ def write_csv(merged: MergedLabels, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["image", *merged.posebits])
-        for name, row in zip(merged.images, merged.label, strict=True):
-            w.writerow([name, *("" if v < 0 else str(int(v)) for v in row)])
+        w.writerow(["image", ANNOTATORS_COLUMN, *merged.posebits])
+        counts = (merged.annotators if merged.annotators is not None
+                  else ((merged.yes + merged.no + merged.skipped) > 0).any(1).astype(np.int64))
+        for name, n, row in zip(merged.images, counts, merged.label, strict=True):
+            w.writerow([name, int(n), *("" if v < 0 else str(int(v)) for v in row)])
     return path
 
 
@@ -311,17 +338,20 @@ def read_labels(path: str | Path):
         raise FormatError(path, f"cannot read: {e}") from None
     if not rows or not rows[0] or rows[0][0] != "image":
         raise FormatError(path, "header must start with 'image'", 1)
-    names = rows[0][1:]
+    skip = 2 if rows[0][1:2] == [ANNOTATORS_COLUMN] else 1
+    names = rows[0][skip:]
     images, values, known = [], [], []
     for k, row in enumerate(rows[1:], start=2):
-        if len(row) != len(names) + 1:
-            raise FormatError(path, f"expected {len(names) + 1} columns, got {len(row)}", k)
-        bad = [v for v in row[1:] if v not in ("0", "1", "")]
+        if len(row) != len(names) + skip:
+            raise FormatError(path, f"expected {len(names) + skip} columns, got {len(row)}", k)
+        if skip == 2 and not row[1].isdigit():
+            raise FormatError(path, f"the annotators column must be a count, got {row[1]!r}", k)
+        bad = [v for v in row[skip:] if v not in ("0", "1", "")]
         if bad:
             raise FormatError(path, f"values must be 1, 0 or empty, got {bad[0]!r}", k)
         images.append(row[0])
-        values.append([v == "1" for v in row[1:]])
-        known.append([v != "" for v in row[1:]])
+        values.append([v == "1" for v in row[skip:]])
+        known.append([v != "" for v in row[skip:]])
     shape = (len(images), len(names))
     return (images, names, torch.tensor(values, dtype=torch.bool).reshape(shape),
             torch.tensor(known, dtype=torch.bool).reshape(shape))

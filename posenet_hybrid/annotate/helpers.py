@@ -7,16 +7,19 @@ in a pose where the posebit is true and in one where it is false. The poses are
 :data:`~posenet_hybrid.data.procedural.MOTIONS`), random perturbations of them and
 random poses inside a shrunk range of the joint limits, all seeded. For each posebit
 :func:`~posenet_hybrid.posebits.definitions.evaluate` splits them into true and false;
-the picked pair is the closest one (RMS joint distance, plus a preference for poses near
-the rest pose) among the poses whose feature clears the threshold by a margin
-(:data:`MARGIN`), so the two pictures differ mainly in what the question asks.
+each side is taken from the poses far from the posebit's decision boundary: their feature
+clears the threshold by :data:`MARGIN` (on each side the largest fraction of it that some
+candidate clears), so neither picture is a borderline case; among those the pair is the
+closest one (RMS joint distance, plus a preference for poses near the rest pose), so the two
+pictures contrast mainly in what the question asks.
 
 Each picture shows the pose as a stick figure in two views, projected with
 :class:`~posenet_hybrid.geometry.camera.PinholeCamera` s: from the front (the person
 faces the viewer, so the person's *left* is on the picture's right) and from the
-person's right side (facing right). The person's left limbs are blue, the right limbs
-red, and the joints the question is about are marked orange (joined by a dashed line
-for distance posebits).
+person's right side (facing right). The head carries a face (a nose pointing where the
+person faces, and eyes when they face the viewer), so the figure's front is visible in the
+side view. The person's left limbs are blue, the right limbs red, and the joints the
+question is about are marked orange (joined by a dashed line for distance posebits).
 
 :func:`mocap_examples` draws MoCap poses of a posebyte class the same way for the
 retrieval view (Fig. 6.13).
@@ -43,11 +46,12 @@ import torch
 from .._paths import safe_join
 from ..errors import FormatError
 
-VERSION = 3
+VERSION = 4
 #: Margin by which a chosen pose's feature should clear the threshold: fraction of body
-#: height for distance and relative posebits, radians for angle posebits (halved, down
-#: to zero, where no candidate clears it).
-MARGIN = {"distance": 0.10, "relative": 0.10, "angle": math.radians(25)}
+#: height for distance and relative posebits, radians for angle posebits (on a side where
+#: no candidate clears it, the largest of :data:`MARGIN_STEPS` times it that one clears).
+MARGIN = {"distance": 0.15, "relative": 0.15, "angle": math.radians(40)}
+MARGIN_STEPS = (1.0, 0.75, 0.5, 0.25, 0.125, 0.0)
 PANEL = (200, 270)  # width, height of one view (pixels)
 _SCALE = 105.0  # pixels per metre
 _LEFT, _RIGHT, _MID, _MARK = (200, 110, 40), (45, 45, 215), (80, 80, 80), (0, 140, 255)  # BGR
@@ -92,8 +96,8 @@ def find_examples(posebits: Sequence, joints: torch.Tensor, skeleton
         ``m`` pairs; an entry is ``None`` where no candidate has that value. The pair
         minimises ``d(yes, no) + ½ (d(yes, rest) + d(no, rest))`` (RMS joint distances)
         over the candidates whose feature clears the threshold by :data:`MARGIN` (on
-        each side by the largest of ``MARGIN · (1, ½, ¼, ⅛, 0)`` that some candidate
-        clears).
+        each side by the largest of ``MARGIN ·`` :data:`MARGIN_STEPS` that some candidate
+        clears): examples far from the decision boundary, not borderline ones.
     """
     from ..posebits.database import pairwise_pose_distance
     from ..posebits.definitions import evaluate, features
@@ -107,7 +111,7 @@ def find_examples(posebits: Sequence, joints: torch.Tensor, skeleton
         gap = (feats[:, k] - p.threshold).abs()
         sets = []
         for value in (True, False):
-            for f in (1.0, 0.5, 0.25, 0.125, 0.0):
+            for f in MARGIN_STEPS:
                 idx = torch.nonzero((bits[:, k] == value) & (gap >= f * MARGIN[p.kind])).flatten()
                 if idx.numel():
                     break
@@ -163,7 +167,8 @@ def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line
     w, h = PANEL
     panels = []
     names = skeleton.joint_names
-    for cam, title in zip(_cameras(), ("front", "side (from the right)"), strict=True):
+    for cam, title in zip(_cameras(), ("front (facing you)", "side (from the right)"),
+                          strict=True):
         img = np.full((h, w, 3), 255, np.uint8)
         uv, z = (t.numpy() for t in cam.project_with_depth(P))
         ground = cam.project(torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64))[0, 1].item()
@@ -174,13 +179,8 @@ def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line
         for j, p in segs:
             a, b = tuple(np.round(uv[p]).astype(int)), tuple(np.round(uv[j]).astype(int))
             cv2.line(img, a, b, _side_colour(names[j]), 5, cv2.LINE_AA)
-        head = names.index("head") if "head" in names else None
-        if head is not None:
-            end = names.index("head_end") if "head_end" in names else head
-            c = (uv[head] + uv[end]) / 2
-            r = max(int(0.5 * np.linalg.norm(uv[end] - uv[head])) + 3, 6)
-            cv2.circle(img, tuple(np.round(c).astype(int)), r, (235, 235, 235), -1, cv2.LINE_AA)
-            cv2.circle(img, tuple(np.round(c).astype(int)), r, _MID, 3, cv2.LINE_AA)
+        if "head" in names:
+            _draw_head(img, cam, P, names)
         idx = [names.index(n) for n in marked if n in names]
         if line and len(idx) >= 2:
             a, b = uv[idx[0]], uv[idx[1]]
@@ -198,6 +198,52 @@ def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line
         panels.append(img)
     sep = np.full((h, 2, 3), 220, np.uint8)
     return np.concatenate([panels[0], sep, panels[1]], 1)
+
+
+def _pt(cam, p: torch.Tensor) -> tuple[np.ndarray, float]:
+    uv, z = cam.project_with_depth(p[None])
+    return uv[0].numpy(), float(z[0])
+
+
+def _draw_head(img: np.ndarray, cam, P: torch.Tensor, names: Sequence[str]) -> None:
+    """The head as a circle with a face: a nose pointing where the person faces (forward =
+    shoulders line × head axis) and, when the face is turned to the camera, two eyes."""
+    head = names.index("head")
+    end = names.index("head_end") if "head_end" in names else head
+    c3 = (P[head] + P[end]) / 2
+    axis = P[end] - P[head]
+    r3 = max(0.5 * float(axis.norm()), 0.05)
+    up = axis / axis.norm().clamp_min(1e-9)
+    if "left_shoulder" in names and "right_shoulder" in names:
+        left = P[names.index("left_shoulder")] - P[names.index("right_shoulder")]
+    else:
+        left = torch.tensor([0.0, 1.0, 0.0], dtype=P.dtype)
+    left = left - (left @ up) * up
+    left = left / left.norm().clamp_min(1e-9)
+    fwd = torch.linalg.cross(left, up)
+    c, zc = _pt(cam, c3)
+    r = max(int(round(np.linalg.norm(_pt(cam, c3 + r3 * up)[0] - c))) + 3, 6)
+    ci = tuple(np.round(c).astype(int))
+    cv2.circle(img, ci, r, (235, 235, 235), -1, cv2.LINE_AA)
+    cv2.circle(img, ci, r, _MID, 3, cv2.LINE_AA)
+    tip = _pt(cam, c3 + 2.5 * r3 * fwd - 0.2 * r3 * up)[0]
+    base = [_pt(cam, c3 + 0.7 * r3 * fwd + s * r3 * up)[0] for s in (0.45, -0.6)]
+    if np.linalg.norm(tip - c) > 0.55 * r:  # the nose sticks out (side views)
+        tri = np.round(np.stack([base[0], tip, base[1]])).astype(np.int32)
+        cv2.fillConvexPoly(img, tri, _MID, cv2.LINE_AA)
+    for s in (1.0, -1.0):  # eyes on the face side, when it is turned to the camera
+        e3 = c3 + 0.8 * r3 * fwd + 0.3 * r3 * up + s * 0.42 * r3 * left
+        e, ze = _pt(cam, e3)
+        if ze < zc:
+            cv2.circle(img, tuple(np.round(e).astype(int)), 2, (40, 40, 40), -1, cv2.LINE_AA)
+    if float(fwd @ (-_cam_forward(cam))) > 0.7:  # facing the camera: a small nose mark
+        cv2.circle(img, tuple(np.round(_pt(cam, c3 + r3 * fwd - 0.25 * r3 * up)[0]).astype(int)),
+                   2, _MID, -1, cv2.LINE_AA)
+
+
+def _cam_forward(cam) -> torch.Tensor:
+    """The viewing direction (world) of a camera: the third row of ``R``."""
+    return cam.R[2].to(torch.float64)
 
 
 def posebit_digest(posebits: Sequence, seed: int = 0, n_random: int = 1500) -> str:

@@ -14,14 +14,19 @@ writes the labels (:mod:`.export`).
 
 Keyboard: ``y`` yes, ``n`` no, ``s`` skip (and move to the next question); ``↓``/``j``
 and ``↑``/``k`` move between questions; ``→`` or ``Enter`` next page (after the last page:
-next image), ``←`` or ``b`` back.
+next image), ``←`` or ``b`` back; ``z`` (or a click on the image) zooms the image.
+Leaving a page or an image with unanswered questions first selects the first of them and
+warns (a second ``Enter`` leaves them unanswered); the end screen counts the images and
+questions still unanswered (the server's ``progress``) and links to the first of them.
 
 HTTP API (JSON; the page uses nothing else):
 
 =======================  ======================================================
 ``GET /api/config``      posebits (name, question, helper pictures), pages,
                          image count, unreadable images, messages
-``POST /api/login``      ``{"annotator"}`` → resume position and progress
+``POST /api/login``      ``{"annotator"}`` → resume position and progress (``progress``:
+                         images/answers done, ``unanswered_images``,
+                         ``unanswered_questions``, ``resume`` = first such image)
 ``GET /api/state``       ``?annotator=&image=i`` → image ``i``, its answers, progress
 ``POST /api/answer``     ``{"annotator", "image", "posebit", "answer": "yes"|"no"|"skip",
                          "seconds"}`` → progress
@@ -157,12 +162,19 @@ class AnnotationApp:
 
     def config(self) -> dict:
         """The page's configuration: posebits with questions and helpers, pages, images."""
+        from ..posebits.definitions import describe_feature
+
+        def note(p, h, side):  # the example's feature in the question's words
+            value = h.get(f"{side}_feature")
+            return describe_feature(p, value) if h.get(side) and value is not None else None
+
         bits = []
         for p in self.posebits:
             h = self.helpers.get(p.name, {})
             bits.append({"name": p.name, "question": p.question or p.name,
                          "yes": "/helpers/" + h["yes"] if h.get("yes") else None,
-                         "no": "/helpers/" + h["no"] if h.get("no") else None})
+                         "no": "/helpers/" + h["no"] if h.get("no") else None,
+                         "yes_note": note(p, h, "yes"), "no_note": note(p, h, "no")})
         return {"posebits": bits, "pages": self.pages, "n_images": len(self.images),
                 "images": self.images,
                 "bad_images": [{"image": n, "reason": r} for n, r in self.bad],
@@ -182,8 +194,11 @@ class AnnotationApp:
         done = self.store.answered(annotator, self.names)
         counts = [done.get(n, 0) for n in self.images]
         m = len(self.names)
-        return {"images_total": len(self.images), "images_done": sum(c >= m for c in counts),
+        done = sum(c >= m for c in counts)
+        return {"images_total": len(self.images), "images_done": done,
                 "answers": sum(counts), "questions_total": m * len(self.images),
+                "unanswered_images": len(self.images) - done,
+                "unanswered_questions": m * len(self.images) - sum(counts),
                 "resume": next((i for i, c in enumerate(counts) if c < m), len(self.images))}
 
     def login(self, body: dict) -> dict:

@@ -28,7 +28,9 @@ positions and compares it with a threshold:
 
 Joint positions use the world frame of :func:`~posenet_hybrid.body.presets.thesis31`
 (x forward, y left, z up, metres). :func:`evaluate` is batched: one vectorised
-computation per kind, no loop over poses.
+computation per kind, no loop over poses. The questions :func:`make_posebit` writes state
+the threshold the bit tests ("far from … (more than 0.25 of the body height apart, about
+43 cm)", "bent more than 30° from straight"), so an annotator answers what is computed.
 """
 
 from __future__ import annotations
@@ -208,24 +210,65 @@ def _part(joint: str) -> str:
 
 _REL_WORDS = {"left": "to the left of", "right": "to the right of", "above": "above",
               "below": "below", "front": "in front of", "behind": "behind"}
+_OPPOSITE = {"left": "to the right of it", "right": "to the left of it", "above": "below it",
+             "below": "above it", "front": "behind it", "behind": "in front of it"}
+
+
+#: Height (m) of the person the distances in questions are given for: thesis31 at 1.75 m has
+#: the body size H = 1.73 m (:func:`body_size`), so 0.10 H reads "about 17 cm".
+QUESTION_HEIGHT_M = 1.73
+
+
+def _fraction(t: float) -> str:
+    """``0.25`` → ``"0.25"``, ``0.1`` → ``"0.10"``, ``0.3174`` → ``"0.32"`` (of the body height)."""
+    return f"{t:.2f}"
 
 
 def _question(kind: str, joints: tuple[str, ...], greater: bool, direction: str | None,
               threshold: float) -> str:
+    """The question shown to annotators; it states the threshold the bit actually tests.
+
+    Distances are fractions of the body height with their length on a 1.75 m person
+    (:data:`QUESTION_HEIGHT_M`), angles in degrees "from straight" or "of vertical".
+    """
     a = _part(joints[0])
     verb = "Are" if a == "hips" else "Is"
     if kind == "distance":
-        rel = "far from" if greater else "close to"
-        return f"{verb} the {a} {rel} the {_part(joints[1])}?"
+        cm = round(100 * threshold * QUESTION_HEIGHT_M)
+        if greater:
+            return (f"{verb} the {a} far from the {_part(joints[1])} (more than "
+                    f"{_fraction(threshold)} of the body height apart, about {cm} cm)?")
+        return (f"{verb} the {a} close to the {_part(joints[1])} (less than "
+                f"{_fraction(threshold)} of the body height apart, about {cm} cm)?")
     if kind == "relative":
-        return f"{verb} the {a} {_REL_WORDS[direction]} the {_part(joints[1])}?"
+        base = f"{verb} the {a} {_REL_WORDS[direction]} the {_part(joints[1])}"
+        if abs(threshold) < 1e-9:
+            return base + "?"
+        cm = round(100 * abs(threshold) * QUESTION_HEIGHT_M)
+        return base + (f", by more than {cm} cm?" if threshold > 0
+                       else f", or less than {cm} cm {_OPPOSITE[direction]}?")
     deg = round(math.degrees(threshold))
     if len(joints) == 2:
         what = "torso" if joints == ("root", "neck") else f"{a} to {_part(joints[1])} segment"
         return (f"Is the {what} upright (within {deg}° of vertical)?" if not greater
                 else f"Is the {what} tilted more than {deg}° from vertical?")
-    return (f"Is the {_part(joints[1])} bent more than {deg}°?" if greater
-            else f"Is the {_part(joints[1])} straight (bent less than {deg}°)?")
+    return (f"Is the {_part(joints[1])} bent more than {deg}° from straight?" if greater
+            else f"Is the {_part(joints[1])} straight (bent less than {deg}° from straight)?")
+
+
+def describe_feature(posebit: Posebit, value: float) -> str:
+    """A feature value of ``posebit`` in the words of its question, e.g. ``"0.36 of the body
+    height apart (about 62 cm)"``, ``"bent 64° from straight"``, ``"26 cm in front of the
+    torso"`` (the helper pictures' captions; distances on a 1.75 m person)."""
+    cm = round(100 * abs(value) * QUESTION_HEIGHT_M)
+    if posebit.kind == "distance":
+        return f"{value:.2f} of the body height apart (about {cm} cm)"
+    if posebit.kind == "angle":
+        deg = round(math.degrees(value))
+        return f"{deg}° from vertical" if len(posebit.joints) == 2 else f"bent {deg}° from straight"
+    d = posebit.direction
+    word = _REL_WORDS[d] if value >= 0 else _REL_WORDS[DIRECTIONS[DIRECTIONS.index(d) ^ 1]]
+    return f"{_part(posebit.joints[0])} {cm} cm {word} the {_part(posebit.joints[1])}"
 
 
 def make_posebit(kind: str, joints: Sequence[str], threshold: float = 0.0, greater: bool = True,

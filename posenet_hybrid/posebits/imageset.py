@@ -8,7 +8,8 @@ A directory holds::
     meta.json       optional: {"posebits": [...definitions...], "sources": [...], ...}
 
 ``labels.csv`` is also what ``posenet-hybrid annotate export`` writes, so a
-model can be trained on a user's own labelled photographs.
+model can be trained on a user's own labelled photographs (its second column,
+``annotators``, the number of people who labelled the image, is skipped).
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ import torch
 
 from .._paths import safe_join
 from ..errors import FormatError
+
+ANNOTATORS_COLUMN = "annotators"
+"""The CSV column after ``image`` that ``annotate export`` writes: how many people labelled the
+image (not a posebit; skipped by the readers)."""
 
 
 @dataclass
@@ -90,14 +95,15 @@ def load_image_set(root: str | Path) -> ImageSet:
         rows = list(csv.reader(fh))
     if not rows or len(rows[0]) < 2 or rows[0][0] != "image":
         raise FormatError(path, "header must be 'image,<posebit names...>'", line=1)
-    names = rows[0][1:]
+    skip = 2 if rows[0][1:2] == [ANNOTATORS_COLUMN] else 1
+    names = rows[0][skip:]
     files, labels, known = [], [], []
     for i, row in enumerate(rows[1:], start=2):
         if not row:
             continue
-        if len(row) != len(names) + 1:
-            raise FormatError(path, f"expected {len(names) + 1} columns, got {len(row)}", line=i)
-        vals = [c.strip() for c in row[1:]]
+        if len(row) != len(names) + skip:
+            raise FormatError(path, f"expected {len(names) + skip} columns, got {len(row)}", line=i)
+        vals = [c.strip() for c in row[skip:]]
         bad = [c for c in vals if c not in ("0", "1", "")]
         if bad:
             raise FormatError(path, f"labels must be 1, 0 or empty, got {bad[0]!r}", line=i)

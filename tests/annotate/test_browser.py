@@ -183,6 +183,10 @@ def test_keyboard_annotation_restart_resume_export(browser, started, tmp_path):
     given[(names[3], pages[1][0])] = "yes"
     page.wait_for_selector("#save-status.error", timeout=20000)
     assert "unreachable" in page.inner_text("#save-status")
+    # the offline warning is visible: the id's grey does not override .error's colours
+    look = page.evaluate("(() => { const s = getComputedStyle(document.getElementById('save-status'));"
+                         " return [s.color, s.backgroundColor]; })()")
+    assert look == ["rgb(255, 255, 255)", "rgb(179, 38, 30)"]
     server = Server(args, log)
     started.append(server)
     server.wait_ready(url)
@@ -202,11 +206,177 @@ def test_keyboard_annotation_restart_resume_export(browser, started, tmp_path):
     assert cli_main(["annotate", "export", "--db", str(db), "--out", str(out), "--quiet"]) == 0
     with out.open(newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["image", *columns]
+    assert rows[0] == ["image", "annotators", *columns]
     value = {"yes": "1", "no": "0", "skip": ""}
-    expect = [[n, *(value[given[(n, c)]] if (n, c) in given else "" for c in columns)]
+    expect = [[n, "1", *(value[given[(n, c)]] if (n, c) in given else "" for c in columns)]
               for n in names[:4]]
     assert rows[1:] == expect
     stats = json.loads((tmp_path / "labels.agreement.json").read_text())
     assert stats["annotators"] == ["tester"]
     assert stats["seconds_per_image"]["tester"]["images"] == 3
+
+
+def start(started, tmp_path, images, bits, extra=()):
+    """The ``annotate`` command on ``images`` with the posebit set ``bits``; returns its URL."""
+    set_file = tmp_path / "set.json"
+    set_file.write_text(json.dumps(bits))
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/"
+    server = Server(["--images", str(images), "--posebits", str(set_file), "--db",
+                     str(tmp_path / "labels.sqlite"), "--port", str(port), *extra],
+                    tmp_path / "server.log")
+    started.append(server)
+    server.wait_ready(url)
+    return url
+
+
+def image_folder(tmp_path, n, size=(128, 64)):
+    images = tmp_path / "images"
+    images.mkdir()
+    rng = np.random.default_rng(0)
+    names = [f"im{i}.png" for i in range(n)]
+    for name in names:
+        cv2.imwrite(str(images / name), rng.integers(0, 255, (*size, 3), dtype=np.uint8))
+    return images, names
+
+
+def test_gaps_are_warned_counted_and_linked(browser, started, tmp_path):
+    """Enter never moves past unanswered questions silently; the end screen counts the gaps
+    (from the server) and links to the first one; small crops zoom; 800 px keeps the helpers
+    beside the questions."""
+    images, names = image_folder(tmp_path, 3)
+    bits = [p.name for p in THESIS_POOL[:12]]                     # pages of 10 and 2
+    url = start(started, tmp_path, images, bits,
+                ["--helpers-dir", str(tmp_path / "helpers"), "--helper-poses", "200"])
+    page = browser.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.set_viewport_size({"width": 800, "height": 900})
+    page.goto(url)
+    page.fill("#name", "gaps")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-index='0'][data-page='0']")
+
+    # the layout holds at 800 px: image | questions | helpers side by side, helpers sharp
+    boxes = {k: page.locator(k).bounding_box() for k in ("#image-pane", "#question-pane",
+                                                        "#helper-pane")}
+    assert boxes["#image-pane"]["x"] + boxes["#image-pane"]["width"] <= boxes["#question-pane"]["x"]
+    assert boxes["#question-pane"]["x"] + boxes["#question-pane"]["width"] <= boxes["#helper-pane"]["x"]
+    assert boxes["#helper-pane"]["x"] + boxes["#helper-pane"]["width"] <= 800
+    page.wait_for_function("document.getElementById('helper-yes').naturalWidth > 0")
+    shown = page.evaluate("document.getElementById('helper-yes').getBoundingClientRect().width")
+    assert shown <= page.evaluate("document.getElementById('helper-yes').naturalWidth")
+    assert "from straight" in page.inner_text("#helper-pane") or "cm" in page.inner_text("#helper-pane")
+    # the 64×128 crop is shown upscaled with hard pixel edges; a click enlarges it
+    img = page.locator("#image")
+    page.wait_for_function("document.getElementById('image').naturalWidth === 64")
+    assert img.bounding_box()["width"] > 64
+    assert page.evaluate("getComputedStyle(document.getElementById('image')).imageRendering") == "pixelated"
+    img.click()
+    page.wait_for_selector("#zoom:not([hidden])")
+    assert page.locator("#zoom-image").bounding_box()["height"] > 0.8 * 900
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#zoom", state="hidden")
+
+    # page 1 of image 1: two answers, then Enter warns and selects the first gap instead
+    page.keyboard.press("y")
+    page.keyboard.press("n")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#gap-warning:not([hidden])")
+    assert "8 unanswered questions" in page.inner_text("#gap-warning")
+    assert page.evaluate("document.body.dataset.page") == "0"
+    assert page.evaluate("document.body.dataset.current") == bits[2]
+    page.keyboard.press("Enter")                                   # again: leave them
+    page.wait_for_selector("body[data-page='1']")
+    assert page.locator("#gap-warning").is_hidden()
+    # page 2 complete; leaving the image warns about page 1's gaps
+    page.keyboard.press("y")
+    page.keyboard.press("y")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#gap-warning:not([hidden])")
+    assert "This image still has 8 unanswered questions (3, 4, 5" in page.inner_text("#gap-warning")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-index='1'][data-page='0']")
+    # images 2 and 3 answered completely: no warnings on the way
+    for i in (1, 2):
+        for _ in range(2):
+            for _ in range(10 if page.evaluate("document.body.dataset.page") == "0" else 2):
+                page.keyboard.press("s")
+            page.keyboard.press("Enter")
+            assert page.locator("#gap-warning").is_hidden()
+        if i == 1:
+            page.wait_for_selector("body[data-index='2'][data-page='0']")
+    page.wait_for_selector("#done:not([hidden])")
+    page.wait_for_selector("#save-status[data-pending='0']", state="attached")
+    # the end screen counts what the server still lacks and links to it
+    page.wait_for_selector("body[data-unanswered='8']")
+    assert "unanswered" in page.inner_text("#done-title")
+    assert "8 questions on 1 image still have no answer" in page.inner_text("#done-gaps")
+    page.click("#first-gap")
+    page.wait_for_selector("body[data-index='0'][data-page='0']")
+    assert page.evaluate("document.body.dataset.current") == bits[2]
+    for _ in range(8):
+        page.keyboard.press("y")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-page='1']")
+    page.keyboard.press("Enter")
+    page.wait_for_selector("body[data-index='1']")
+    page.evaluate("loadImage(3)")
+    page.wait_for_selector("#done:not([hidden])")
+    page.wait_for_selector("body[data-unanswered='0']")
+    assert page.inner_text("#done-title") == "All 3 images are annotated — thank you!"
+    assert page.locator("#first-gap").is_hidden()
+    assert not errors
+
+
+def test_retrieval_keeps_the_query_and_clears_stale_results(browser, started, tmp_path):
+    from posenet_hybrid.annotate.store import AnnotationStore
+
+    images, names = image_folder(tmp_path, 6)
+    bits = [p.name for p in THESIS_POOL[:4]]
+    store = AnnotationStore(tmp_path / "labels.sqlite")
+    store.register_posebits([p for p in THESIS_POOL[:4]])
+    store.register_images(names)
+    store.add_annotator("a")
+    answers = {0: (1, 1, 0, 0), 1: (1, 1, 0, 1), 2: (1, 1, 1, 1), 3: (1, 0, 0, 0), 4: (1, 1, 0, 0),
+               5: (0, 0, 0, 0)}
+    for i, row in answers.items():
+        for b, v in zip(bits, row, strict=True):
+            store.record(names[i], b, "a", bool(v), 1.0)
+    url = start(started, tmp_path, images, bits, ["--no-helpers"])
+    page = browser.new_page()
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    query = bits[:2]                                              # posebyte over 2 questions
+    page.goto(f"{url}retrieval?image=0&bits={','.join(query)}")
+    page.wait_for_selector("body[data-state='done']")
+    assert "Posebyte:" in page.inner_text("body")                 # explained on the page
+    rows = page.locator("#query-bits tbody tr").all_inner_texts()
+    assert rows[0].split("\t") == [THESIS_POOL[0].question, "yes"]
+    matches = page.locator("#matches a.match")
+    assert sorted(matches.evaluate_all("l => l.map(a => a.dataset.image)")) == sorted(
+        names[i] for i in (1, 2, 4))                              # 11 on the first two bits
+    # a clicked match keeps the query's posebits
+    page.locator("#matches a.match[data-image='im2.png']").click()
+    page.wait_for_url("**/retrieval?image=2*")
+    page.wait_for_selector("body[data-state='done']")
+    chosen = page.evaluate("[...document.querySelectorAll('#bits input:checked')].map(c => c.value)")
+    assert chosen == query
+    assert page.input_value("#image-select") == "2"
+    assert sorted(matches.evaluate_all("l => l.map(a => a.dataset.image)")) == sorted(
+        names[i] for i in (0, 1, 4))
+    # one trigger: a posebit ticked searches at once (no button), with the new posebyte
+    page.locator("summary").click()
+    page.locator(f"#bits input[value='{bits[2]}']").check()
+    page.wait_for_selector("body[data-state='done']")
+    assert sorted(matches.evaluate_all("l => l.map(a => a.dataset.image)")) == []  # 111 alone
+    assert page.locator("#query button[type='submit']").count() == 0
+    # an invalid selection clears the old results: the message never sits above stale ones
+    page.click("#no-bits")
+    page.wait_for_selector("body[data-state='invalid']")
+    assert page.inner_text("#error") == "Choose at least one posebit."
+    assert page.locator("#result").is_hidden() and matches.count() == 0
+    page.click("#all-bits")
+    page.wait_for_selector("body[data-state='done']")
+    assert page.locator("#result").is_visible() and page.inner_text("#error") == ""
+    assert not errors

@@ -115,11 +115,11 @@ def test_export_csv_json_and_read_back(db, tmp_path, capsys):
     assert json_path == tmp_path / "out" / "labels.agreement.json"
     with open(csv_path, newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["image", *names]
-    assert rows[1:] == [["im0.jpg", "1", "0", ""],       # 1:1 tie → empty
-                        ["im1.jpg", "0", "1", ""],       # only skips → empty
-                        ["im2.jpg", "", "0", "1"],
-                        ["im3.jpg", "1", "", ""]]        # im4 has no answer: no row
+    assert rows[0] == ["image", "annotators", *names]
+    assert rows[1:] == [["im0.jpg", "3", "1", "0", ""],       # 1:1 tie → empty
+                        ["im1.jpg", "3", "0", "1", ""],       # only skips → empty
+                        ["im2.jpg", "3", "", "0", "1"],
+                        ["im3.jpg", "1", "1", "", ""]]        # im4 has no answer: no row
     saved = json.loads(json_path.read_text())
     assert saved == stats
     p0 = saved["per_posebit"][names[0]]
@@ -133,6 +133,10 @@ def test_export_csv_json_and_read_back(db, tmp_path, capsys):
     assert saved["seconds_per_image"]["alice"] == {"images": 3, "median": 30.0, "mean": 30.0}
     printed = capsys.readouterr().out
     assert "Fleiss" in printed and names[0] in printed
+    # words, not abbreviations, and singular for one
+    assert "images with 2+ answers" in printed and "imgs" not in printed
+    assert "alice: 3 complete images" in printed
+    assert "-0.000" not in printed
     images, cols, values, known = read_labels(csv_path)
     assert images == ["im0.jpg", "im1.jpg", "im2.jpg", "im3.jpg"] and cols == names
     assert known.tolist() == [[True, True, False], [True, True, False], [False, True, True],
@@ -159,11 +163,36 @@ def test_export_cli(db, tmp_path, capsys):
     store, names = db
     out = tmp_path / "cli.csv"
     assert cli_main(["annotate", "export", "--db", str(store.path), "--out", str(out)]) == 0
-    assert out.read_text().splitlines()[0] == ",".join(["image", *names])
+    assert out.read_text().splitlines()[0] == ",".join(["image", "annotators", *names])
     assert (tmp_path / "cli.agreement.json").is_file()
     assert cli_main(["annotate", "export", "--db", str(tmp_path / "missing.sqlite"),
                      "--out", str(out)]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_format_agreement_plurals_and_no_negative_zero():
+    from posenet_hybrid.annotate.export import format_agreement, plural
+
+    assert plural(1, "complete image") == "1 complete image" and plural(0, "image") == "0 images"
+    stats = {"images": 1, "posebits": 1, "annotators": ["ann"], "mean_percent_agreement": None,
+             "mean_fleiss_kappa": -1e-9, "per_posebit": {"b": {
+                 "annotators": 1, "images_with_2_or_more": 0, "percent_agreement": None,
+                 "fleiss_kappa": -1e-9, "yes": 1, "no": 0, "unknown": 0}},
+             "seconds_per_image": {"ann": {"images": 1, "median": 12.0, "mean": 12.0}}}
+    text = format_agreement(stats)
+    assert text.startswith("1 image, 1 posebit, 1 annotator (ann)")
+    assert "ann: 1 complete image, median 12.0 s" in text
+    assert "-0.000" not in text and "0.000" in text
+
+
+def test_read_labels_without_the_annotators_column(tmp_path):
+    p = tmp_path / "old.csv"
+    p.write_text("image,a,b\nx.jpg,1,\n")
+    images, cols, values, known = read_labels(p)
+    assert images == ["x.jpg"] and cols == ["a", "b"] and known.tolist() == [[True, False]]
+    p.write_text("image,annotators,a\nx.jpg,two,1\n")
+    with pytest.raises(FormatError, match="annotators column"):
+        read_labels(p)
 
 
 def test_read_labels_rejects_bad_files(tmp_path):

@@ -152,6 +152,9 @@ def test_config(server):
     assert cfg["images"] == sorted(GOOD) and cfg["n_images"] == len(GOOD)
     assert {b["image"] for b in cfg["bad_images"]} == {"broken.jpg", "truncated.png", "link.png"}
     assert all(b["yes"] and b["no"] for b in cfg["posebits"])
+    # captions in the question's words: how far each example is from the threshold
+    knee = next(b for b in cfg["posebits"] if b["name"] == "right_knee_bent")
+    assert knee["yes_note"].startswith("bent ") and knee["yes_note"].endswith("° from straight")
     assert cfg["mocap"] is False and "--mocap-db" in cfg["mocap_message"]
 
 
@@ -197,6 +200,11 @@ def test_login_answer_state_and_resume(server, servers, folder):
     assert call(again, "POST", "/api/login", {"annotator": "alice"})[2]["resume"] == 1
     s, _, done = call(again, "GET", f"/api/state?annotator=alice&image={len(GOOD)}")
     assert s == 200 and done["done"] is True
+    # the end screen's counts: what is still unanswered, and where the first gap is
+    prog = done["progress"]
+    assert prog["unanswered_images"] == len(GOOD) - 1
+    assert prog["unanswered_questions"] == len(names) * len(GOOD) - len(names) - 10
+    assert prog["resume"] == 1
 
 
 @pytest.mark.parametrize("body, status", [

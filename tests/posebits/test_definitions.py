@@ -228,3 +228,46 @@ def test_generate_pool_is_balanced_on_real_mocap(mocap_joints):
             assert abs(f - 0.5) <= 1.5 / len(mocap_joints), (p.name, f)
             values = features([p], mocap_joints, SKEL)[:, 0].double()
             assert p.threshold == pytest.approx(float(values.median()), abs=1e-6)
+
+
+def test_questions_state_the_thresholds_they_test():
+    """What an annotator reads is what is computed: distance thresholds as fractions of the
+    body height with their length, angles in degrees from straight or from vertical."""
+    from posenet_hybrid.posebits.definitions import QUESTION_HEIGHT_M
+
+    assert QUESTION_HEIGHT_M == pytest.approx(body_size(thesis31()), abs=5e-3)
+    for p in THESIS_POOL:
+        q = p.question
+        if p.kind == "distance":
+            word = "far from" if p.greater else "close to"
+            limit = "more than" if p.greater else "less than"
+            cm = round(100 * p.threshold * body_size(thesis31()))
+            assert word in q and f"{limit} {p.threshold:.2f} of the body height" in q, q
+            assert f"about {cm} cm" in q, q
+        elif p.kind == "angle":
+            deg = round(math.degrees(p.threshold))
+            assert f"{deg}°" in q, q
+            if len(p.joints) == 3:
+                assert f"bent more than {deg}° from straight" in q, q
+    by = {p.name: p.question for p in THESIS_POOL}
+    assert by["left_ankle_far_from_right_ankle"] == (
+        "Is the left ankle far from the right ankle (more than 0.25 of the body height apart, "
+        "about 43 cm)?")
+    assert by["right_knee_bent"] == "Is the right knee bent more than 30° from straight?"
+    assert by["torso_upright"] == "Is the torso upright (within 30° of vertical)?"
+    straight = make_posebit("angle", ("left_hip", "left_knee", "left_ankle"), math.radians(20),
+                            greater=False)
+    assert straight.question == "Is the left knee straight (bent less than 20° from straight)?"
+
+
+def test_describe_feature_in_the_questions_words():
+    from posenet_hybrid.posebits.definitions import describe_feature
+
+    by = {p.name: p for p in THESIS_POOL}
+    assert describe_feature(by["left_ankle_far_from_right_ankle"], 0.36) == (
+        "0.36 of the body height apart (about 62 cm)")
+    assert describe_feature(by["right_knee_bent"], math.radians(64)) == "bent 64° from straight"
+    assert describe_feature(by["torso_upright"], math.radians(12)) == "12° from vertical"
+    p = by["right_ankle_front_of_torso"]
+    assert describe_feature(p, 0.15) == "right ankle 26 cm in front of the torso"
+    assert describe_feature(p, -0.1) == "right ankle 17 cm behind the torso"

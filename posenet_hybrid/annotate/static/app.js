@@ -8,7 +8,7 @@ const MAX_SECONDS = 600; // time of one question is capped (breaks do not count)
 
 const S = {
   config: null, annotator: null, index: 0, image: null, answers: {}, page: 0, cur: 0,
-  progress: null, mark: 0, pending: [], sending: false, errors: 0,
+  progress: null, mark: 0, pending: [], sending: false, errors: 0, warned: null,
 };
 
 const $ = (id) => document.getElementById(id);
@@ -29,6 +29,8 @@ async function api(path, body) {
   try { data = await r.json(); } catch (e) { data = { error: r.statusText }; }
   return { ok: r.ok, status: r.status, data };
 }
+
+const plural = (n, one, many) => `${n} ${n === 1 ? one : (many || one + "s")}`;
 
 function notice(text, cls) {
   const p = el("p", { class: "notice " + (cls || "") }, text);
@@ -56,7 +58,14 @@ async function init() {
   $("next").addEventListener("click", next);
   $("back").addEventListener("click", back);
   $("review").addEventListener("click", () => loadImage(S.config.n_images - 1, true));
+  $("first-gap").addEventListener("click", (ev) => { ev.preventDefault(); loadImage(S.progress.resume); });
+  $("image").addEventListener("click", () => zoom(true));
+  $("zoom").addEventListener("click", () => zoom(false));
   document.addEventListener("keydown", onKey);
+  // answers not yet stored on the server (offline) would be lost with the tab: ask first
+  window.addEventListener("beforeunload", (ev) => {
+    if (S.pending.length) { ev.preventDefault(); ev.returnValue = ""; }
+  });
   const name = localStorage.getItem(NAME_KEY);
   if (name) await login(name); else showLogin();
   flush();
@@ -86,9 +95,12 @@ async function loadImage(i, lastPage) {
   S.progress = r.data.progress;
   S.index = r.data.index;
   document.body.dataset.index = String(S.index);
+  hideWarning();
+  zoom(false);
   if (r.data.done) {
     $("work").hidden = true; $("done").hidden = false;
     document.body.dataset.page = "";
+    renderDone();
     return;
   }
   $("done").hidden = true; $("work").hidden = false;
@@ -98,11 +110,13 @@ async function loadImage(i, lastPage) {
   const img = $("image");
   img.onerror = () => { $("image-name").textContent = S.image + " (could not be shown)"; };
   img.src = r.data.url;
+  $("zoom-image").src = r.data.url;
   $("image-name").textContent = S.image;
   setPage(lastPage ? S.config.pages.length - 1 : r.data.page);
 }
 
 function setPage(k) {
+  hideWarning();
   S.page = k;
   const names = S.config.pages[k];
   const first = names.findIndex((n) => !(n in S.answers));
@@ -111,14 +125,59 @@ function setPage(k) {
   render();
 }
 
+// Unanswered questions (no yes/no/skip) of page k, or of the whole image (k undefined).
+function gaps(k) {
+  const names = k === undefined ? S.config.pages.flat() : S.config.pages[k];
+  return names.filter((n) => !(n in S.answers));
+}
+
+// Leaving a page (or, from its last page, the image) with unanswered questions: the first
+// time, select the first of them on this page and warn; the same move again leaves them.
+function mayLeave(dir) {
+  const toImage = dir === "back" ? S.page === 0 : S.page === S.config.pages.length - 1;
+  const open = dir === "next" && toImage ? gaps() : gaps(S.page);
+  const key = `${S.index}:${S.page}:${dir}`;
+  if (!open.length || S.warned === key) return true;
+  S.warned = key;
+  const names = S.config.pages[S.page];
+  const here = names.findIndex((n) => open.includes(n));
+  if (here >= 0) { S.cur = here; render(); }
+  const flat = S.config.pages.flat();
+  const which = open.map((n) => flat.indexOf(n) + 1).join(", ");
+  const what = dir === "next" && toImage ? "This image still has" : "This page still has";
+  const where = dir === "next" ? (toImage ? "the next image" : "the next page")
+    : (toImage ? "the previous image" : "the previous page");
+  const w = $("gap-warning");
+  w.textContent = `${what} ${plural(open.length, "unanswered question")} (${which}). ` +
+    "Answer them (s skips one you cannot tell), or press " +
+    `${dir === "next" ? "Enter / → / Next" : "← / b / Back"} again to go to ${where} anyway.`;
+  w.hidden = false;
+  document.body.dataset.warning = key;
+  return false;
+}
+
+function hideWarning() {
+  S.warned = null;
+  $("gap-warning").hidden = true;
+  delete document.body.dataset.warning;
+}
+
 function next() {
+  if (!mayLeave("next")) return;
   if (S.page < S.config.pages.length - 1) setPage(S.page + 1);
   else loadImage(S.index + 1);
 }
 
 function back() {
+  if (S.page === 0 && S.index === 0) return;
+  if (!mayLeave("back")) return;
   if (S.page > 0) setPage(S.page - 1);
-  else if (S.index > 0) loadImage(S.index - 1, true);
+  else loadImage(S.index - 1, true);
+}
+
+function zoom(on) {
+  $("zoom").hidden = !on;
+  document.body.classList.toggle("zoomed", on);
 }
 
 // ------------------------------------------------------------------ answers
@@ -130,6 +189,7 @@ function answer(word, k) {
   const seconds = Math.min((now - S.mark) / 1000, MAX_SECONDS);
   S.mark = now;
   S.answers[posebit] = word;
+  hideWarning();
   enqueue({ annotator: S.annotator, image: S.image, posebit, answer: word, seconds });
   // the next unanswered question after this one (wrapping), else the next one
   let nxt = -1;
@@ -160,14 +220,17 @@ async function flush() {
       setTimeout(flush, 2000);
       return;
     }
-    if (r.ok) S.progress = r.data.progress;
-    else notice(`Answer not saved (${it.image}, ${it.posebit}): ${r.data.error}`, "error");
+    if (r.ok) {
+      S.progress = r.data.progress;
+      if (!$("done").hidden) renderDone();
+    } else notice(`Answer not saved (${it.image}, ${it.posebit}): ${r.data.error}`, "error");
     S.pending.shift();
     localStorage.setItem(PENDING_KEY, JSON.stringify(S.pending));
   }
   S.sending = false;
   saveStatus();
   renderProgress();
+  if (!$("done").hidden) renderDone();
 }
 
 function saveStatus(offline) {
@@ -208,6 +271,7 @@ function render() {
     img.hidden = !bit[side];
     if (bit[side]) img.src = bit[side];
     img.parentElement.classList.toggle("missing", !bit[side]);
+    $(`helper-${side}-note`).textContent = bit[side + "_note"] ? ` (${bit[side + "_note"]})` : "";
   }
   document.body.dataset.page = String(S.page);
   document.body.dataset.current = names[S.cur];
@@ -222,15 +286,39 @@ function renderProgress() {
   const here = S.config.posebits.filter((b) => b.name in S.answers).length;
   $("progress-text").textContent =
     `Image ${S.index + 1} of ${S.config.n_images} · ${here}/${m} answered here · ` +
-    `you: ${p.images_done} of ${p.images_total} images complete, ${p.answers} of ${p.questions_total} answers`;
+    `you: ${p.images_done} of ${plural(p.images_total, "image")} complete, ` +
+    `${p.answers} of ${plural(p.questions_total, "answer")}`;
   $("progress-bar").max = Math.max(p.questions_total, 1);
   $("progress-bar").value = p.answers;
+}
+
+// The end screen: what the server counts as still unanswered, and a link to the first gap.
+function renderDone() {
+  const p = S.progress;
+  if (!p) return;
+  const open = p.unanswered_questions;
+  document.body.dataset.unanswered = String(open);
+  $("done-gaps").hidden = open === 0;
+  $("first-gap").hidden = open === 0;
+  if (open === 0) {
+    $("done-title").textContent = `All ${plural(p.images_total, "image")} are annotated — thank you!`;
+    return;
+  }
+  $("done-title").textContent = "You reached the end, but some questions are unanswered";
+  $("done-gaps").textContent = `${plural(open, "question")} on ${plural(p.unanswered_images, "image")} ` +
+    `still ${open === 1 ? "has" : "have"} no answer (${p.images_done} of ` +
+    `${plural(p.images_total, "image")} complete).`;
+  const name = S.config.images[p.resume];
+  $("first-gap").textContent = `Go to the first unanswered question (image ${p.resume + 1}: ${name})`;
+  $("first-gap").href = `#image-${p.resume + 1}`;
 }
 
 // ------------------------------------------------------------------ keyboard
 function onKey(ev) {
   const t = ev.target.tagName;
   if (ev.ctrlKey || ev.altKey || ev.metaKey || t === "INPUT" || t === "SELECT" || t === "TEXTAREA") return;
+  if (t === "BUTTON" && (ev.key === "Enter" || ev.key === " ")) return; // the button's own click
+  if (!$("zoom").hidden && (ev.key === "Escape" || ev.key === "z")) { ev.preventDefault(); zoom(false); return; }
   if ($("work").hidden) {
     if ((ev.key === "ArrowLeft" || ev.key === "b") && !$("done").hidden && S.config.n_images) {
       ev.preventDefault();
@@ -243,7 +331,7 @@ function onKey(ev) {
     y: () => answer("yes"), n: () => answer("no"), s: () => answer("skip"),
     ArrowDown: () => { S.cur = Math.min(S.cur + 1, names.length - 1); render(); },
     ArrowUp: () => { S.cur = Math.max(S.cur - 1, 0); render(); },
-    ArrowRight: next, Enter: next, ArrowLeft: back, b: back,
+    ArrowRight: next, Enter: next, ArrowLeft: back, b: back, z: () => zoom(true),
   };
   act.j = act.ArrowDown; act.k = act.ArrowUp;
   const f = act[ev.key];
