@@ -95,26 +95,36 @@ def seq():
 @pytest.mark.slow
 def test_gs_and_rs_track_and_respect_the_sensors(seq):
     small = {"n_particles": 30, "n_layers": 3, "samples": 150, "rejection_budget_s": 5.0}
-    trackers = {n: make_tracker(n, seq, small) for n in ("video-global", "global-sensor-cost", "rejection")}
+    trackers = {n: make_tracker(n, seq, small) for n in ("global-sensor-cost", "rejection")}
     res = {n: t.track(seq, frames=4, progress=False) for n, t in trackers.items()}
     for r in res.values():
         assert torch.isfinite(r.poses).all()
     rs = res["rejection"].info["rejection"]
     assert len(rs["proposed_per_frame"]) == 3 and min(rs["proposed_per_frame"]) >= 30 * 3
     assert 0 < rs["acceptance_rate"] <= 1
-    # angles of the estimates to the measured tracking sensors (the trackers' own offsets R_BS)
-    tr = trackers["rejection"]
-    chain = KinematicChain(seq.skeleton, torch.float64)
-    meas = seq.imu.quats[1:4].double()
-
-    def angles(r):
-        return torch.stack([sensor_angle_errors(chain, r.poses[t:t + 1].double(), tr.bones, tr.R_BS,
-                                                meas[t - 1])
-                            for t in range(1, 4)])
-
-    a_g, a_gs = angles(res["video-global"]), angles(res["global-sensor-cost"])
-    assert a_gs.mean() < a_g.mean()
     assert evaluate_sequence(seq, res["global-sensor-cost"].poses)["validation_mean_deg"] < 90
+
+
+def test_gs_estimates_are_closer_to_the_tracking_sensors_than_g(seq):
+    """GS adds the sensor term to G's energy: its estimates agree better with the measured tracking
+    sensors. One run is chaotic (a few tenths of a degree move between machines), so this compares
+    the mean over seeds. Measured (4 frames, 30 particles x 3 layers, seeds 0-7, OMP_NUM_THREADS=1
+    and 2): mean angle to the tracking sensors GS 6.27 ± 0.13°, G 6.96 ± 0.29°, per seed
+    G - GS 0.69 ± 0.30° (min 0.32°)."""
+    chain = KinematicChain(seq.skeleton, torch.float64)
+    meas = seq.imu.quats.double()
+    diffs = []
+    for s in range(6):
+        small = {"n_particles": 30, "n_layers": 3, "samples": 150, "seed": s}
+        gs = make_tracker("global-sensor-cost", seq, small)
+        est = {"gs": gs.track(seq, frames=4, progress=False).poses,
+               "g": make_tracker("video-global", seq, small).track(seq, frames=4, progress=False).poses}
+        # angles to the measured tracking sensors, with GS's sensor-to-bone offsets for both
+        ang = {k: torch.stack([sensor_angle_errors(chain, x[t:t + 1].double(), gs.bones, gs.R_BS, meas[t])
+                               for t in range(1, 4)]).mean() for k, x in est.items()}
+        diffs.append(math.degrees(float(ang["g"] - ang["gs"])))
+    # 0.2° is ~4 standard errors of the 6-seed mean (0.12°) below the measured 0.69°
+    assert sum(diffs) / len(diffs) > 0.2, f"G - GS per seed (deg): {diffs}"
 
 
 def test_rs_particles_satisfy_the_sensors_indoors():
