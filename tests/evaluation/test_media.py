@@ -10,10 +10,12 @@ import torch
 from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.evaluation.media import (
     AGREE,
+    BAR,
     GREY,
     MODEL_ONLY,
     markdown_to_html,
     overlay_frames,
+    video_html,
     write_html_report,
     write_overlay_video,
 )
@@ -66,3 +68,57 @@ def test_html_embeds_figures_and_tables(tmp_path):
     assert f"data:image/png;base64,{b64}" in html
     assert 'src="missing.png"' in html            # left as a link when the file is absent
     assert markdown_to_html("plain", tmp_path).count("<p>plain</p>") == 1
+
+
+def _codec(path):
+    """The video codec ffmpeg reads in ``path`` (e.g. 'h264', 'vp9', 'mpeg4')."""
+    import re
+    import subprocess
+
+    from posenet_hybrid.evaluation.media import ffmpeg_exe
+
+    r = subprocess.run([ffmpeg_exe(), "-hide_banner", "-i", str(path)], capture_output=True, text=True)
+    return re.search(r"Video: (\w+)", r.stderr).group(1)
+
+
+def test_video_is_h264_with_a_vp9_webm_and_labels(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="imageio-ffmpeg (a dependency) is not installed")
+    frames = np.zeros((5, 24, 64, 3), np.uint8)
+    frames[:, 4:12, 8:20] = AGREE
+    path = write_overlay_video(tmp_path / "o.mp4", frames, fps=10, scale=3, title="indoor · lht",
+                               tile_labels=["cam00", "cam01"])
+    assert _codec(path) == "h264" and _codec(path.with_suffix(".webm")) == "vp9"
+    cap = cv2.VideoCapture(str(path))
+    ok, first = cap.read()
+    assert ok and first.shape == (72 + BAR, 192, 3)            # a title bar above the frames
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
+    bar = first[:BAR]
+    assert (bar.max(-1) > 150).sum() > 50                      # text drawn into the bar
+    assert abs(int(first[BAR + 24, 40, 1]) - AGREE[1]) < 40    # the picture below it
+
+
+def test_without_ffmpeg_mp4v_and_a_clear_warning(tmp_path, monkeypatch):
+    from posenet_hybrid.errors import PosenetWarning
+    from posenet_hybrid.evaluation import media
+
+    monkeypatch.setattr(media, "ffmpeg_exe", lambda: None)
+    frames = np.zeros((3, 8, 10, 3), np.uint8)
+    (tmp_path / "o.webm").write_bytes(b"stale")
+    with pytest.warns(PosenetWarning, match="imageio-ffmpeg.*mp4v.*browsers do not play"):
+        path = media.write_overlay_video(tmp_path / "o.mp4", frames, fps=10)
+    cap = cv2.VideoCapture(str(path))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    assert not (tmp_path / "o.webm").exists()                 # no stale WebM beside it
+
+
+def test_video_html_and_title(tmp_path):
+    (tmp_path / "v.mp4").write_bytes(b"x")
+    (tmp_path / "v.webm").write_bytes(b"x")
+    snippet = video_html(tmp_path / "v.mp4", "indoor <lht>", tmp_path)
+    assert snippet.startswith('<figure class="video"><video controls')
+    assert snippet.index('src="v.mp4" type="video/mp4"') < snippet.index('src="v.webm" type="video/webm"')
+    assert '<a href="v.mp4">v.mp4</a>' in snippet and "indoor &lt;lht&gt;" in snippet
+    md = tmp_path / "report.md"
+    md.write_text("# posenet_hybrid demo\n\ntext\n\n" + snippet + "\n")
+    html = write_html_report(md).read_text()
+    assert "<title>posenet_hybrid demo</title>" in html and "<video controls" in html
