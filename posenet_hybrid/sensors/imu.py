@@ -184,7 +184,9 @@ def estimate_offsets(R_TS0: torch.Tensor, R_TB0: torch.Tensor) -> torch.Tensor:
 
     Raises:
         ShapeError: a sensor has no (finite) sample in that frame — a lost sample would
-            otherwise give a wrong offset that is trusted for the whole sequence.
+            otherwise give a wrong offset that is trusted for the whole sequence. The
+            trackers use :func:`update_offsets`, which estimates each sensor's offset at its
+            own first sample instead.
     """
     R_TS0 = torch.as_tensor(R_TS0)
     lost = ~torch.isfinite(R_TS0).flatten(R_TS0.dim() - (1 if R_TS0.shape[-1] == 4 else 2)).all(-1)
@@ -198,6 +200,48 @@ def estimate_offsets(R_TS0: torch.Tensor, R_TB0: torch.Tensor) -> torch.Tensor:
     if R_TS0.shape != R_TB0.shape:
         raise ShapeError(f"R_TS0 {tuple(R_TS0.shape)} and R_TB0 {tuple(R_TB0.shape)} differ")
     return R_TB0.transpose(-1, -2) @ R_TS0.to(R_TB0.dtype)
+
+
+def update_offsets(R_BS: torch.Tensor | None, known: torch.Tensor | None, R_TS: torch.Tensor,
+                   R_TB: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Sensor-to-bone offsets (Eq. 4.9) per sensor, at the first frame where it has a sample.
+
+    A sensor whose offset is not known yet and that has a finite sample in this frame gets
+    ``R_BS = R_TB(t)ᵀ R_TS(t)`` (:func:`estimate_offsets` of that sensor); known offsets
+    stay as they are (they are constant, §4.4.2). Sensors without a sample keep an
+    unknown offset (an identity placeholder): the caller treats them as lost until then.
+
+    Args:
+        R_BS: ``(S, 3, 3)`` offsets so far, or None (none known: start of a sequence).
+        known: ``(S,)`` bool, which offsets of ``R_BS`` are estimated (None with ``R_BS=None``).
+        R_TS: ``(S, 4)`` (w, x, y, z) or ``(S, 3, 3)`` measured sensor orientations of the
+            frame, NaN where a sample is lost.
+        R_TB: ``(S, 3, 3)`` the tracker's bone orientations of the same frame.
+
+    Returns:
+        ``(R_BS (S, 3, 3), known (S,), new (S,))``: updated offsets (a new tensor where any
+        changed) in ``R_TB``'s dtype, which are known now, and which were estimated in this
+        call.
+    """
+    R_TS = torch.as_tensor(R_TS)
+    R_TB = _as_matrix(torch.as_tensor(R_TB), "R_TB")
+    S = R_TB.shape[0]
+    if R_TB.dim() != 3 or R_TS.shape[0] != S:
+        raise ShapeError(f"R_TS {tuple(R_TS.shape)} and R_TB {tuple(R_TB.shape)} must hold the same "
+                         f"S sensors of one frame")
+    if R_BS is None:
+        R_BS = torch.eye(3, dtype=R_TB.dtype, device=R_TB.device).expand(S, 3, 3).clone()
+        known = torch.zeros(S, dtype=torch.bool, device=R_TB.device)
+    elif known is None or R_BS.shape != (S, 3, 3) or known.shape != (S,):
+        raise ShapeError(f"R_BS must be ({S}, 3, 3) with known ({S},), got "
+                         f"{tuple(R_BS.shape)} and {None if known is None else tuple(known.shape)}")
+    valid = torch.isfinite(R_TS.reshape(S, -1)).all(-1)
+    new = valid & ~known
+    if bool(new.any()):
+        R_BS = R_BS.clone()
+        R_BS[new] = estimate_offsets(R_TS[new], R_TB[new]).to(R_BS.dtype)
+        known = known | new
+    return R_BS, known, new
 
 
 def _index(rig, skeleton: Skeleton, which: str) -> torch.Tensor:

@@ -23,7 +23,9 @@ residuals of ``retract(x, dx)`` at ``dx = 0``) — tests check both are equal on
 tracker's real residuals. ``use_sensors=False`` is the video-only tracker of
 the thesis (``video-local``). A NaN sensor quaternion removes that sensor's
 rows for that frame; a frame without silhouettes keeps the prediction and is
-flagged. Several hypotheses ``x0 (B, D)`` run in one call through the same code.
+flagged. A sensor without a sample in frame 0 gets its offset (Eq. 4.9) from the
+estimate of the first tracked frame where it has one (its rows dropped until then and
+in that frame). Several hypotheses ``x0 (B, D)`` run in one call through the same code.
 """
 
 from __future__ import annotations
@@ -113,6 +115,8 @@ class LocalHybridTracker:
         self.imu_rig = imu_rig
         self.sensor_bones = (imu_rig.bone_index(self.skeleton) if imu_rig is not None else None)
         self.R_BS: torch.Tensor | None = None
+        self.offset_known: torch.Tensor | None = None
+        self.offset_frame: list[int | None] = []
 
     # ----------------------------------------------------------------- energies
     def _video_terms(self, x, sample, n, m, valid):
@@ -261,10 +265,12 @@ class LocalHybridTracker:
         """Start on ``sequence`` (a :class:`~posenet_hybrid.data.types.Sequence`) from ``x0 (B, D)``.
 
         The sensor-to-bone offsets ``R_BS`` (Eq. 4.9) come from the IMU samples of frame 0
-        and the first start hypothesis.
+        and the first start hypothesis; a sensor without a frame-0 sample gets its offset in
+        :meth:`step`, at its first sample (:func:`~posenet_hybrid.sensors.imu.update_offsets`).
         """
         self.x = torch.as_tensor(x0, dtype=torch.float64).reshape(-1, self.skeleton.pose_dim).clone()
-        self.R_BS = None
+        self.R_BS = self.offset_known = None
+        self.offset_frame = []
         self._use_imu = self.cfg.use_sensors and self.imu_rig is not None and sequence.imu is not None
         if self._use_imu:
             quats = sequence.imu.quats
@@ -272,19 +278,41 @@ class LocalHybridTracker:
                 raise ShapeError(f"the IMU stream has {quats.shape[1]} sensors, the rig "
                                  f"{len(self.sensor_bones)}")
             R_TB0 = self.chain.bone_rotations(self.x[:1])[0, self.sensor_bones]
-            self.R_BS = imu_mod.estimate_offsets(quats[0].to(torch.float64), R_TB0)  # Eq. 4.9
+            self.R_BS, self.offset_known, new = imu_mod.update_offsets(  # Eq. 4.9
+                None, None, quats[0].to(torch.float64), R_TB0)
+            self.offset_frame = [0 if bool(n) else None for n in new]
 
     def step(self, t: int, obs) -> Step:
-        """Refine the previous estimate on frame ``t`` (:class:`~posenet_hybrid.data.types.Observation`)."""
-        if not obs.has_silhouettes:
+        """Refine the previous estimate on frame ``t`` (:class:`~posenet_hybrid.data.types.Observation`).
+
+        Sensors whose offset is not known yet are treated as lost (their rows dropped); one
+        that has a sample in this frame gets its offset from this frame's estimate, so its
+        term counts from the next frame on (event ``"sensor_offsets"``).
+        """
+        if not obs.has_silhouettes:  # no estimate of this frame: offsets wait for the next
             return Step.held(self.x, "no silhouettes")
         q = obs.imu_quats if self._use_imu else None
-        self.x, E, k, c = self.track_frame(self.x, obs.masks, q)
-        return Step(self.x, E, k, c)
+        pending = q is not None and not bool(self.offset_known.all())
+        q_use = q.masked_fill(~self.offset_known[:, None], float("nan")) if pending else q
+        self.x, E, k, c = self.track_frame(self.x, obs.masks, q_use)
+        events = {}
+        if pending:
+            R_TB = self.chain.bone_rotations(self.x[:1])[0, self.sensor_bones]
+            self.R_BS, self.offset_known, new = imu_mod.update_offsets(
+                self.R_BS, self.offset_known, q.to(torch.float64), R_TB)
+            if bool(new.any()):
+                idx = new.nonzero().flatten().tolist()
+                for i in idx:
+                    self.offset_frame[i] = t
+                events["sensor_offsets"] = idx
+        return Step(self.x, E, k, c, events=events)
 
     def info(self) -> dict:
-        return {"config": asdict(self.cfg),
-                "R_BS": None if self.R_BS is None else self.R_BS.tolist()}
+        """Settings, offsets ``R_BS`` (None for a sensor that never had a sample) and the frame
+        each offset was estimated at (``R_BS_frame``)."""
+        R_BS = None if self.R_BS is None else [
+            r.tolist() if bool(ok) else None for r, ok in zip(self.R_BS, self.offset_known, strict=True)]
+        return {"config": asdict(self.cfg), "R_BS": R_BS, "R_BS_frame": list(self.offset_frame)}
 
     def track(self, sequence, x0: torch.Tensor | None = None, frames: int | None = None,
               progress: bool = True) -> TrackResult:

@@ -138,6 +138,8 @@ class IKSamplingTracker:
         self.manifold: ManifoldMap | None = None
         self.cost: SilhouetteCost | None = None
         self.R_BS: torch.Tensor | None = None
+        self.offset_known: torch.Tensor | None = None
+        self.offset_frame: list[int | None] = []
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
 
     @property
@@ -157,7 +159,8 @@ class IKSamplingTracker:
     # ------------------------------------------------------------------ driver API
     def reset(self, sequence, x0: torch.Tensor) -> None:
         """Start on ``sequence`` from one start pose ``x0 (1, D)`` (or ``(D,)``): particles spread
-        around it, sensor offsets ``R_BS`` from frame 0 (Eq. 4.9), the silhouette cost built."""
+        around it, sensor offsets ``R_BS`` from frame 0 (Eq. 4.9; a sensor without a frame-0
+        sample gets its offset in :meth:`step`, at its first sample), the silhouette cost built."""
         x = torch.as_tensor(x0, dtype=torch.float64)
         if x.dim() == 2:
             if x.shape[0] != 1:
@@ -166,11 +169,15 @@ class IKSamplingTracker:
         cfg = self.cfg
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self._use_imu = self.strategy.uses_sensors
+        self.R_BS = self.offset_known = None
+        self.offset_frame = []
         if self._use_imu:
             if sequence.imu is None:
                 raise ConfigError(f"method {cfg.method!r} needs IMU data; the sequence has none")
-            self.R_BS = imu_mod.estimate_offsets(sequence.imu.quats[0].double(),
-                                                 self.chain.bone_rotations(x[None])[0, self.bones])
+            self.R_BS, self.offset_known, new = imu_mod.update_offsets(
+                None, None, sequence.imu.quats[0].double(),
+                self.chain.bone_rotations(x[None])[0, self.bones])
+            self.offset_frame = [0 if bool(n) else None for n in new]
         self.strategy.prepare(self)
         self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
                                    seed=cfg.seed)
@@ -180,7 +187,12 @@ class IKSamplingTracker:
         self.rs_stats: list[list] = []
 
     def step(self, t: int, obs) -> Step:
-        """One frame of Alg. 2: predict, drift and diffuse the particles, anneal, keep the best."""
+        """One frame of Alg. 2: predict, drift and diffuse the particles, anneal, keep the best.
+
+        A sensor whose offset is not known yet is treated as lost (filled from the prediction,
+        as a dropout); when it has a sample in this frame it gets its offset from this frame's
+        estimate, so its measurements count from the next frame on (event ``"sensor_offsets"``).
+        """
         cfg = self.cfg
         stats: list = []
         self.rs_stats.append(stats)
@@ -196,7 +208,10 @@ class IKSamplingTracker:
         def propose(p):
             return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)
 
-        q_t = obs.imu_quats if self._use_imu else None
+        q_t = q_raw = obs.imu_quats if self._use_imu else None
+        pending = q_t is not None and not bool(self.offset_known.all())
+        if pending:  # no offset yet: lost until this frame's estimate gives one
+            q_t = q_t.masked_fill(~self.offset_known[:, None], float("nan"))
         if q_t is not None and bool(torch.isnan(q_t).any()):  # IMU dropout: the prediction stands in
             q_t = self._fill_dropouts(q_t, pred.mean)
         start, diffusion = self.strategy.start(self, propose, self.particles, q_t, stats)
@@ -207,13 +222,29 @@ class IKSamplingTracker:
             return Step.held(pred.mean[None], "non-finite estimate")
         self.particles = res.poses
         self.history.append(est)
+        events = self._new_offsets(t, q_raw, est) if pending else {}
         one = lambda v, dt: torch.full((1,), v, dtype=dt)
         return Step(est[None], one(float(res.energies.min()), torch.float64),
-                    one(cfg.n_layers, torch.long), one(True, torch.bool))
+                    one(cfg.n_layers, torch.long), one(True, torch.bool), events=events)
+
+    def _new_offsets(self, t: int, q: torch.Tensor, est: torch.Tensor) -> dict:
+        """Offsets (Eq. 4.9) of the sensors without one that have a sample ``q (S, 4)`` in frame
+        ``t``, from its estimate ``est (D,)``; the manifold map is rebuilt with them."""
+        R_TB = self.chain.bone_rotations(est[None])[0, self.bones]
+        self.R_BS, self.offset_known, new = imu_mod.update_offsets(
+            self.R_BS, self.offset_known, q.double(), R_TB)
+        if not bool(new.any()):
+            return {}
+        idx = new.nonzero().flatten().tolist()
+        for i in idx:
+            self.offset_frame[i] = t
+        self.strategy.prepare(self)  # the manifold map holds R_BS
+        return {"sensor_offsets": idx}
 
     def info(self) -> dict:
-        info = {"config": asdict(self.cfg),
-                "R_BS": None if self.R_BS is None else self.R_BS.tolist()}
+        R_BS = None if self.R_BS is None else [
+            r.tolist() if bool(ok) else None for r, ok in zip(self.R_BS, self.offset_known, strict=True)]
+        info = {"config": asdict(self.cfg), "R_BS": R_BS, "R_BS_frame": list(self.offset_frame)}
         if self.cfg.method == "rejection":
             info["rejection"] = _rejection_summary(self.rs_stats)
         return info

@@ -1,5 +1,5 @@
-"""Both trackers under injected faults (posenet_hybrid.data.faults): every output pose finite, and
-the known first-frame dropout weakness (an xfail until the offset estimation handles it)."""
+"""Both trackers under injected faults (posenet_hybrid.data.faults): every output pose finite, also
+when frame 0 has no IMU sample (the offsets then come from the first frame with one)."""
 
 import pytest
 import torch
@@ -9,7 +9,6 @@ from posenet_hybrid.body.motion import Motion
 from posenet_hybrid.data import faults
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
-from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.geometry import se3
 from posenet_hybrid.tracking.registry import make_tracker
 
@@ -61,11 +60,14 @@ def test_ikst_survives_a_full_imu_dropout_away_from_the_origin():
 
 
 @pytest.mark.slow
-def test_first_frame_dropout_is_a_clear_error():
-    # the sensor-to-bone offsets come from frame 0 (Eq. 4.9): a lost frame-0 sample must not give
-    # a silently wrong offset that is trusted for the whole sequence
-    seq = make_sequence(procedural_motion("walking", 0.5, 40), "indoor", seed=1, frames=12)
-    bad = faults.imu_dropout(seq, 1.0, 0, 1)  # only frame 0 is lost, all sensors
-    for name in ("lht", "ikst"):
-        with pytest.raises(ShapeError, match="first frame"):
-            make_tracker(name, bad, CHEAP[name]).track(bad, progress=False)
+def test_first_frame_dropout_tracks_with_offsets_from_frame_1():
+    # the sensor-to-bone offsets (Eq. 4.9) of sensors without a frame-0 sample come from the
+    # trackers' estimate of their first frame with one (here frame 1, every sensor), never from a
+    # lost sample (tests/tracking/test_offsets_dropout.py checks the values)
+    for name, suite in (("lht", "indoor"), ("ikst", "outdoor")):
+        seq = make_sequence(procedural_motion("walking", 0.5, 40), suite, seed=1, frames=12)
+        bad = faults.imu_dropout(seq, 1.0, 0, 1)  # only frame 0 is lost, all sensors
+        res = make_tracker(name, bad, CHEAP[name]).track(bad, progress=False)
+        assert torch.isfinite(res.poses_all).all()
+        assert res.info["R_BS_frame"] == [1] * 5
+        assert res.info["events"]["1"]["sensor_offsets"] == list(range(5))
