@@ -35,7 +35,17 @@ def to_urdf(skeleton: Skeleton) -> str:
 
     Revolute DoFs with finite limits become ``revolute`` joints with those
     limits, unbounded ones ``continuous`` joints.
+
+    Raises:
+        ShapeError: a DoF sits on the root joint (the base link is the root bone, so such a DoF
+            has no URDF joint to become; thesis31 moves its root by the root twist only).
     """
+    from ..errors import ShapeError
+
+    root_dofs = [d.name for d in skeleton.dofs if d.joint == 0]
+    if root_dofs:
+        raise ShapeError(f"cannot export DoF(s) {root_dofs} of the root joint to URDF: the base link is "
+                         f"the root bone (move the root by the root twist, or add a joint above it)")
     names = link_names(skeleton)
     rest = skeleton.rest_positions.tolist()
     by_joint: dict[int, list] = {}

@@ -41,6 +41,8 @@ def synchronize(accel, video_signal, fps_imu: float, fps_video: float, max_lag_s
         max_lag_s: largest |τ| searched.
     """
     a = np.asarray(accel, dtype=np.float64)
+    if a.ndim == 2 and a.shape[1] != 3:
+        raise ShapeError(f"accel must be (T,) or (T, 3), got {a.shape}")
     a = np.linalg.norm(a, axis=-1) if a.ndim == 2 else a
     v = np.asarray(video_signal, dtype=np.float64)
     if a.ndim != 1 or v.ndim != 1 or len(a) < 3 or len(v) < 3:

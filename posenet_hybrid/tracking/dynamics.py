@@ -54,16 +54,30 @@ def apply_increment(pose: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     return torch.cat([se3.log(G), pose[6:] + delta[6:]])
 
 
+def motion_history(estimates: list[torch.Tensor], window: int = 31) -> torch.Tensor:
+    """The estimates ``(T, D)`` a prediction may extrapolate: the last ``window`` tracked frames.
+
+    ``estimates[0]`` is the start pose, which is often only approximate (a user's guess, a
+    fitted start): the step from it to the first tracked frame is a correction, not motion, and
+    extrapolating it at constant velocity runs the body away. So the start pose is left out
+    once a tracked frame exists: ``[x0]`` → ``[x0]``, ``[x0, x1]`` → ``[x1]`` (the prediction
+    holds ``x1``), ``[x0, x1, x2, …]`` → ``[x1, x2, …]``.
+    """
+    if not estimates:
+        raise ShapeError("motion_history needs at least the start pose")
+    tracked = estimates[1:] if len(estimates) > 1 else estimates
+    return torch.stack(tracked[-window:])
+
+
 def predict(history: torch.Tensor, order: int = 3, window: int = 30, ridge: float = 1e-3
             ) -> Prediction:
     """Predict the next pose from the previous estimates ``(T, D)`` (oldest first).
 
-    Until the history holds ``order + 2`` frames it holds no motion to fit: the
-    prediction is then the last estimate (never an extrapolation of the first
-    frames' corrections of an approximate start pose, which would run away at
-    constant velocity), with the mean squared step so far as its variance (zero
-    for a single frame; callers put a floor under it). ``ridge`` regularises the
-    coefficients toward constant velocity ``a = (1, 0, …)``.
+    With fewer than ``order + 2`` frames the prediction is constant velocity (one
+    frame: the same pose), with the mean squared step as its variance (zero for one
+    frame; callers put a floor under it). ``ridge`` regularises the coefficients
+    toward constant velocity ``a = (1, 0, …)``. Trackers pass :func:`motion_history`,
+    which leaves out the start pose so that its correction is never extrapolated.
     """
     if history.dim() != 2 or history.shape[0] == 0:
         raise ShapeError(f"history must be (T, D) with T ≥ 1, got {tuple(history.shape)}")
@@ -75,7 +89,7 @@ def predict(history: torch.Tensor, order: int = 3, window: int = 30, ridge: floa
     prior = torch.zeros(order, dtype=history.dtype, device=history.device)
     prior[0] = 1.0
     if d.shape[0] < order + 1:
-        return Prediction(history[-1].clone(), d.square().mean(0), prior)
+        return Prediction(apply_increment(history[-1], d[-1]), d.square().mean(0), prior)
     # rows: Δ_t (all dims) ≈ Σ_i a_i Δ_{t−i}
     n = d.shape[0] - order
     X = torch.stack([d[order - i - 1: order - i - 1 + n] for i in range(order)], dim=-1)  # (n, D, p)

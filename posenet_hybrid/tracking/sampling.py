@@ -36,7 +36,7 @@ from ..settings import YAMLSettings
 from .annealing import AnnealingConfig, anneal
 from .baselines import sensor_angle_errors
 from .driver import run
-from .dynamics import predict
+from .dynamics import motion_history, predict
 from .manifold import ManifoldMap
 from .result import Step, TrackResult
 from .strategies import STRATEGIES
@@ -200,7 +200,7 @@ class IKSamplingTracker:
             self.history.append(self.history[-1])
             return Step.held(self.history[-1][None], "no silhouettes")
         self.cost.set_masks(obs.masks)
-        pred = predict(torch.stack(self.history[-31:]))
+        pred = predict(motion_history(self.history))
         # drift the particles to the prediction, diffuse with the prediction uncertainty
         drift = pred.mean - self.history[-1]
         sd = cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3)

@@ -2,12 +2,14 @@
 
 import math
 
+import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
 from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.geometry import se3
-from posenet_hybrid.tracking.dynamics import apply_increment, increments, predict
+from posenet_hybrid.tracking.dynamics import apply_increment, increments, motion_history, predict
 
 
 def test_constant_velocity_is_predicted_exactly():
@@ -67,17 +69,18 @@ def test_prediction_never_runs_away():
 
 def test_start_up_corrections_are_not_extrapolated():
     """An approximate start corrected by 0.3 m / 0.5 rad on frame 1 must not be predicted to move on
-    at that speed: until the history holds real motion the prediction is the last estimate, with the
-    squared corrections as a non-zero variance."""
+    at that speed: the start pose is left out of the history a prediction extrapolates."""
     D = 31
     start = torch.zeros(D, dtype=torch.float64)
     fixed = start.clone()
     fixed[0], fixed[10] = 0.3, 0.5  # the first frame's correction of the start pose
-    for T in (2, 3, 4):
-        hist = torch.stack([start] + [fixed] * (T - 1))
-        p = predict(hist)
-        assert torch.equal(p.mean, fixed)
-        assert p.variance[10] > 0.0 and torch.isfinite(p.variance).all()
-    # a single frame: the pose itself, zero variance (callers floor it)
-    p = predict(start[None])
-    assert torch.equal(p.mean, start) and (p.variance == 0).all()
+    moved = fixed.clone()
+    moved[10] += 0.01              # then real motion, 0.01 rad per frame
+    assert torch.equal(motion_history([start]), start[None])
+    p = predict(motion_history([start, fixed]))
+    assert torch.equal(p.mean, fixed)                 # held, not extrapolated by the correction
+    p = predict(motion_history([start, fixed, moved]))
+    assert torch.allclose(p.mean[10], torch.tensor(0.52, dtype=torch.float64))  # the motion only
+    assert p.variance[10] > 0.0 and torch.isfinite(p.variance).all()
+    with pytest.raises(ShapeError):
+        motion_history([])
