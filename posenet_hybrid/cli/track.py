@@ -1,5 +1,5 @@
 """``posenet-hybrid track``: track synthetic benchmark sequences or recordings
-(:func:`posenet_hybrid.tracking.batch.track_many`).
+(:func:`posenet_hybrid.evaluation.batch.track_many`).
 
 ``--config FILE`` is the tracker's settings YAML (section ``lht:`` or ``ikst:``,
 ``configs/lht.yaml``, ``configs/ikst.yaml``) and ``--set key=value`` overrides single fields
@@ -39,6 +39,18 @@ def register(subparsers):
                    help="torch threads per process (default: CPU cores / workers)")
     p.add_argument("--fps", type=float, default=None,
                    help="video frame rate of recordings without imu.json (which holds it)")
+    p.add_argument("--clean-masks", action="store_true",
+                   help="recordings: remove speckles and fill small holes of the silhouette masks "
+                        "(posenet_hybrid.data.real_frames.MaskCleanup; off by default)")
+    p.add_argument("--body", default="auto", metavar="auto|fit|given|template|FILE",
+                   help="the subject's body: fit it to the first frames' silhouettes (fit), use the "
+                        "sequence's (given: body.json, or the benchmark's), the unfitted template, a "
+                        "body.json written by a fit (FILE), or auto (default): fit when the sequence "
+                        "does not state its body. A fitted body goes to OUT/body.json")
+    p.add_argument("--start", default="auto", choices=("auto", "given", "refine", "search"),
+                   help="the pose of frame 0: as given, refined on frame 0, searched (around the given "
+                        "one, or everywhere without one), or auto (default): given when exact "
+                        "(\"exact\": true in start_pose.json; benchmark v1), else searched")
     add_set(p, "the chosen tracker's settings (LHTConfig or IKSTConfig), e.g. --set seed=1")
     add_common(p, config_help="the tracker's settings YAML (section lht: or ikst:, e.g. "
                               "configs/lht.yaml); it overrides the defaults, --set overrides it")
@@ -56,18 +68,60 @@ def tracker_settings(tracker: str, config=None, overrides=()) -> dict:
     return resolve(cls, config, overrides).to_dict()
 
 
+def body_option(value: str):
+    """``--body``: a mode of :data:`~posenet_hybrid.tracking.init.BODY_MODES`, or a body.json file
+    holding ``{"shape": ...}`` (as a fit writes it) read as a BodyShape."""
+    from ..body.shape import BodyShape
+    from ..data.sequence import read_json
+    from ..errors import FormatError, ShapeError
+    from ..tracking.init import BODY_MODES
+
+    if value in BODY_MODES:
+        return value
+    path = Path(value)
+    d = read_json(path)
+    if not isinstance(d, dict) or "shape" not in d:
+        raise FormatError(path, f"--body: expected one of {', '.join(BODY_MODES)} or a body.json with "
+                                f"a 'shape' field (as posenet-hybrid fit-body writes it)")
+    try:
+        return BodyShape.from_dict(d["shape"])
+    except ShapeError as e:
+        raise FormatError(path, f"field 'shape': {e}") from None
+
+
+def frames_note(frames: int, fps: float, prepare: dict | None = None) -> str:
+    """What the summary line says after ``N frame(s)``: the tracking speed, or for one frame
+    (a still image: nothing is tracked) what was done with frame 0 (``prepare``: the report of
+    the body and start-pose fit, ``{"body": "fit" | "given", "start": ...}``, or None)."""
+    if frames > 1:
+        return f"at {fps:.2f} fps"
+    rep = prepare or {}
+    if rep.get("start") in ("refine", "search"):
+        return "(a still image: frame 0 fitted)"
+    if rep.get("body") == "fit":
+        return "(a still image: the body fitted, the start pose as given)"
+    return "(the start pose only)"
+
+
 def run(args) -> int:
     from ..data.real import find_sequences
-    from ..tracking.batch import track_many
+    from ..evaluation.batch import track_many
 
     seqs = find_sequences(args.sequence)
     config = tracker_settings(args.tracker, args.config, args.set)
-    load_kwargs = {"fps": args.fps} if args.fps is not None else None
+    load_kwargs = {**({"fps": args.fps} if args.fps is not None else {}),
+                   **({"clean_masks": True} if args.clean_masks else {})} or None
     items = track_many(seqs, args.tracker, args.out, config=config, frames=args.frames,
                        workers=args.workers, threads=args.threads, load_kwargs=load_kwargs,
-                       progress=True)
+                       progress=True, prepare={"body": body_option(args.body), "start": args.start})
     for k, it in enumerate(items):
-        speed = f"at {it.fps:.2f} fps" if it.frames > 1 else "(the start pose only)"
+        rep = it.prepare or {}
+        speed = frames_note(it.frames, it.fps, rep)
+        if "iou_after" in rep:
+            iou = lambda v: " ".join("–" if x is None else f"{x:.2f}" for x in v)
+            before = f"{iou(rep['iou_before'])} -> " if "iou_before" in rep else ""
+            print(f"    body {rep.get('body')}, start {rep.get('start')} ({rep.get('seconds', 0):.1f} s); "
+                  f"mask IoU of frame 0 per camera: {before}{iou(rep['iou_after'])}")
         print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frame{'s' * (it.frames != 1)} {speed} "
               f"-> {it.out}")
     return 0

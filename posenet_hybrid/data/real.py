@@ -37,7 +37,14 @@ import numpy as np
 
 from ..errors import ConfigError, FormatError
 from ..sensors.imu import IMUData
-from .real_body import read_body, read_start_pose, write_body_json
+from .real_body import (
+    START_POSE_FILES,
+    read_body,
+    read_radius_scale,
+    read_start_pose,
+    start_pose_is_exact,
+    write_body_json,
+)
 from .real_cameras import (
     CALIBRATION_DIR,
     CameraCalibration,
@@ -45,13 +52,23 @@ from .real_cameras import (
     write_cameras_json,
     write_opencv_calibration,
 )
-from .real_frames import BackgroundSettings, frame_size, list_frames, read_silhouettes, write_masks
+from .real_checks import check_recording
+from .real_frames import (
+    MASK_FORMATS,
+    BackgroundSettings,
+    MaskCleanup,
+    frame_size,
+    list_frames,
+    read_silhouettes,
+    write_masks,
+)
 from .real_imu import read_imu_csv, read_imu_table, write_imu_files
 from .sequence import SyntheticSequence
 from .types import Sequence
 
 __all__ = ["RealSequence", "load_real_sequence", "load_sequence", "sequence_kind",
-           "find_sequences", "export_real", "write_real_example", "BackgroundSettings"]
+           "find_sequences", "export_real", "write_real_example", "BackgroundSettings",
+           "MaskCleanup"]
 
 
 @dataclass(kw_only=True)
@@ -79,20 +96,20 @@ def _frame_sizes(d: Path) -> dict[str, tuple[int, int]]:
     """``{camera name: (width, height)}`` of the first frame in each frame folder (for OpenCV
     calibration files without an image size)."""
     out = {}
-    for sub in ("silhouettes", "images"):
+    for sub, exts in (("silhouettes", MASK_FORMATS), ("images", (".png", ".jpg", ".jpeg"))):
         root = d / sub
         if root.is_dir():
             for cam in sorted(p for p in root.iterdir() if p.is_dir()):
                 try:
-                    out.setdefault(cam.name, frame_size(list_frames(cam, (".png", ".jpg", ".jpeg"))[0]))
+                    out.setdefault(cam.name, frame_size(list_frames(cam, exts)[0]))
                 except FormatError:
                     continue
     return out
 
 
 def load_real_sequence(directory: str | Path, *, fps: float | None = None, bvh_frame: int = 0,
-                       bvh_scale: float = 1.0, background: BackgroundSettings | None = None
-                       ) -> RealSequence:
+                       bvh_scale: float = 1.0, background: BackgroundSettings | None = None,
+                       clean_masks: bool | MaskCleanup = False) -> RealSequence:
     """Read and validate a recording folder (layout in the module docstring).
 
     Args:
@@ -102,26 +119,33 @@ def load_real_sequence(directory: str | Path, *, fps: float | None = None, bvh_f
         bvh_frame: frame of ``start_pose.bvh`` used as the start pose.
         bvh_scale: metres per BVH unit (retargeted non-thesis31 BVH files; CMU: 0.056444).
         background: settings of the background subtraction of ``images/``.
+        clean_masks: remove speckles and fill small holes of the masks (True: the defaults of
+            :class:`~.real_frames.MaskCleanup`, or a MaskCleanup); off by default.
 
     Returns:
         A :class:`RealSequence`.
 
     Raises:
         FormatError: naming the file, the camera/sensor/line/field and what was expected,
-            for every missing or malformed part.
+            for every missing or malformed part, and for the consistency checks of
+            :mod:`.real_checks` (empty or all-foreground masks, a start pose that does not
+            project onto the silhouettes, a camera inside the person).
     """
     d = Path(directory)
     if not d.is_dir():
         raise FormatError(d, "not a recording folder")
     calib: CameraCalibration = read_calibration(d, _frame_sizes(d))
-    sil, images, source = read_silhouettes(d, calib, background)
+    sil, images, source = read_silhouettes(d, calib, background, clean_masks)
     T = sil.shape[0]
     skeleton = read_body(d, bvh_scale)
-    start = read_start_pose(d, skeleton, bvh_frame, bvh_scale)
+    has_start = any((d / n).is_file() for n in START_POSE_FILES)
+    start = read_start_pose(d, skeleton, bvh_frame, bvh_scale) if has_start else None
     imu = val = rig = None
     meta = {"kind": "real", "calibration": calib.source.name, "silhouettes": source,
             "camera_imu_offset_frames": 0, "frames": T, "n_cameras": len(calib.names),
-            "image_size": [calib.rig.widths[0], calib.rig.heights[0]], "body": {"skinning": True}}
+            "image_size": [calib.rig.widths[0], calib.rig.heights[0]],
+            "body": {"skinning": True, "given": (d / "body.json").is_file()},
+            "start_pose": ("exact" if start_pose_is_exact(d) else "approximate") if has_start else "none"}
     if (d / "imu.json").is_file() or (d / "imu.csv").is_file():
         table = read_imu_table(d / "imu.json", skeleton)
         if fps is not None and abs(fps - table.fps) > 1e-9 * table.fps:
@@ -135,10 +159,12 @@ def load_real_sequence(directory: str | Path, *, fps: float | None = None, bvh_f
     elif not (np.isfinite(fps) and fps > 0):
         raise ConfigError(f"fps must be positive, got {fps}")
     meta["fps"] = float(fps)
+    meta["clean_masks"] = bool(clean_masks)
+    check_recording(d, calib, sil, source, skeleton, start)
     return RealSequence(cameras=calib.rig, silhouettes=sil, images=images, imu=imu,
                         validation_imu=val, rig=rig, skeleton=skeleton, start_pose=start,
                         fps=float(fps), camera_names=calib.names, distortion=calib.dist, meta=meta,
-                        path=d)
+                        path=d, radius_scale=read_radius_scale(d))
 
 
 def sequence_kind(directory: str | Path) -> str | None:
@@ -242,7 +268,8 @@ def export_real(seq: SyntheticSequence, directory: str | Path, *, images: bool =
     write_body_json(d / "body.json", seq.skeleton)
     x0 = seq.start_pose
     if start_pose == "json":
-        (d / "start_pose.json").write_text(json.dumps({"pose": x0.tolist()}) + "\n")
+        exact = {"exact": True} if seq.meta.get("start_pose") == "exact" else {}
+        (d / "start_pose.json").write_text(json.dumps({"pose": x0.tolist(), **exact}) + "\n")
     elif start_pose == "npy":
         np.save(d / "start_pose.npy", x0.numpy())
     else:

@@ -13,6 +13,10 @@ the calibration, z up, metres) with the subject's proportions.
         # proportions of thesis31(height); segment directions stay thesis31's
     {"rest_positions": {"root": [0, 0, 0.95], ...}}    # every joint (m), or a (30, 3) list
                                                        # in thesis31 joint order
+    {"shape": {"height_scale": 1.02, "lengths": {"knee": 1.03, ...}, "radii": {"thigh": 1.2, ...}}}
+        # factors on the template thesis31(1.75) (posenet_hybrid.body.shape.BodyShape): height,
+        # segment lengths and part radii by side-less name, the same on both sides; this is
+        # what the body fit writes (posenet-hybrid fit-body, track --body fit)
 
 Without ``body.json`` the body comes from a thesis31 ``start_pose.bvh`` (its offsets),
 else it is ``thesis31()`` (1.75 m) with a warning.
@@ -27,7 +31,8 @@ The start pose (frame 0; the trackers start there), exactly one of:
     ``{"root_position": [x, y, z], "root_orientation": [w, x, y, z] or 3x3,
     "angles": {"left_knee_flexion": 0.3, ...}, "units": "radians"|"degrees"}`` —
     the root joint's world position (m) and orientation, and joint angles by DoF name
-    (missing ones are 0);
+    (missing ones are 0); either form may add ``"exact": true`` when the pose is the true
+    one (then ``track`` uses it as it is instead of fitting it to frame 0);
 ``start_pose.bvh``
     frame ``bvh_frame`` of a BVH file: a thesis31 BVH (as ``posenet-hybrid track``
     writes, :func:`~posenet_hybrid.body.formats.write_bvh`) is mapped exactly; a CMU or
@@ -55,7 +60,8 @@ from ..errors import FormatError, PosenetError, PosenetWarning, ShapeError
 from ..geometry import quaternion, se3, so3
 from .sequence import read_json
 
-__all__ = ["read_body", "read_start_pose", "write_body_json", "START_POSE_FILES"]
+__all__ = ["read_body", "read_radius_scale", "start_pose_is_exact", "read_start_pose", "write_body_json",
+           "START_POSE_FILES"]
 
 START_POSE_FILES = ("start_pose.npy", "start_pose.json", "start_pose.bvh")
 _LIMIT_SLACK = 1e-6
@@ -81,14 +87,39 @@ def _height(path: Path, d: dict) -> float:
     return float(h)
 
 
+def _body_shape(path: Path, d: dict):
+    """The :class:`~posenet_hybrid.body.shape.BodyShape` of a body.json ``{"shape": {...}}``."""
+    from ..body.shape import BodyShape
+
+    try:
+        return BodyShape.from_dict(d["shape"])
+    except (ShapeError, TypeError, ValueError) as e:
+        raise FormatError(path, f"field 'shape': {e}") from None
+
+
+def read_radius_scale(directory: str | Path) -> dict[str, float] | None:
+    """``{bone: factor}`` of the part radii from ``body.json``'s ``shape`` (``radii``), or None."""
+    p = Path(directory) / "body.json"
+    if not p.is_file():
+        return None
+    d = read_json(p)
+    if not isinstance(d, dict) or "shape" not in d:
+        return None
+    return _body_shape(p, d).mesh_factors()
+
+
 def _body_json(path: Path) -> Skeleton:
     d = read_json(path)
     if not isinstance(d, dict):
-        raise FormatError(path, "must hold a JSON object {height | bone_lengths | rest_positions}")
-    unknown = sorted(set(d) - {"height", "bone_lengths", "rest_positions"})
+        raise FormatError(path, "must hold a JSON object {height | bone_lengths | rest_positions | shape}")
+    unknown = sorted(set(d) - {"height", "bone_lengths", "rest_positions", "shape"})
     if unknown:
         raise FormatError(path, f"unknown field(s) {unknown}; known: height, bone_lengths, "
-                                f"rest_positions")
+                                f"rest_positions, shape")
+    if "shape" in d:
+        if len(d) > 1:
+            raise FormatError(path, "field 'shape' (as posenet-hybrid fit-body writes it) stands alone")
+        return _body_shape(path, d).skeleton()
     if "bone_lengths" in d and "rest_positions" in d:
         raise FormatError(path, "give 'bone_lengths' or 'rest_positions', not both")
     base = thesis31(_height(path, d))
@@ -134,6 +165,15 @@ def _bvh_joint(base: Skeleton, j: int) -> str:
     return base.joint_names[base.parents[j]] + "_end" if base.is_end_site[j] else base.joint_names[j]
 
 
+def start_pose_is_exact(directory: str | Path) -> bool:
+    """Whether ``start_pose.json`` says ``"exact": true`` (the other start-pose files cannot)."""
+    p = Path(directory) / "start_pose.json"
+    if not p.is_file():
+        return False
+    d = read_json(p)
+    return isinstance(d, dict) and d.get("exact") is True
+
+
 def read_body(directory: str | Path, bvh_scale: float = 1.0) -> Skeleton:
     """The subject's thesis31 skeleton (see the module docstring for the sources)."""
     d = Path(directory)
@@ -151,7 +191,8 @@ def read_body(directory: str | Path, bvh_scale: float = 1.0) -> Skeleton:
                 raise FormatError(bvh, "a thesis31 BVH must have the end sites of thesis31") from None
             return base.with_rest_positions(rest, name="thesis31_subject")
     warnings.warn(PosenetWarning(f"{d}: no body.json; using the thesis31 body of height 1.75 m "
-                                 f"(give the subject's height or bone lengths in body.json)"),
+                                 f"(give the subject's height or bone lengths in body.json; "
+                                 f"posenet-hybrid track fits the body by default, fit-body writes one)"),
                   stacklevel=2)
     return base.with_rest_positions(base.rest_positions, name="thesis31_subject")
 
@@ -179,6 +220,9 @@ def _pose_json(path: Path, skeleton: Skeleton) -> np.ndarray:
         raise FormatError(path, "must hold a JSON object {pose} or {root_position, "
                                 "root_orientation, angles}")
     D = skeleton.pose_dim
+    if isinstance(d.get("exact", False), bool) is False:
+        raise FormatError(path, f"field 'exact' must be true or false, got {d['exact']!r}")
+    d = {k: v for k, v in d.items() if k != "exact"}
     if "pose" in d:
         if set(d) - {"pose"}:
             raise FormatError(path, "give 'pose' alone or root_position/root_orientation/angles")

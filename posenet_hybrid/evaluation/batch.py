@@ -18,6 +18,7 @@ thread count may change float rounding in parallel reductions).
 
 from __future__ import annotations
 
+import json
 import logging
 import warnings
 from dataclasses import dataclass
@@ -27,8 +28,9 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from ..errors import ConfigError, FormatError
-from .registry import TRACKERS, make_tracker
-from .result import TrackResult
+from ..tracking.registry import TRACKERS, make_tracker
+from ..tracking.result import TrackResult
+from .metrics import mask_iou
 
 __all__ = ["SequenceFolders", "TrackingModule", "track_sequence", "write_result",  # noqa: F822
            "output_dirs", "track_many", "BatchItem"]
@@ -43,40 +45,77 @@ class BatchItem:
         out: the folder with ``poses.npz`` and ``motion.bvh``.
         frames: number of tracked frames.
         fps: tracking speed (frames per second of wall-clock time, mean over frames 1..T-1).
+        prepare: what the body and start-pose fit did (:func:`prepare_and_track`), or None.
     """
 
     sequence: Path
     out: Path
     frames: int
     fps: float
+    prepare: dict | None = None
 
 
 def track_sequence(path: str | Path, tracker: str, config=None, frames: int | None = None,
-                   load_kwargs: dict | None = None, progress: bool = False):
+                   load_kwargs: dict | None = None, progress: bool = False, prepare: dict | None = None):
     """Load one sequence (synthetic or recording) and track it; returns ``(sequence, TrackResult)``.
 
     Every sequence starts from its own ``start_pose`` (a recording's ``start_pose.*``; for a
     synthetic sequence of benchmark version 1 the truth of frame 0, as the thesis initialised
-    by hand); the tracker never sees the ground truth (:func:`~.driver.run`).
+    by hand); the tracker never sees the ground truth (:func:`~posenet_hybrid.tracking.driver.run`).
+    With ``prepare`` the body and the start pose are fitted first (:func:`prepare_and_track`).
 
     Args:
         path: the sequence folder.
-        tracker: a name of :data:`~.registry.TRACKERS`.
+        tracker: a name of :data:`~posenet_hybrid.tracking.registry.TRACKERS`.
         config: YAML path or dict of tracker settings.
         frames: track only the first ``frames`` frames.
         load_kwargs: passed to :func:`~posenet_hybrid.data.real.load_real_sequence`.
         progress: show the tracker's tqdm progress bar.
+        prepare: keyword arguments of :func:`~posenet_hybrid.tracking.init.prepare`.
     """
     from ..data.real import load_sequence
 
     seq = load_sequence(path, **(load_kwargs or {}))
+    if prepare is not None:
+        return prepare_and_track(seq, tracker, config, frames, progress, **prepare)
     return seq, make_tracker(tracker, seq, config).track(seq, frames=frames, progress=progress)
 
 
+def prepare_and_track(seq, tracker: str, config=None, frames: int | None = None, progress: bool = False,
+                      **prepare_kwargs):
+    """Fit body and start pose (:func:`~posenet_hybrid.tracking.init.prepare`), report the mask IoU
+    of frame 0 per camera before and after (:func:`~.metrics.mask_iou`), then track.
+
+    Returns ``(the prepared sequence, TrackResult)``; ``result.info["prepare"]`` holds the report
+    (``iou_before``, ``iou_after`` per camera, what was fitted, seconds, the fitted shape).
+    """
+    import math
+
+    from ..tracking.init import prepare
+
+    p = prepare(seq, **prepare_kwargs)
+    rep = dict(p.report)
+    if seq.start_pose is not None:
+        rep["iou_before"] = mask_iou(seq.body(), seq.cameras, seq.start_pose, seq.silhouettes[0]).tolist()
+    rep["iou_after"] = mask_iou(p.sequence.body(), p.sequence.cameras, p.start_pose,
+                                seq.silhouettes[0]).tolist()
+    rep = {k: ([None if isinstance(x, float) and math.isnan(x) else x for x in v] if k.startswith("iou")
+               else v) for k, v in rep.items()}
+    res = make_tracker(tracker, p.sequence, config).track(p.sequence, frames=frames, progress=progress)
+    res.info["prepare"] = rep
+    return p.sequence, res
+
+
 def write_result(out: str | Path, result, sequence) -> Path:
-    """:meth:`~.result.TrackResult.save` into ``out`` with the sequence's skeleton and fps
-    (``poses.npz``, ``info.json``, ``motion.bvh``); returns ``out``."""
-    return result.save(out, sequence.skeleton, sequence.fps)
+    """:meth:`~posenet_hybrid.tracking.result.TrackResult.save` into ``out`` with the sequence's
+    skeleton and fps (``poses.npz``, ``info.json``, ``motion.bvh``), and ``body.json`` (the
+    recording format's ``{"shape": ...}``) when the body was fitted; returns ``out``."""
+    out = Path(out)
+    result.save(out, sequence.skeleton, sequence.fps)
+    shape = result.info.get("prepare", {}).get("shape")
+    if shape is not None:
+        (out / "body.json").write_text(json.dumps({"shape": shape}, indent=1) + "\n")
+    return out
 
 
 def output_dirs(sequences, out: str | Path) -> list[Path]:
@@ -117,10 +156,10 @@ def _first(batch):
 
 
 def _run_one(path: str, out: Path, tracker: str, config, frames, load_kwargs,
-             progress: bool = False) -> BatchItem:
-    seq, res = track_sequence(path, tracker, config, frames, load_kwargs, progress)
+             progress: bool = False, prepare: dict | None = None) -> BatchItem:
+    seq, res = track_sequence(path, tracker, config, frames, load_kwargs, progress, prepare)
     write_result(out, res, seq)
-    return BatchItem(Path(path), out, len(res.poses), res.fps)
+    return BatchItem(Path(path), out, len(res.poses), res.fps, res.info.get("prepare"))
 
 
 def _tracking_module_class():
@@ -131,17 +170,19 @@ def _tracking_module_class():
         """A LightningModule whose ``predict_step`` tracks one sequence folder and writes its result.
 
         Args:
-            tracker: a name of :data:`~.registry.TRACKERS`.
+            tracker: a name of :data:`~posenet_hybrid.tracking.registry.TRACKERS`.
             outs: result folder of every dataset index.
             config, frames, load_kwargs: see :func:`track_sequence`.
             threads: torch threads of each worker process (None: leave torch's default).
         """
 
         def __init__(self, tracker: str, outs, config=None, frames: int | None = None,
-                     load_kwargs: dict | None = None, threads: int | None = None):
+                     load_kwargs: dict | None = None, threads: int | None = None,
+                     prepare: dict | None = None):
             super().__init__()
             self.tracker, self.outs, self.config = tracker, [Path(o) for o in outs], config
             self.frames, self.load_kwargs, self.threads = frames, load_kwargs, threads
+            self.prepare = prepare
 
         def on_predict_start(self) -> None:
             if self.threads is not None:
@@ -151,7 +192,7 @@ def _tracking_module_class():
             i, path = batch
             i = int(i)
             item = _run_one(path, self.outs[i], self.tracker, self.config, self.frames,
-                            self.load_kwargs)
+                            self.load_kwargs, prepare=self.prepare)
             return {"index": i, "frames": item.frames, "fps": item.fps}
 
     TrackingModule.__module__, TrackingModule.__qualname__ = __name__, "TrackingModule"
@@ -170,13 +211,13 @@ def __getattr__(name: str):
 
 def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames: int | None = None,
                workers: int = 1, threads: int | None = None, load_kwargs: dict | None = None,
-               progress: bool = False) -> list[BatchItem]:
+               progress: bool = False, prepare: dict | None = None) -> list[BatchItem]:
     """Track every sequence folder and write its result under ``out`` (see :func:`output_dirs`).
 
     Args:
         sequences: sequence folders (synthetic or recordings; see
             :func:`~posenet_hybrid.data.real.find_sequences` to expand folders of them).
-        tracker: a name of :data:`~.registry.TRACKERS`.
+        tracker: a name of :data:`~posenet_hybrid.tracking.registry.TRACKERS`.
         out: output folder.
         config: YAML path or dict of tracker settings.
         frames: track only the first ``frames`` frames of each sequence.
@@ -187,6 +228,8 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
             several workers, unchanged with one). Give the same value to compare runs bit for bit.
         load_kwargs: passed to :func:`~posenet_hybrid.data.real.load_real_sequence`.
         progress: tqdm progress bars of the trackers (single process only).
+        prepare: keyword arguments of :func:`~posenet_hybrid.tracking.init.prepare` (body and
+            start-pose fit before tracking), or None.
 
     Returns:
         One :class:`BatchItem` per sequence, in input order.
@@ -205,7 +248,7 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         if threads is not None:
             torch.set_num_threads(int(threads))
         try:
-            return [_run_one(str(s), o, tracker, config, frames, load_kwargs, progress)
+            return [_run_one(str(s), o, tracker, config, frames, load_kwargs, progress, prepare)
                     for s, o in zip(seqs, outs, strict=True)]
         finally:
             torch.set_num_threads(old)
@@ -215,7 +258,7 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
 
     if threads is None:
         threads = max(1, (os.cpu_count() or 1) // n)
-    module = __getattr__("TrackingModule")(tracker, outs, config, frames, load_kwargs, threads)
+    module = __getattr__("TrackingModule")(tracker, outs, config, frames, load_kwargs, threads, prepare)
     loader = DataLoader(SequenceFolders(seqs), batch_size=1, shuffle=False, collate_fn=_first)
     log = logging.getLogger("lightning.pytorch")
     level = log.level
@@ -236,5 +279,5 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         if not (o / "poses.npz").is_file():
             raise FormatError(o / "poses.npz", "a worker did not write its result")
         r = TrackResult.load(o)
-        items.append(BatchItem(s, o, len(r), r.fps))
+        items.append(BatchItem(s, o, len(r), r.fps, r.info.get("prepare")))
     return items

@@ -69,7 +69,7 @@ def _angles(q_ref: torch.Tensor, q_track: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, e, torch.full_like(e, float("nan")))
 
 
-def evaluate_sequence(sequence, poses: torch.Tensor, fps: float | None = None) -> dict:
+def evaluate_sequence(sequence, poses: torch.Tensor, fps: float | None = None, skeleton=None) -> dict:
     """Metrics of one tracked sequence (degrees, millimetres, percent).
 
     With ground truth (synthetic sequences): ``mean_deg``, ``std_deg``, ``tau45_percent``
@@ -78,7 +78,9 @@ def evaluate_sequence(sequence, poses: torch.Tensor, fps: float | None = None) -
     ``validation_per_sensor``. Without ground truth (recordings) the same sensor keys,
     measured against the recorded IMUs (``against: "measured IMUs"``; no MPJPE).
     Always ``frames``, ``fps``, ``first_frame`` (the first frame counted,
-    :func:`first_scored_frame`).
+    :func:`first_scored_frame`). ``skeleton``: the body the poses were tracked with (a fitted
+    one; default the sequence's): MPJPE compares its joints with the true joints of the
+    subject's body, so body errors count.
     """
     poses = poses.double()
     T = poses.shape[0]
@@ -87,9 +89,8 @@ def evaluate_sequence(sequence, poses: torch.Tensor, fps: float | None = None) -
     out = {"frames": T, "first_frame": f0, "fps": None if fps is None else float(fps),
            "against": "ground truth" if truth is not None else "measured IMUs"}
     if truth is not None:
-        chain = KinematicChain(sequence.skeleton, torch.float64)
-        out["mpjpe_mm"] = float(mpjpe(chain.joint_positions(poses[f0:]),
-                                      chain.joint_positions(truth.poses[f0:T].double())))
+        chain = KinematicChain(skeleton or sequence.skeleton, torch.float64)
+        out["mpjpe_mm"] = float(mpjpe(chain.joint_positions(poses[f0:]), truth.joints[f0:T].double()))
     if sequence.rig is not None and (truth is not None or sequence.imu is not None):
         e = sensor_errors(sequence, poses)[f0:]
         names = sequence.rig.names("tracking")
@@ -115,6 +116,27 @@ def _sensor_stats(e: torch.Tensor, names, prefix: str) -> dict:
     return {f"{prefix}mean_deg": mean(e), f"{prefix}std_deg": std(e), f"{prefix}per_sensor": per}
 
 
+def pyplot():
+    """``matplotlib.pyplot`` on the non-interactive Agg backend (every figure goes to a file)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | Path, dpi: int = 90, tight_layout: bool = True, **savefig) -> Path:
+    """Lay out (``tight_layout``), write ``fig`` to ``path`` as PNG at ``dpi`` and close it."""
+    import matplotlib.pyplot as plt
+
+    if tight_layout:
+        fig.tight_layout()
+    fig.savefig(path, dpi=dpi, **savefig)
+    plt.close(fig)
+    return Path(path)
+
+
 #: one colour per tracker in every figure (the thesis' red video-only, black hybrid)
 TRACKER_COLORS = {"video-local": "tab:red", "lht": "black", "video-global": "tab:orange", "ikst": "tab:blue",
                   "global-sensor-cost": "tab:green", "rejection": "tab:purple", "hybrid": "tab:cyan"}
@@ -129,11 +151,7 @@ def plot_error_curves(curves: dict[str, torch.Tensor], sensor_names: list[str], 
         marks: tracker name → frames with events (flags, losses, recoveries), drawn as ticks
             in the tracker's colour at the top of every panel.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     S = len(sensor_names)
     fig, axes = plt.subplots(S, 1, figsize=(8, 1.6 * S + 0.6), sharex=True, squeeze=False)
     colors = TRACKER_COLORS
@@ -150,19 +168,13 @@ def plot_error_curves(curves: dict[str, torch.Tensor], sensor_names: list[str], 
     axes[0, 0].legend(fontsize=8, loc="upper right")
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(title or "orientation error per sensor (d_ang, Eq. 4.29)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
 def plot_error_histogram(errors: dict[str, torch.Tensor], path: Path, bins: int = 36) -> Path:
     """Normalised histogram of all sensor errors per tracker (Fig. 4.11 style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     colors = TRACKER_COLORS
     for k, (name, e) in enumerate(errors.items()):
@@ -173,9 +185,7 @@ def plot_error_histogram(errors: dict[str, torch.Tensor], path: Path, bins: int 
     ax.set_ylabel("normalised frequency")
     ax.set_yscale("log")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

@@ -44,6 +44,16 @@ def headline_error(metrics: dict) -> tuple[str, float]:
     return "tracking d_ang (deg)", metrics.get("mean_deg", math.nan)
 
 
+def tracked_skeleton(result: TrackResult):
+    """The skeleton the result was tracked with (``info["body"]``, e.g. a fitted body), or None."""
+    rest = result.info.get("body", {}).get("rest_positions")
+    if rest is None:
+        return None
+    from ..body.presets import thesis31
+
+    return thesis31().with_rest_positions(torch.tensor(rest, dtype=torch.float64), name="thesis31_tracked")
+
+
 def evaluate_result(sequence, result: TrackResult) -> dict:
     """Metrics of ``result`` on ``sequence`` (:func:`~.report.evaluate_sequence`) plus the
     tracker's name, the sequence's, the flagged frames and the events."""
@@ -53,7 +63,7 @@ def evaluate_result(sequence, result: TrackResult) -> dict:
     if result.poses.shape[1] != sequence.skeleton.pose_dim:
         raise ConfigError(f"the result's poses have {result.poses.shape[1]} numbers, the sequence's "
                           f"body {sequence.skeleton.pose_dim}")
-    m = evaluate_sequence(sequence, result.poses, result.fps)
+    m = evaluate_sequence(sequence, result.poses, result.fps, tracked_skeleton(result))
     m["tracker"] = result.tracker or "tracker"
     m["sequence"] = sequence.name
     m["flagged_frames"] = [int(t) for t in result.flagged.nonzero().flatten().tolist()]
@@ -132,24 +142,35 @@ class Experiment:
         return {r.tracker: sensor_errors(sequence, r.result.poses, which)
                 for r in self.runs if r.sequence is sequence}
 
-    def plot_curves(self, out: str | Path | None = None) -> list[Path]:
-        """``error_curves_<sequence>.png`` per sequence (one panel per sensor, one line per tracker,
-        loss/recovery events marked) and ``error_histogram.png``; returns the paths."""
+    def plot_curves(self, out: str | Path | None = None, curves: str = "error_curves_{sequence}.png",
+                    histogram: str | None = "error_histogram.png", title: str | None = None) -> list[Path]:
+        """Per sequence a figure of the error curves (one panel per sensor, one line per tracker,
+        loss/recovery events marked) and the histogram of all errors; returns the paths.
+
+        Args:
+            out: the folder (default: the experiment's ``out``, else the current one).
+            curves: file name of a sequence's curves, ``{sequence}`` its name.
+            histogram: file name of the histogram over every sequence (frames from the first
+                scored one), or None for none.
+            title: title of the curves, ``{sequence}`` and ``{which}`` ("tracking" or
+                "validation" sensors) filled in (default: "<sequence>: <which> sensor error per frame").
+        """
         out = Path(out or self.out or ".")
         out.mkdir(parents=True, exist_ok=True)
         paths, hist = [], {}
         for seq in self.sequences:
-            curves = self.curves(seq)
+            per = self.curves(seq)
             which = "validation" if seq.rig.validation else "tracking"
             f0 = 1 if int(seq.meta.get("benchmark_version", 1)) == 1 else 0
             marks = {r.tracker: sorted(r.result.events) for r in self.runs if r.sequence is seq}
-            paths.append(plot_error_curves(curves, seq.rig.names(which), out / f"error_curves_{seq.name}.png",
-                                           seq.fps, title=f"{seq.name}: {which} sensor error per frame",
-                                           marks=marks))
-            for k, e in curves.items():
+            name = (title or "{sequence}: {which} sensor error per frame").format(sequence=seq.name,
+                                                                                 which=which)
+            paths.append(plot_error_curves(per, seq.rig.names(which), out / curves.format(sequence=seq.name),
+                                           seq.fps, title=name, marks=marks))
+            for k, e in per.items():
                 hist.setdefault(k, []).append(e[f0:])
-        paths.append(plot_error_histogram({k: torch.cat(v) for k, v in hist.items()},
-                                          out / "error_histogram.png"))
+        if histogram is not None:
+            paths.append(plot_error_histogram({k: torch.cat(v) for k, v in hist.items()}, out / histogram))
         return paths
 
     def summary(self) -> dict:
@@ -180,7 +201,8 @@ def _finite(x):
 
 
 def run_experiment(sequences, trackers, out: str | Path | None = None, configs: dict | None = None,
-                   frames: int | None = None, progress: bool = True, save: bool = True) -> Experiment:
+                   frames: int | None = None, progress: bool = True, save: bool = True,
+                   prepare: dict | None = None) -> Experiment:
     """Track every sequence with every tracker and score each result.
 
     Args:
@@ -194,6 +216,10 @@ def run_experiment(sequences, trackers, out: str | Path | None = None, configs: 
         frames: track only the first ``frames`` frames of each sequence.
         progress: the trackers' progress bars.
         save: with ``out``, write the result folders.
+        prepare: keyword arguments of :func:`~posenet_hybrid.tracking.init.prepare` (``body``,
+            ``start``, ``fit``, ``search``): body and start pose fitted once per sequence before
+            its trackers run (``info["prepare"]`` of each result says what was done); None: the
+            sequence's own body and start pose.
 
     Returns:
         :class:`Experiment`.
@@ -204,16 +230,24 @@ def run_experiment(sequences, trackers, out: str | Path | None = None, configs: 
     configs = dict(configs or {})
     exp = Experiment(out=None if out is None else Path(out))
     for seq in sequences:
+        tracked, report = seq, None
+        if prepare is not None:
+            from ..tracking.init import prepare as prepare_sequence
+
+            p = prepare_sequence(seq, **prepare)
+            tracked, report = p.sequence, _finite(p.report)
         for name in trackers:
-            trk = make_tracker(name, seq, configs.get(name))
+            trk = make_tracker(name, tracked, configs.get(name))
             t0 = time.perf_counter()
-            res = trk.track(seq, frames=frames, progress=progress)
+            res = trk.track(tracked, frames=frames, progress=progress)
             wall = time.perf_counter() - t0
+            if report is not None:
+                res.info["prepare"] = report
             m = evaluate_result(seq, res)
             m["wall_s"] = wall
             if exp.out is not None and save:
                 d = exp.out / seq.name / name
-                res.save(d, seq.skeleton, seq.fps)
+                res.save(d, tracked.skeleton, seq.fps)
                 write_metrics(_finite(m), d)
             exp.runs.append(Run(seq, name, res, m, wall))
     return exp

@@ -358,7 +358,6 @@ BAD_CASES = {
                         "exactly one of the columns"),
     "csv frame 0 lost": (_csv(lambda ls: [ls[0]] + ls[2:]), "imu.csv", "no sample at video frame 0"),
     "csv empty": (_write("imu.csv", ""), "imu.csv", "empty file"),
-    "no start pose": (_rm("start_pose.json"), "start_pose.json", "missing start pose"),
     "two start poses": (lambda d: np.save(d / "start_pose.npy", np.zeros(31)), "start_pose.npy",
                         "more than one start pose"),
     "pose length": (_write("start_pose.json", '{"pose": [0, 0, 0]}'), "start_pose.json",
@@ -420,3 +419,17 @@ def test_no_imu_needs_fps(copy):
         load_real_sequence(copy)
     r = load_real_sequence(copy, fps=25.0)
     assert r.imu is None and r.rig is None and r.fps == 25.0
+
+
+def test_start_pose_is_optional(example, tmp_path):
+    """Without start_pose.* the recording loads with no start pose (track then searches for one)."""
+    import shutil
+
+    d, seq = example
+    rec = tmp_path / "no_start"
+    shutil.copytree(d, rec)
+    (rec / "start_pose.json").unlink()
+    r = load_real_sequence(rec)
+    assert r.start_pose is None and r.meta["start_pose"] == "none"
+    assert load_real_sequence(d).meta["start_pose"] == "exact"  # export_real marks the v1 truth
+

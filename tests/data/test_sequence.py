@@ -136,7 +136,7 @@ def test_bad_meta(copy):
 
 
 @pytest.mark.parametrize("change,word", [
-    ({"benchmark_version": 2}, "benchmark_version"),
+    ({"benchmark_version": 3}, "benchmark_version"),
     ({"fps": -1.0}, "fps"),
     ({"suite": "moon"}, "suite"),
     ({"frames": "6"}, "frames"),

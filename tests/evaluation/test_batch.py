@@ -8,7 +8,7 @@ from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.real import export_real
 from posenet_hybrid.data.synth import make_sequence
 from posenet_hybrid.errors import ConfigError
-from posenet_hybrid.tracking.batch import output_dirs, track_many
+from posenet_hybrid.evaluation.batch import output_dirs, track_many
 from posenet_hybrid.tracking.registry import make_tracker
 
 TINY = {"n_particles": 16, "n_layers": 2, "samples": 100}
