@@ -3,9 +3,14 @@
 Part of the real-recording layout of :mod:`posenet_hybrid.data.real`. Per camera
 ``<name>`` (the names of the calibration):
 
-``silhouettes/<name>/*.png``
-    binary masks, one per video frame (any PNG bit depth; foreground where the
-    grey value is ≥ 128), sorted in natural order (``2.png`` before ``10.png``);
+``silhouettes/<name>/*.png|bmp|jpg|jpeg|tif|tiff``
+    binary masks, one per video frame, in any of these formats (:data:`MASK_FORMATS`;
+    one format per camera folder: mixed extensions are an error naming the folder),
+    sorted in natural order (``2.png`` before ``10.png``). Foreground where the grey
+    value is ≥ 128 (of 255; 16-bit files are read as their top 8 bits, colour files as
+    their grey value; JPEG is lossy, so its blurred edges are cut at the same 128) or,
+    for floating-point TIFFs, ≥ 0.5 (values must lie in [0, 1]). An optional clean-up
+    (``clean_masks``, :class:`MaskCleanup`) removes speckles and fills small holes;
 ``images/<name>/*.png|*.jpg`` + ``background/<name>.png|.jpg`` (or ``background/<name>/``)
     raw colour frames and an empty-scene image (or several, in a folder). The
     silhouettes are computed by :class:`~posenet_hybrid.observations.silhouettes.
@@ -35,16 +40,22 @@ import numpy as np
 import torch
 
 from .._paths import safe_join
-from ..errors import FormatError
+from ..errors import ConfigError, FormatError
 from ..observations.silhouettes import GaussianBackgroundModel, clean_mask
 from .real_cameras import CameraCalibration, undistort_maps
 from .sequence import ImageStack
 
-__all__ = ["BackgroundSettings", "list_frames", "frame_size", "read_masks", "image_stack",
-           "subtract_background", "read_silhouettes", "write_masks", "MASK_EXT", "IMAGE_EXT"]
+__all__ = ["BackgroundSettings", "MaskCleanup", "list_frames", "frame_size", "read_masks",
+           "image_stack", "subtract_background", "read_silhouettes", "write_masks", "clean_supplied_mask",
+           "MASK_EXT", "MASK_FORMATS", "IMAGE_EXT"]
 
 MASK_EXT = (".png",)
+"""Extension of the masks :func:`write_masks` writes (lossless 8-bit PNG)."""
+MASK_FORMATS = (".png", ".bmp", ".jpg", ".jpeg", ".tif", ".tiff")
+"""Extensions of the masks :func:`read_masks` reads (any case; ``.jpg``/``.jpeg`` and
+``.tif``/``.tiff`` are one format each)."""
 IMAGE_EXT = (".png", ".jpg", ".jpeg")
+_SAME_FORMAT = {".jpeg": ".jpg", ".tiff": ".tif"}
 
 
 @dataclass
@@ -67,6 +78,67 @@ class BackgroundSettings:
     suppress_shadows: bool = False
 
 
+@dataclass
+class MaskCleanup:
+    """The optional clean-up of supplied masks (``load_real_sequence(clean_masks=True)``,
+    ``posenet-hybrid track --clean-masks``), per frame, before undistortion.
+
+    Areas are fractions of the image area ``W·H`` so that one setting suits every
+    resolution (the defaults: 15 pixels at 320×240, 61 at 640×480, 415 at 1920×1080).
+
+    Attributes:
+        speckle_area: 8-connected foreground components smaller than this are removed.
+        hole_area: 4-connected background components that do not touch the image border
+            and are smaller than this are filled (holes of the segmentation; larger ones,
+            such as the gap between an arm and the torso, stay background).
+    """
+
+    speckle_area: float = 2e-4
+    hole_area: float = 2e-4
+
+    def __post_init__(self):
+        for k in ("speckle_area", "hole_area"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+                raise ConfigError(f"MaskCleanup.{k} must be a fraction of the image area in "
+                                  f"[0, 1), got {v!r}")
+
+    def pixels(self, width: int, height: int) -> tuple[int, int]:
+        """``(speckle, hole)`` areas in pixels for a ``width × height`` image."""
+        return (int(round(self.speckle_area * width * height)),
+                int(round(self.hole_area * width * height)))
+
+
+def clean_supplied_mask(mask: np.ndarray, speckle_px: int, hole_px: int) -> np.ndarray:
+    """Remove speckles and fill holes of one ``(H, W)`` bool mask (see :class:`MaskCleanup`).
+
+    Args:
+        mask: ``(H, W)`` bool (or 0/non-zero) foreground.
+        speckle_px: foreground components (8-connected) of fewer pixels are dropped.
+        hole_px: background components (4-connected, the complement's connectivity) of
+            fewer pixels that touch no image border become foreground.
+
+    Returns:
+        ``(H, W)`` bool.
+    """
+    m = np.ascontiguousarray(np.asarray(mask) != 0, dtype=np.uint8)
+    H, W = m.shape
+    if speckle_px > 1:
+        _, lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        keep = st[:, cv2.CC_STAT_AREA] >= speckle_px
+        keep[0] = False
+        m = keep[lab].astype(np.uint8)
+    if hole_px > 0:
+        _, lab, st, _ = cv2.connectedComponentsWithStats(1 - m, connectivity=4)
+        x, y = st[:, cv2.CC_STAT_LEFT], st[:, cv2.CC_STAT_TOP]
+        inner = (x > 0) & (y > 0) & (x + st[:, cv2.CC_STAT_WIDTH] < W) & \
+            (y + st[:, cv2.CC_STAT_HEIGHT] < H)
+        fill = inner & (st[:, cv2.CC_STAT_AREA] < hole_px)
+        fill[0] = False  # label 0: the foreground of m
+        m = m | fill[lab]
+    return m.astype(bool)
+
+
 def _natural_key(p: Path):
     return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", p.name)]
 
@@ -80,6 +152,32 @@ def list_frames(folder: Path, exts: tuple[str, ...]) -> list[Path]:
     if not files:
         raise FormatError(folder, f"holds no frames ({', '.join('*' + e for e in exts)})")
     return files
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    """``(H, W)`` bool foreground of a mask file (grey ≥ 128 of 255; float TIFF ≥ 0.5)."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is not None:
+        return img >= 128
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # 32-bit float TIFFs
+    if raw is None or not np.issubdtype(raw.dtype, np.floating):
+        raise FormatError(path, "unreadable image file")
+    grey = raw if raw.ndim == 2 else raw[..., :3].mean(-1)
+    if not (np.isfinite(grey).all() and grey.min() >= 0 and grey.max() <= 1):
+        raise FormatError(path, f"a floating-point mask must hold values in [0, 1], got "
+                                f"[{np.nanmin(grey):.4g}, {np.nanmax(grey):.4g}]")
+    return grey >= 0.5
+
+
+def _one_format(folder: Path, files: list[Path]) -> None:
+    """FormatError naming ``folder`` when its mask files have more than one format."""
+    exts = {}
+    for p in files:
+        exts.setdefault(_SAME_FORMAT.get(p.suffix.lower(), p.suffix.lower()), p.name)
+    if len(exts) > 1:
+        ex = ", ".join(f"{e} ({n})" for e, n in sorted(exts.items()))
+        raise FormatError(folder, f"holds masks of several formats: {ex}; keep one format per "
+                                  f"camera folder (stray files would become frames)")
 
 
 def _read(path: Path, colour: bool) -> np.ndarray:
@@ -140,18 +238,41 @@ def _common_size(calib: CameraCalibration) -> tuple[int, int]:
     return sizes.pop()
 
 
-def read_masks(root: Path, calib: CameraCalibration) -> torch.Tensor:
-    """``(T, C, H, W)`` bool silhouettes from ``root/<camera>/*.png`` (foreground ≥ 128)."""
+def _cleanup(clean: bool | MaskCleanup | None) -> MaskCleanup | None:
+    if clean is None or clean is False:
+        return None
+    if clean is True:
+        return MaskCleanup()
+    if not isinstance(clean, MaskCleanup):
+        raise ConfigError(f"clean_masks must be a bool or a MaskCleanup, got {clean!r}")
+    return clean
+
+
+def read_masks(root: Path, calib: CameraCalibration, clean: bool | MaskCleanup = False
+               ) -> torch.Tensor:
+    """``(T, C, H, W)`` bool silhouettes from ``root/<camera>/*`` (:data:`MASK_FORMATS`).
+
+    Args:
+        root: the ``silhouettes/`` folder.
+        calib: the calibration (camera names, sizes, distortion).
+        clean: apply :func:`clean_supplied_mask` (True: :class:`MaskCleanup` defaults).
+    """
     W, H = _common_size(calib)
-    files = _per_camera(root, calib, MASK_EXT)
+    files = _per_camera(root, calib, MASK_FORMATS)
+    for n, f in zip(calib.names, files, strict=True):
+        _one_format(root / n, f)
+    cl = _cleanup(clean)
+    speckle, hole = cl.pixels(W, H) if cl is not None else (0, 0)
     und = _Undistorter(calib)
     T, C = len(files[0]), len(files)
     out = np.zeros((T, C, H, W), dtype=bool)
     for c in range(C):
         for t, p in enumerate(files[c]):
-            m = _read(p, False)
+            m = _read_mask(p)
             _check_size(p, m, W, H, "mask")
-            out[t, c] = und(c, (m >= 128).astype(np.uint8), nearest=True) > 0
+            if cl is not None:
+                m = clean_supplied_mask(m, speckle, hole)
+            out[t, c] = und(c, m.astype(np.uint8), nearest=True) > 0
     return torch.from_numpy(out)
 
 
@@ -219,23 +340,28 @@ def subtract_background(frames: np.ndarray, background: np.ndarray,
 
 
 def read_silhouettes(directory: Path, calib: CameraCalibration,
-                     background: BackgroundSettings | None = None
+                     background: BackgroundSettings | None = None,
+                     clean: bool | MaskCleanup = False
                      ) -> tuple[torch.Tensor, ImageStack | None, str]:
     """Silhouettes ``(T, C, H, W)`` bool, the images (or None) and where the masks came from.
 
     ``silhouettes/`` if present, else ``images/`` + ``background/`` (see the module
-    docstring); the third value is ``"masks"`` or ``"background subtraction"``.
+    docstring); the third value is ``"masks"`` or ``"background subtraction"``. ``clean``
+    (:class:`MaskCleanup`) applies to either source (after the background subtraction's
+    own clean-up).
     """
     d = Path(directory)
+    cl = _cleanup(clean)
     images = image_stack(d / "images", calib) if (d / "images").is_dir() else None
     if (d / "silhouettes").is_dir():
-        sil = read_masks(d / "silhouettes", calib)
+        sil = read_masks(d / "silhouettes", calib, cl or False)
         if images is not None and len(images) != sil.shape[0]:
             raise FormatError(d / "images", f"has {len(images)} frames per camera, silhouettes/ "
                                             f"has {sil.shape[0]}")
         return sil, images, "masks"
     if images is None:
-        raise FormatError(d, "no silhouettes: expected silhouettes/<camera>/*.png masks or "
+        raise FormatError(d, "no silhouettes: expected silhouettes/<camera>/ masks (*.png, "
+                             "*.bmp, *.jpg, *.tif) or "
                              "images/<camera>/ frames with background/<camera>.png")
     if not (d / "background").is_dir():
         raise FormatError(d / "background", "missing folder: background subtraction of images/ "
@@ -254,6 +380,8 @@ def read_silhouettes(directory: Path, calib: CameraCalibration,
                 _check_size(p, img, W, H, "image")
                 raw.append(img)
             fg = subtract_background(np.stack(raw), bgs[c], background).numpy()
+            if cl is not None:
+                fg = [clean_supplied_mask(m, *cl.pixels(W, H)) for m in fg]
             for k, m in enumerate(fg):
                 sil[s + k, c] = torch.from_numpy(und(c, m.astype(np.uint8), nearest=True) > 0)
     return sil, images, "background subtraction"
