@@ -2,17 +2,23 @@
 
 One folder per recording (``C`` calibrated cameras, ``T`` video frames, IMUs optional)::
 
-    cameras.json          list of {name?, K (3x3 px), R (3x3), t (3, m), width, height, dist?}
-      or calibration/     one OpenCV FileStorage file per camera (<name>.yml|.yaml|.xml)
-    silhouettes/<name>/*.png          binary masks, one per frame (natural order)
+    cameras.json          list of {name?, K (3x3 px), R (3x3), t (3, m), width, height, dist?},
+                          or {"units": "m" | "cm" | "mm", "cameras": [that list]}
+      or calibration/     one file per camera: OpenCV FileStorage (<name>.yml|.yaml|.xml) or
+                          Caltech/Bouguet toolbox (<name>.m, Calib_Results_<name>.m; mm)
+    silhouettes/<name>/*.png|bmp|jpg|jpeg|tif|tiff    binary masks, one per frame (natural
+                          order, one format per folder; optional clean-up: clean_masks)
       or images/<name>/*.png|jpg      raw frames + background/<name>.png (background subtraction)
     imu.json + imu.csv    optional: the sensor table (fps, bone and role of each sensor)
                           and the samples (frame or time_s, sensor, qw, qx, qy, qz[, ax, ay, az])
     start_pose.npy | start_pose.json | start_pose.bvh      the pose at frame 0
     body.json             optional: the subject's height, bone lengths or rest positions
 
-The details of each part and their checks are in :mod:`.real_cameras`,
-:mod:`.real_frames`, :mod:`.real_imu` and :mod:`.real_body`. Conventions as in the
+The details of each part and their checks are in :mod:`.real_cameras` (and
+:mod:`.real_bouguet`), :mod:`.real_frames`, :mod:`.real_imu` and :mod:`.real_body`;
+:mod:`.real_checks` checks them against each other (masks empty in every frame or all
+foreground, a start pose that does not project onto the silhouettes, a camera inside the
+person). A one-frame recording (``T = 1``) is a still image. Conventions as in the
 rest of the package: OpenCV world→camera cameras ``p_c = R p_w + t`` (metres,
 pixels), the calibration's world frame is the tracker's (z up, as thesis31),
 quaternions (w, x, y, z), radians.
