@@ -4,7 +4,8 @@ Procedural motions of the thesis31 body → batched forward kinematics → check
 (bone lengths, ground contact, analytic vs autograd Jacobian) → BVH per motion,
 a posed mesh (GLB and PLY), a PNG figure; then synthetic indoor and outdoor
 sequences of a procedural walk → the local hybrid tracker vs its video-only
-version and the IK sampling tracker vs the global video-only tracker → one
+version and the IK sampling tracker vs the global video-only tracker, tracked and
+scored by the evaluation runner (the same path as the CLI and the scripts) → one
 ``report.md`` (and ``report.html`` with the figures inline) with the tables and error
 curves, the tracked motions as BVH and overlay videos (MP4) of the tracked body on
 the silhouettes; then a small posebit model (ch. 6) trained on rendered images of the
@@ -40,11 +41,9 @@ def _progress(iterable, desc: str):
 
 
 def _plot(motions, joints, skel, path: Path) -> None:
-    import matplotlib
+    from .evaluation.report import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     n = len(motions)
     fig, axes = plt.subplots(2, n, figsize=(3.2 * n, 6.4), squeeze=False)
     for k, (m, j) in enumerate(zip(motions, joints, strict=True)):
@@ -70,64 +69,59 @@ def _plot(motions, joints, skel, path: Path) -> None:
         if k == 0:
             ax.legend(fontsize=7)
     fig.suptitle("Procedural motions of thesis31: stick figures (side view) and joint heights")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
+
+
+#: the demo's two comparisons: suite → (sequence seed, the video-only baseline, the hybrid tracker)
+_SUITES = {"indoor": (0, "video-local", "lht"), "outdoor": (1, "video-global", "ikst")}
 
 
 def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
-    """Both trackers against their video-only baselines on procedural indoor/outdoor sequences."""
-    import torch as _torch
-
+    """Both trackers against their video-only baselines on procedural indoor/outdoor sequences,
+    through the evaluation runner (:func:`~.evaluation.runner.run_experiment`)."""
     from .data.synth import make_sequence
-    from .evaluation.report import evaluate_sequence, plot_error_curves, sensor_errors
-    from .tracking.registry import make_tracker
+    from .evaluation.runner import run_experiment
 
-    threads = _torch.get_num_threads()
-    _torch.set_num_threads(1)  # small batched ops: one thread is fastest on a shared CPU
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small batched ops: one thread is fastest on a shared CPU
     try:
         frames = 12 if quick else 40
-        lines, rows = ["## Tracking (synthetic suites of BENCHMARK.md on a procedural walk)", "",
-                       "| suite | tracker | frames | error (deg) | MPJPE (mm) | frames/s |",
-                       "|---|---|---:|---:|---:|---:|"], {}
-        indoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "indoor", seed=0)
-        outdoor = make_sequence(procedural_motion("walking", frames / 40 + 0.2), "outdoor", seed=1)
         small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10}
-        curves, results = {}, {}
-        for suite, seq, trackers in (("indoor", indoor, ("video-local", "lht")),
-                                     ("outdoor", outdoor, ("video-global", "ikst"))):
-            for name in trackers:
-                cfg = None if name in ("lht", "video-local") else small  # None: the defaults
-                res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
-                m = evaluate_sequence(seq, res.poses, res.fps)
-                results[(suite, name)] = (seq, res.poses)
-                err = m["validation_mean_deg"] if suite == "outdoor" else m["mean_deg"]
-                rows[f"{suite}/{name}"] = m
-                lines.append(f"| {suite} | {name} | {frames} | {err:.1f} | {m['mpjpe_mm']:.1f} | "
-                             f"{res.fps:.2f} |")
-                if suite == "indoor":
-                    curves[name] = sensor_errors(seq, res.poses)
-        plot_error_curves(curves, indoor.rig.names("tracking"), out / "error_curves.png", indoor.fps,
-                          title="indoor: video-only (red) vs hybrid (black)")
-        lines += ["", "Error: d_ang of the tracking sensors indoors (Eq. 4.29), d_quat of the "
+        lines = ["## Tracking (synthetic suites of BENCHMARK.md on a procedural walk)", ""]
+        rows, runs = {}, []
+        for suite, (seed, *trackers) in _SUITES.items():
+            seq = make_sequence(procedural_motion("walking", frames / 40 + 0.2), suite, seed=seed)
+            seq.name = f"{suite}_walking"
+            # the local trackers with their defaults, the global ones with fewer particles
+            exp = run_experiment([seq], trackers, frames=frames,
+                                 configs={"video-global": small, "ikst": small})
+            lines += [f"**{suite}**", "", exp.table(average=False), ""]
+            rows.update({f"{suite}/{r.tracker}": r.metrics for r in exp.runs})
+            runs += [(suite, r) for r in exp.runs]
+            if suite == "indoor":
+                exp.plot_curves(out, curves="error_curves.png", histogram=None,
+                                title="indoor: video-only (red) vs hybrid (black)")
+        lines += ["Error: d_ang of the tracking sensors indoors (Eq. 4.29), d_quat of the "
                   "validation sensors outdoors (Eq. 5.40), against the noise-free truth.", "",
                   "![error curves](error_curves.png)", ""]
-        lines += _tracked_outputs(out, results)
+        lines += _tracked_outputs(out, runs)
         return lines, rows
     finally:
-        _torch.set_num_threads(threads)
+        torch.set_num_threads(threads)
 
 
-def _tracked_outputs(out: Path, results: dict) -> list[str]:
-    """The hybrid trackers' motions as BVH and overlay videos of the tracked body on the silhouettes."""
+def _tracked_outputs(out: Path, runs: list) -> list[str]:
+    """The hybrid trackers' motions as BVH and overlay videos of the tracked body on the silhouettes
+    (``runs``: ``(suite, Run)`` pairs of the runner)."""
     from .body.motion import Motion
     from .evaluation.media import overlay_frames, render_tracked, write_overlay_video
 
     files = []
-    for (suite, name), (seq, poses) in results.items():
-        if name not in ("lht", "ikst"):
+    for suite, run in runs:
+        if run.tracker not in ("lht", "ikst"):
             continue
-        stem = f"tracked_{suite}_{name}"
+        seq, poses = run.sequence, run.result.poses
+        stem = f"tracked_{suite}_{run.tracker}"
         write_bvh(Motion(seq.skeleton, poses, fps=seq.fps, name=stem), out / f"{stem}.bvh")
         model = render_tracked(seq, poses)
         write_overlay_video(out / f"{stem}.mp4", overlay_frames(seq.silhouettes[:len(poses)], model), seq.fps)
@@ -230,11 +224,9 @@ def _posebits(out: Path, quick: bool) -> tuple[list[str], dict]:
 
 
 def _plot_posebits(names, acc, const, path: Path) -> None:
-    import matplotlib
+    from .evaluation.report import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 0.25 * len(names) + 1.6))
     y = list(range(len(names)))[::-1]
     ax.barh(y, 100 * acc.numpy(), color="tab:red", label="SSVM, test images")
@@ -244,8 +236,7 @@ def _plot_posebits(names, acc, const, path: Path) -> None:
     ax.set_xlabel("accuracy (%)")
     ax.set_title("Posebit accuracy per selected posebit (selection order)", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=2)
-    fig.savefig(path, dpi=90, bbox_inches="tight")
-    plt.close(fig)
+    save_figure(fig, path, tight_layout=False, bbox_inches="tight")
 
 
 @dataclass

@@ -23,16 +23,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 
 import cv2
 import numpy as np
 import scipy.ndimage as ndi
 import torch
-from _benchlib import update_benchmarks_section
 
+from posenet_hybrid.evaluation.benchmarks import command_line, interleaved_medians, update_benchmarks_section
 from posenet_hybrid.observations.silhouettes import (
     distance_transform,
     distance_transform_with_indices,
@@ -86,13 +84,7 @@ def bench(masks: np.ndarray, repeats: int, device: torch.device) -> dict[str, fl
     for name in ("torch", "auto"):
         err = np.abs(methods[name]().cpu().numpy() - ref).max()
         assert err < 1e-3, f"{name} differs from scipy by {err}"
-    times: dict[str, list[float]] = {k: [] for k in methods}
-    for _ in range(repeats):
-        for name, fn in methods.items():
-            start = time.perf_counter()
-            fn()
-            times[name].append(time.perf_counter() - start)
-    return {k: statistics.median(v) for k, v in times.items()}
+    return interleaved_medians(methods, repeats)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,9 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     table = HEADER + "\n" + "\n".join(rows)
     print(table)
     if args.write:
-        command = "python scripts/bench_distance_transform.py " + " ".join(
-            a for a in (argv if argv is not None else sys.argv[1:]) if a)
-        command = command.replace(f" --write {args.write}", "").strip()
+        command = command_line("bench_distance_transform.py", argv if argv is not None else sys.argv[1:])
         note = (f"Median of {args.repeats} interleaved runs (`{command}`), torch and OpenCV on "
                 f"{args.threads} thread(s), 1-min load average {load:.1f} at the start. "
                 "Ratios are time / time (> 1: ours slower). "

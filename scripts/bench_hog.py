@@ -31,7 +31,7 @@ import statistics
 import sys
 import time
 
-from _benchlib import update_benchmarks_section
+from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
 
 # torch, cv2, numpy and skimage are imported in main(), after OMP_WAIT_POLICY is set:
 # libgomp reads it once, when torch loads it.
@@ -140,10 +140,7 @@ def main(argv: list[str] | None = None) -> int:
 
     threads = args.threads or list(dict.fromkeys([torch.get_num_threads(), 1]))
 
-    command = "python scripts/bench_hog.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    if args.write:
-        command = command.replace(f"--write {args.write}", "")
-    command = " ".join(command.split())
+    command = command_line("bench_hog.py", argv if argv is not None else sys.argv[1:])
     rows, verdicts = [], []
     for size in args.sizes:
         height, width = (int(v) for v in size.lower().split("x"))

@@ -19,55 +19,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
-import time
 
 import torch
-from _benchlib import update_benchmarks_section
 
-from posenet_hybrid.body.kinematics import KinematicChain
-from posenet_hybrid.body.presets import thesis31
-from posenet_hybrid.geometry import quaternion
-from posenet_hybrid.sensors.imu import IMURig, sensor_orientations
-from posenet_hybrid.tracking.manifold import ManifoldMap, perturb_sensors
+from posenet_hybrid.evaluation.benchmarks import command_line, median_times, update_benchmarks_section
+from posenet_hybrid.evaluation.rejection import ik_particles, ik_setup
+from posenet_hybrid.tracking.manifold import perturb_sensors
 
 TITLE = "IK manifold sampling"
 THESIS_PARTICLES, THESIS_SECONDS = 200, 0.016
 HEADER = ("| particles B | batched (ours) | samples/s | CPU time | samples/CPU-s | per-particle loop "
           "| samples/s | speed-up | command |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-
-
-def setup(dtype: torch.dtype, seed: int = 0):
-    """The manifold map, one frame of sensor quaternions (S, 4) and a pose to draw particles around."""
-    sk, rig = thesis31(), IMURig.thesis_outdoor()
-    g = torch.Generator().manual_seed(seed)
-    lo, hi = sk.limits(torch.float64)
-    lo, hi = lo.clone(), hi.clone()
-    lo[:6], hi[:6] = -0.5, 0.5
-    x = lo + (hi - lo) * torch.rand(1, sk.pose_dim, generator=g, dtype=torch.float64)
-    R_BS = torch.eye(3, dtype=torch.float64).expand(5, 3, 3)
-    q = quaternion.from_matrix(sensor_orientations(KinematicChain(sk).double(), x, rig, R_BS))[0]
-    mm = ManifoldMap(sk, rig, dtype=dtype)
-    return mm, q.to(dtype), mm.g(x.to(dtype))
-
-
-def particles(mm: ManifoldMap, x_a0: torch.Tensor, B: int, seed: int = 1) -> torch.Tensor:
-    """``B`` manifold coordinates diffused around ``x_a0`` (as an annealing step would)."""
-    g = torch.Generator().manual_seed(seed)
-    return x_a0 + 0.05 * torch.randn(B, mm.active_dim, generator=g, dtype=x_a0.dtype)
-
-
-def time_median(fn, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and median process CPU seconds of ``fn()`` after one warm-up call."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    return statistics.median(wall), statistics.median(cpu)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,17 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     dtype = getattr(torch, args.dtype)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
-    argv_list = list(argv if argv is not None else sys.argv[1:])
-    if args.write:
-        i = argv_list.index("--write")
-        del argv_list[i:i + 2]
-    command = ("python scripts/bench_ik.py " + " ".join(argv_list)).strip()
+    command = command_line("bench_ik.py", argv if argv is not None else sys.argv[1:])
 
-    mm, q, x_a0 = setup(dtype)
+    mm, q, x_a0 = ik_setup(dtype)
     gen = torch.Generator().manual_seed(2)
     rows = []
     for B in args.batch:
-        x_a = particles(mm, x_a0, B)
+        x_a = ik_particles(mm, x_a0, B)
 
         n_loop = min(B, args.loop_max)
 
@@ -108,8 +67,8 @@ def main(argv: list[str] | None = None) -> int:
                 qt = perturb_sensors(q, 1, "vmf", args.kappa, gen)
                 mm.g_inv(x_a[i:i + 1], qt)
 
-        t_b, c_b = time_median(batched, args.repeats)
-        t_l, _ = time_median(loop, max(1, min(args.repeats, 3)))
+        t_b, c_b = median_times(batched, args.repeats)
+        t_l, _ = median_times(loop, max(1, min(args.repeats, 3)))
         rate_b, rate_l = B / t_b, n_loop / t_l
         loop_cell = f"{t_l * 1e3:.1f} ms" + ("" if n_loop == B else f" (first {n_loop:,})")
         rows.append(f"| {B:,} | {t_b * 1e3:.2f} ms | {rate_b:,.0f} | {c_b * 1e3:.2f} ms "

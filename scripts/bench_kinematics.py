@@ -11,30 +11,18 @@ Jacobian (Eq. 2.58) of the 30 joint positions vs the autograd routes
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.body.kinematics import KinematicChain  # noqa: E402
-from posenet_hybrid.body.presets import thesis31  # noqa: E402
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.presets import thesis31
+from posenet_hybrid.evaluation.benchmarks import repeat_times, update_benchmarks_section
 
 
 def timeit(fn, min_time: float = 0.3, max_reps: int = 200) -> float:
     """Median seconds of one call (after a warm-up call); ours and the peer alternate per size."""
-    fn()
-    times = []
-    start = time.perf_counter()
-    while len(times) < max_reps and (time.perf_counter() - start < min_time or len(times) < 3):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    times.sort()
+    times = sorted(repeat_times(fn, min_time, min_reps=3, max_reps=max_reps))
     return times[len(times) // 2]
 
 

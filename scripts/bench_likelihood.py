@@ -17,15 +17,11 @@ import argparse
 import multiprocessing as mp
 import os
 import statistics
-import sys
-import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
+from posenet_hybrid.evaluation.benchmarks import repeat_times, update_benchmarks_section
 
 
 def _scene(C: int, n: int):
@@ -52,12 +48,7 @@ def _particles(x: torch.Tensor, B: int) -> torch.Tensor:
 
 def _times(fn, min_time: float = 1.0, min_reps: int = 5) -> tuple[float, float]:
     """Median and best wall-clock seconds of ``fn()`` (after one warm-up call)."""
-    fn()
-    times, start = [], time.perf_counter()
-    while len(times) < min_reps or time.perf_counter() - start < min_time:
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
+    times = repeat_times(fn, min_time, min_reps=min_reps)
     return statistics.median(times), min(times)
 
 

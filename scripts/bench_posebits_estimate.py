@@ -21,28 +21,24 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.body.kinematics import KinematicChain  # noqa: E402
-from posenet_hybrid.data.procedural import MOTIONS, procedural_motion  # noqa: E402
-from posenet_hybrid.posebits.database import MoCapDatabase  # noqa: E402
-from posenet_hybrid.posebits.definitions import THESIS_POOL  # noqa: E402
-from posenet_hybrid.posebits.estimate import (  # noqa: E402
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.data.procedural import MOTIONS, procedural_motion
+from posenet_hybrid.evaluation.benchmarks import repeat_times, update_benchmarks_section
+from posenet_hybrid.posebits.database import MoCapDatabase
+from posenet_hybrid.posebits.definitions import THESIS_POOL
+from posenet_hybrid.posebits.estimate import (
     DETECTOR_JOINTS,
     estimate_pose,
     project_hypotheses,
     rotate_yaw,
     yaw_angles,
 )
-from posenet_hybrid.posebits.proposals import proposals  # noqa: E402
+from posenet_hybrid.posebits.proposals import proposals
 
 N_MIX, K_CODES, N_YAW, N_BITS = 4, 10, 32, 10
 
@@ -107,13 +103,8 @@ def loop_baseline(db, bits, med, m, lab, scores, joint_idx):
 
 
 def timeit(fn, min_time=0.5, max_reps=50) -> float:
-    fn()
-    times, start = [], time.perf_counter()
-    while len(times) < max_reps and (time.perf_counter() - start < min_time or len(times) < 3):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
+    """Median seconds of one call (after a warm-up call)."""
+    return sorted(times := repeat_times(fn, min_time, min_reps=3, max_reps=max_reps))[len(times) // 2]
 
 
 def main(argv=None) -> str:

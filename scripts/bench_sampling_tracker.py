@@ -20,15 +20,14 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.data.procedural import procedural_motion  # noqa: E402
-from posenet_hybrid.data.synth import make_sequence  # noqa: E402
-from posenet_hybrid.observations.likelihoods import SilhouetteCost  # noqa: E402
-from posenet_hybrid.tracking.manifold import ManifoldMap  # noqa: E402
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
+from posenet_hybrid.evaluation.runner import run_experiment
+from posenet_hybrid.observations.likelihoods import SilhouetteCost
+from posenet_hybrid.settings import resolve
+from posenet_hybrid.tracking.manifold import ManifoldMap
+from posenet_hybrid.tracking.sampling import IKSTConfig
 
 TITLE = "IK sampling tracker speed"
 TIMED = {"IK sampling": (ManifoldMap, "sample_manifold"), "silhouette cost": (SilhouetteCost, "forward"),
@@ -61,26 +60,23 @@ def main(argv=None) -> int:
     if args.quick:
         args.frames = 8
     torch.set_num_threads(args.threads)
-    argv_list = list(argv if argv is not None else sys.argv[1:])
-    if "--write" in argv_list:
-        i = argv_list.index("--write")
-        del argv_list[i:i + 2]
-    command = ("python scripts/bench_sampling_tracker.py " + " ".join(argv_list)).strip()
+    command = command_line("bench_sampling_tracker.py", argv if argv is not None else sys.argv[1:])
     root = Path(__file__).resolve().parent.parent
     seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.3), "outdoor", seed=0)
     spent = dict.fromkeys(TIMED, 0.0)
     timed(spent)
     rows = []
+    config = root / "configs/ikst.yaml"
+    cfg = resolve(IKSTConfig, config)
     for name in ("ikst", "video-global"):
-        tracker = make_tracker(name, seq, root / "configs/ikst.yaml")
-        tracker.track(seq, frames=3, progress=False)            # warm-up
+        run_experiment([seq], [name], configs={name: config}, frames=3, progress=False)  # warm-up
         for k in spent:
             spent[k] = 0.0
-        res = tracker.track(seq, frames=args.frames + 1, progress=False)
+        res = run_experiment([seq], [name], configs={name: config}, frames=args.frames + 1,
+                             progress=False).runs[0].result
         per = float(res.seconds[1:].sum()) / args.frames          # seconds per frame
         parts = {k: v / args.frames for k, v in spent.items()}
         rest = per - sum(parts.values())
-        cfg = tracker.cfg
         rows.append(f"| {name} | {cfg.n_particles} × {cfg.n_layers} | {1 / per:.2f} | {per * 1e3:.0f} | "
                     + " | ".join(f"{parts[k] * 1e3:.0f}" for k in TIMED)
                     + f" | {rest * 1e3:.0f} | `{command}` |")

@@ -25,8 +25,8 @@ import sys
 import time
 
 import torch
-from _benchlib import median_time, update_benchmarks_section
 
+from posenet_hybrid.evaluation.benchmarks import command_line, median_time, update_benchmarks_section
 from posenet_hybrid.posebits.ssvm import StructuredSVM
 
 TITLE = "Structural SVM"
@@ -101,11 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    rest = list(argv if argv is not None else sys.argv[1:])
-    if args.write and "--write" in rest:
-        i = rest.index("--write")
-        del rest[i:i + 2]
-    command = " ".join(["python scripts/bench_ssvm.py", *rest])
+    command = command_line("bench_ssvm.py", argv if argv is not None else sys.argv[1:])
     load = os.getloadavg()[0]
     F, Y = make_data(args.n, args.d, args.bits, args.noise)
     fit_rows = [bench_fit(F, Y, args.n, args.bits, args.C if r == "slack" else args.C_margin, args.tol,

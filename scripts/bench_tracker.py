@@ -10,19 +10,16 @@ peer for the batched path is the same tracker called once per hypothesis.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.data.procedural import procedural_motion  # noqa: E402
-from posenet_hybrid.data.synth import make_sequence  # noqa: E402
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
+from posenet_hybrid.evaluation.runner import run_experiment
+from posenet_hybrid.tracking.registry import make_tracker
 
 
 def main(argv=None):
@@ -36,9 +33,12 @@ def main(argv=None):
     torch.set_num_threads(args.threads)
     seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.2), suite="indoor", seed=0)
     rows = []
-    for name in ("video-local", "lht"):
+    trackers = ("video-local", "lht")
+    exp = run_experiment([seq], trackers, configs=dict.fromkeys(trackers, args.config), frames=args.frames,
+                         progress=False)
+    for name in trackers:
+        res = exp.get(seq.name, name).result
         trk = make_tracker(name, seq, args.config)
-        res = trk.track(seq, frames=args.frames, progress=False)
         x0 = seq.ground_truth.poses[0].double().expand(args.hypotheses, -1).clone()
         x0[1:, 6:] += 0.02 * torch.randn(args.hypotheses - 1, x0.shape[1] - 6,
                                          generator=torch.Generator().manual_seed(0), dtype=x0.dtype)

@@ -14,15 +14,13 @@ of ``--repeats`` runs each and the speed ratio as a markdown table row.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 
 import numpy as np
 import torch
-from _benchlib import update_benchmarks_section
 from scipy.stats import vonmises_fisher
 
+from posenet_hybrid.evaluation.benchmarks import command_line, interleaved_medians, update_benchmarks_section
 from posenet_hybrid.sensors.vmf import VonMisesFisher
 
 TITLE = "von Mises-Fisher sampling"
@@ -45,14 +43,8 @@ def bench(p: int, kappa: float, n: int, repeats: int, dtype: torch.dtype = torch
     def theirs():
         return vonmises_fisher(mu, kappa).rvs(n, random_state=rng)
 
-    ours(), theirs()                                      # warm-up
-    t_ours, t_theirs = [], []
-    for _ in range(repeats):
-        for fn, out in ((ours, t_ours), (theirs, t_theirs)):
-            start = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - start)
-    return statistics.median(t_ours), statistics.median(t_theirs)
+    t = interleaved_medians({"ours": ours, "theirs": theirs}, repeats, warmup=1)
+    return t["ours"], t["theirs"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -69,9 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
 
-    command = "python scripts/bench_vmf.py " + " ".join(
-        a for a in (argv if argv is not None else sys.argv[1:]) if a)
-    command = command.replace(f" --write {args.write}", "").strip()
+    command = command_line("bench_vmf.py", argv if argv is not None else sys.argv[1:])
     rows = []
     for p in args.p:
         for name in args.dtype:

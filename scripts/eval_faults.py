@@ -30,22 +30,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.data import faults  # noqa: E402
-from posenet_hybrid.data.procedural import procedural_motion  # noqa: E402
-from posenet_hybrid.data.synth import make_sequence, read_mocap  # noqa: E402
-from posenet_hybrid.errors import PosenetError  # noqa: E402
-from posenet_hybrid.evaluation.report import evaluate_sequence, sensor_errors  # noqa: E402
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.data import faults
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence, read_mocap
+from posenet_hybrid.errors import PosenetError
+from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
+from posenet_hybrid.evaluation.report import pyplot, save_figure, sensor_errors
+from posenet_hybrid.evaluation.runner import evaluate_result
+from posenet_hybrid.tracking.registry import make_tracker
 
 SWEEPS = {"imu_dropout": ("dropout (% of window frames)", [10, 25, 50]),
           "imu_latency": ("IMU latency (ms)", [25, 50, 100]),
@@ -85,15 +82,16 @@ def apply(seq, name: str, level, start: int, stop: int):
 
 
 def track(suite: str, seq, cfg: dict) -> dict:
-    """Track ``seq``; the per-frame error (degrees), its summary and the finiteness check."""
+    """Track ``seq`` (the driver, through ``tracker.track``) and score it (``evaluate_result``):
+    the per-frame error (degrees), its summary and the finiteness check."""
     t0, c0 = time.perf_counter(), time.process_time()
     res = make_tracker(SUITES[suite], seq, cfg).track(seq, progress=False)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finite = bool(torch.isfinite(res.poses_all).all())
-    poses = torch.nan_to_num(res.poses)  # so that the metrics run even when the check fails
-    m = evaluate_sequence(seq, poses, res.fps)
+    res.poses = torch.nan_to_num(res.poses)  # so that the metrics run even when the check fails
+    m = evaluate_result(seq, res)
     which = "tracking" if suite == "indoor" else "validation"
-    e = sensor_errors(seq, poses, which).mean(1)
+    e = sensor_errors(seq, res.poses, which).mean(1)
     key = "mean_deg" if suite == "indoor" else "validation_mean_deg"
     return {"curve": e, "error_deg": m[key], "mpjpe_mm": m["mpjpe_mm"], "finite": finite,
             "flagged": int(res.flagged.sum()), "wall_s": wall, "cpu_s": cpu}
@@ -112,11 +110,8 @@ def summarise(run: dict, base: dict, suite: str, start: int, stop: int) -> dict:
 
 
 def plot_sweep(res: dict, base: dict, path: Path, title: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Error (whole sequence and fault window) vs fault level, one panel per swept fault."""
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(SWEEPS), figsize=(4 * len(SWEEPS), 3.2), squeeze=False)
     for ax, (name, (label, levels)) in zip(axes[0], SWEEPS.items(), strict=True):
         xs = [0, *levels]
@@ -130,17 +125,12 @@ def plot_sweep(res: dict, base: dict, path: Path, title: str):
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def plot_recovery(curves: dict, base, margin: float, window, fps: float, path: Path, title: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Per-frame error of the worst level of every fault beside the fault-free run and its band."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 3.6))
     t = torch.arange(len(base)) / fps
     ax.axvspan(window[0] / fps, window[1] / fps, color="0.9", label="fault window")
@@ -153,9 +143,7 @@ def plot_recovery(curves: dict, base, margin: float, window, fps: float, path: P
     ax.set_ylim(bottom=0)
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def run_suite(suite: str, seq, cfg: dict, window, out: Path, name: str) -> dict:

@@ -5,39 +5,40 @@ MFN (Fig. 5.16).
     python scripts/eval_ik_tracker.py --mocap FILE... --out DIR [--frames 60] [--write RESULTS.md]
 
 Errors against the noise-free truth: d_quat of the five validation sensors (Eq. 5.40) and MPJPE.
-Writes fig5_14.png, fig5_15a.png, fig5_15b.png, fig5_16.png, summary.json and summary.md into DIR.
+Every run goes through the evaluation runner (``posenet_hybrid.evaluation.runner.run_experiment``);
+Fig. 5.15b is ``posenet_hybrid.evaluation.rejection``. Writes fig5_14.png, fig5_15a.png,
+fig5_15b.png, fig5_16.png, summary.json and summary.md into DIR, and the results of Fig. 5.14
+(``DIR/<sequence>/<tracker>/``: poses.npz, info.json, motion.bvh, metrics.json).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import bench_rejection  # noqa: E402
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.data.synth import make_sequence, read_mocap  # noqa: E402
-from posenet_hybrid.evaluation.report import evaluate_sequence, sensor_errors  # noqa: E402
-from posenet_hybrid.tracking.registry import LABELS as ALL_LABELS  # noqa: E402
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.data.synth import make_sequence, read_mocap
+from posenet_hybrid.evaluation.benchmarks import fmt_seconds, update_benchmarks_section
+from posenet_hybrid.evaluation.rejection import plot_rejection_vs_ik, rejection_vs_ik
+from posenet_hybrid.evaluation.report import pyplot, save_figure, sensor_errors
+from posenet_hybrid.evaluation.runner import run_experiment
+from posenet_hybrid.tracking.registry import LABELS as ALL_LABELS
 
 ORDER = ("video-local", "lht", "video-global", "global-sensor-cost", "rejection", "ikst")
 LABELS = {t: ALL_LABELS[t] for t in ORDER}
+LOCAL = ("video-local", "lht")
+"""The trackers that read configs/lht.yaml (the others configs/ikst.yaml)."""
 
 
-def run(name, seq, cfg, frames):
-    """Metrics of one tracker on one sequence, plus the per-frame validation errors and RS's stats."""
-    res = make_tracker(name, seq, cfg).track(seq, frames=frames, progress=True)
-    m = evaluate_sequence(seq, res.poses, res.fps)
-    m["validation_curve_deg"] = sensor_errors(seq, res.poses, "validation").tolist()
-    if "rejection" in res.info:
-        r = res.info["rejection"]
+def metrics(run) -> dict:
+    """The runner's metrics of one :class:`~posenet_hybrid.evaluation.runner.Run`, plus the
+    per-frame validation errors and RS's statistics."""
+    m = run.metrics
+    m["validation_curve_deg"] = sensor_errors(run.sequence, run.result.poses, "validation").tolist()
+    if "rejection" in run.result.info:
+        r = run.result.info["rejection"]
         m["rejection"] = {"acceptance_rate": r["acceptance_rate"],
                           "frames_budget_exhausted": r["frames_budget_exhausted"],
                           "mean_sampling_seconds": sum(r["sampling_seconds_per_frame"])
@@ -45,18 +46,14 @@ def run(name, seq, cfg, frames):
     return m
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+def run(name, seq, cfg, frames):
+    """:func:`metrics` of one tracker on one sequence with the settings ``cfg`` (kept in memory)."""
+    return metrics(run_experiment([seq], [name], configs={name: cfg}, frames=frames).runs[0])
 
 
 def bar_plot(per_seq: dict, path: Path):
     """Fig. 5.14: mean validation error per sequence and tracker."""
-    plt = _plt()
+    plt = pyplot()
     names = list(per_seq)
     n = len(LABELS)
     fig, ax = plt.subplots(figsize=(2.0 + 2.0 * len(names), 3.5))
@@ -67,14 +64,12 @@ def bar_plot(per_seq: dict, path: Path):
     ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
     ax.set_ylabel("d_quat, validation sensors (deg)")
     ax.legend(fontsize=8, ncol=3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def particles_plot(curves: dict, path: Path):
     """Fig. 5.15a: validation error vs number of particles for GS and P."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.5, 3.3))
     for name, color in (("global-sensor-cost", "tab:red"), ("ikst", "black")):
         ns = sorted(curves[name])
@@ -82,23 +77,19 @@ def particles_plot(curves: dict, path: Path):
     ax.set_xlabel("particles")
     ax.set_ylabel("d_quat (deg)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def noise_plot(curves: dict, sensor: str, fps: float, path: Path):
     """Fig. 5.16: per-frame error of one validation sensor under NN, GN and MFN."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3))
     for (name, c), color in zip(curves.items(), ("tab:red", "tab:blue", "black"), strict=False):
         ax.plot([t / fps for t in range(len(c))], c, color=color, lw=1, label=name)
     ax.set_xlabel("time (s)")
     ax.set_ylabel(f"{sensor} error (deg)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def _table(per_seq: dict, key: str, fmt: str) -> list[str]:
@@ -125,12 +116,14 @@ def main(argv=None):
     from posenet_hybrid.tracking.sampling import IKSTConfig
 
     base = resolve(IKSTConfig, ikst).to_dict()
-    seqs = {Path(p).stem: make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i,
-                                        frames=args.frames) for i, p in enumerate(args.mocap)}
-    per_seq = {}
-    for name, seq in seqs.items():
-        per_seq[name] = {t: run(t, seq, lht if t in ("lht", "video-local") else ikst, args.frames)
-                         for t in LABELS}
+    seqs = {}
+    for i, p in enumerate(args.mocap):
+        seq = make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i, frames=args.frames)
+        seq.name = Path(p).stem
+        seqs[seq.name] = seq
+    exp = run_experiment(seqs.values(), LABELS, out=args.out, frames=args.frames,
+                         configs={t: lht if t in LOCAL else ikst for t in LABELS})
+    per_seq = {name: {t: metrics(exp.get(name, t)) for t in LABELS} for name in seqs}
     bar_plot(per_seq, args.out / "fig5_14.png")
     first_name, first = next(iter(seqs.items()))
 
@@ -143,8 +136,8 @@ def main(argv=None):
     particles_plot(sweep, args.out / "fig5_15a.png")
 
     # Fig. 5.15b: RS vs IK sampling per constrained DoF (image likelihood excluded)
-    rs_rows, ik_s = bench_rejection.run(max_draws=args.rs_draws, budget=20.0)
-    bench_rejection.plot(rs_rows, ik_s, args.out / "fig5_15b.png")
+    rs_rows, ik_s = rejection_vs_ik(max_draws=args.rs_draws, budget=20.0)
+    plot_rejection_vs_ik(rs_rows, ik_s, args.out / "fig5_15b.png")
 
     # Fig. 5.16: sensor-noise models, on every sequence (one seed each: a single run is noisy)
     models = ("none", "gaussian", "vmf")
@@ -195,7 +188,7 @@ def main(argv=None):
           + ", ".join(f"{n}: {v:.1f}°" for n, v in sweep["global-sensor-cost"].items())
           + "; P " + ", ".join(f"{n}: {v:.1f}°" for n, v in sweep["ikst"].items())
           + ".\n\nFig. 5.15b: RS at 15 constrained DoF "
-          + ", ".join(f"σ = {r['sigma']:g} rad: {bench_rejection._fmt_s(r['seconds_per_frame'])} per frame "
+          + ", ".join(f"σ = {r['sigma']:g} rad: {fmt_seconds(r['seconds_per_frame'])} per frame "
                       f"({r['kind']})" for r in rs15)
           + f"; IK sampling {ik_s * 1e3:.1f} ms (thesis: up to 100 min vs 0.016 s); table in BENCHMARKS.md."
           f"\n\nFig. 5.16 ({first_name}), sensor-noise models for P: "

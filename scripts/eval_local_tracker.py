@@ -5,36 +5,35 @@
 For every mocap file: the indoor sequence of ../shared/BENCHMARK.md (8 cameras,
 exact silhouettes, 5 IMUs at κ = 10,000), both trackers started from the true
 first frame, errors against the noise-free truth: d_ang of the five tracking
-sensors (Eq. 4.29) and MPJPE. Writes summary.md / summary.json, error curves
-per sequence and the normalised error histogram (Fig. 4.7, 4.11).
+sensors (Eq. 4.29) and MPJPE. Tracked and scored by the evaluation runner
+(``posenet_hybrid.evaluation.runner.run_experiment``); writes summary.md / summary.json,
+error curves per sequence, the normalised error histogram (Fig. 4.7, 4.11) and every
+result (``DIR/<sequence>/<tracker>/``: poses.npz, info.json, motion.bvh, metrics.json).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
-import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.data.synth import make_sequence, read_mocap  # noqa: E402
-from posenet_hybrid.evaluation.report import (  # noqa: E402
-    evaluate_sequence,
-    plot_error_curves,
-    plot_error_histogram,
-    sensor_errors,
-)
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.data.synth import make_sequence, read_mocap
+from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
+from posenet_hybrid.evaluation.runner import run_experiment
 
 THESIS = {"video-local": {"mean_deg": 30.29, "std_deg": 37.08, "tau45_percent": 19.29},
           "lht": {"mean_deg": 13.47, "std_deg": 12.28, "tau45_percent": 3.09}}
 TRACKERS = ("video-local", "lht")
+
+
+def _row(name: str, frames: int | None, v: dict, h: dict) -> str:
+    """A row of the table: video-only ``v`` beside hybrid ``h`` (metrics of the runner)."""
+    cells = [f"{v[k]:{p}} | {h[k]:{p}}" for k, p in (("mean_deg", ".2f"), ("std_deg", ".2f"),
+                                                       ("tau45_percent", ".2f"), ("mpjpe_mm", ".1f"),
+                                                       ("fps", ".2f"))]
+    return f"| {name} | {'' if frames is None else f'{frames} '}| " + " | ".join(cells) + " |"
 
 
 def main(argv=None):
@@ -55,43 +54,27 @@ def main(argv=None):
 
     cfg = resolve(LHTConfig, args.config, args.set).to_dict()  # defaults < --config < --set
     args.out.mkdir(parents=True, exist_ok=True)
-    rows, all_err, summary = [], {t: [] for t in TRACKERS}, {"sequences": {}}
+    seqs = []
     for i, path in enumerate(args.mocap):
         seq = make_sequence(read_mocap(path), suite="indoor", seed=args.seed + i, frames=args.frames)
-        name = Path(path).stem
-        curves, per = {}, {}
-        for tname in TRACKERS:
-            tracker = make_tracker(tname, seq, cfg)
-            t0 = time.perf_counter()
-            res = tracker.track(seq, progress=True)
-            wall = time.perf_counter() - t0
-            m = evaluate_sequence(seq, res.poses, res.fps)
-            m["wall_s"] = wall
-            per[tname] = m
-            e = sensor_errors(seq, res.poses)
-            curves[tname] = e
-            all_err[tname].append(e[1:])
-        plot_error_curves(curves, seq.rig.names("tracking"), args.out / f"curves_{name}.png",
-                          seq.fps, title=f"{name}: video-only (red) vs hybrid (black)")
-        summary["sequences"][name] = {"file": str(path), "frames": len(seq.silhouettes), **per}
-        v, h = per["video-local"], per["lht"]
-        rows.append(f"| {name} | {len(seq.silhouettes)} | {v['mean_deg']:.2f} | {h['mean_deg']:.2f} | "
-                    f"{v['std_deg']:.2f} | {h['std_deg']:.2f} | {v['tau45_percent']:.2f} | "
-                    f"{h['tau45_percent']:.2f} | {v['mpjpe_mm']:.1f} | {h['mpjpe_mm']:.1f} | "
-                    f"{v['fps']:.2f} | {h['fps']:.2f} |")
-    plot_error_histogram({t: torch.cat(e) for t, e in all_err.items()}, args.out / "histogram.png")
-    avg = {t: {k: sum(s[t][k] for s in summary["sequences"].values()) / len(summary["sequences"])
-               for k in ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "fps")}
-           for t in TRACKERS}
+        seq.name = Path(path).stem
+        seqs.append(seq)
+    exp = run_experiment(seqs, TRACKERS, out=args.out, configs=dict.fromkeys(TRACKERS, cfg))
+    exp.plot_curves(args.out, curves="curves_{sequence}.png", histogram="histogram.png",
+                    title="{sequence}: video-only (red) vs hybrid (black)")
+    keys = ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "fps")
+    summary = {"sequences": {s.name: {"file": str(p), "frames": s.n_frames,
+                                      **{t: exp.get(s.name, t).metrics for t in TRACKERS}}
+                             for s, p in zip(seqs, args.mocap, strict=True)}}
+    avg = {t: {k: exp.average(t, k) for k in keys} for t in TRACKERS}
     summary["average"] = avg
     summary["thesis_table_4_1_average"] = THESIS
     summary["ratio_hybrid_over_video"] = avg["lht"]["mean_deg"] / avg["video-local"]["mean_deg"]
     summary["settings"] = cfg
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
-    v, h = avg["video-local"], avg["lht"]
-    rows.append(f"| **average** | | {v['mean_deg']:.2f} | {h['mean_deg']:.2f} | {v['std_deg']:.2f} | "
-                f"{h['std_deg']:.2f} | {v['tau45_percent']:.2f} | {h['tau45_percent']:.2f} | "
-                f"{v['mpjpe_mm']:.1f} | {h['mpjpe_mm']:.1f} | {v['fps']:.2f} | {h['fps']:.2f} |")
+    rows = [_row(name, per["frames"], per["video-local"], per["lht"])
+            for name, per in summary["sequences"].items()]
+    rows.append(_row("**average**", None, avg["video-local"], avg["lht"]))
     rows.append("| thesis Table 4.1 (MPI08, average) | | 30.29 | 13.47 | 37.08 | 12.28 | 19.29 | 3.09 "
                 "| – | – | – | – |")
     files = " ".join(str(p) for p in args.mocap)

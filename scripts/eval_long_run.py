@@ -30,28 +30,26 @@ import gc
 import json
 import os
 import resource
-import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import SimpleNamespace
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.body.kinematics import KinematicChain  # noqa: E402
-from posenet_hybrid.body.mesh import BodyMesh  # noqa: E402
-from posenet_hybrid.body.motion import Motion  # noqa: E402
-from posenet_hybrid.data.procedural import procedural_motion  # noqa: E402
-from posenet_hybrid.data.render import render_silhouettes  # noqa: E402
-from posenet_hybrid.data.rigs import indoor_rig  # noqa: E402
-from posenet_hybrid.evaluation.metrics import mpjpe  # noqa: E402
-from posenet_hybrid.evaluation.report import evaluate_sequence, sensor_errors  # noqa: E402
-from posenet_hybrid.geometry.camera import CameraRig  # noqa: E402
-from posenet_hybrid.sensors.imu import IMUData, IMUNoise, IMURig, simulate_imu  # noqa: E402
-from posenet_hybrid.tracking.registry import make_tracker  # noqa: E402
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.mesh import BodyMesh
+from posenet_hybrid.body.motion import Motion
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.render import render_silhouettes
+from posenet_hybrid.data.rigs import indoor_rig
+from posenet_hybrid.data.types import Sequence
+from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
+from posenet_hybrid.evaluation.metrics import mpjpe
+from posenet_hybrid.evaluation.report import pyplot, save_figure, sensor_errors
+from posenet_hybrid.evaluation.runner import run_experiment
+from posenet_hybrid.geometry.camera import CameraRig
+from posenet_hybrid.sensors.imu import IMUData, IMUNoise, IMURig, simulate_imu
 
 CHEAP = {"lht": {"per_camera": 12, "samples": 500, "icp_rounds": 1, "lm_iterations": 2,
                  "jacobian": "analytic"},
@@ -82,6 +80,12 @@ class LazySilhouettes:
         self.mesh, self.poses, self.rig, self.hook = mesh, poses, rig, hook
         self.shape = (poses.shape[0], len(rig), rig.heights[0], rig.widths[0])
 
+    def dim(self) -> int:
+        return len(self.shape)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
     def __getitem__(self, t: int) -> torch.Tensor:
         if self.hook is not None:
             self.hook(int(t))
@@ -91,17 +95,28 @@ class LazySilhouettes:
         return render_silhouettes(v, self.mesh.faces, self.rig, cull_backfaces=True)[0]
 
 
+@dataclass(kw_only=True)
+class LongRunSequence(Sequence):
+    """A :class:`Sequence` with lazy silhouettes and the truth beside it (``ground_truth.poses
+    (T, D)`` and ``ground_truth.joints (T, J, 3)``, what the evaluation reads); the trackers get
+    :meth:`Sequence.observed` of it."""
+
+    ground_truth: SimpleNamespace
+
+
 TURN_PERIOD_FRAMES = 419
 """Frames of one full circle of the procedural ``turning`` walk (yaw rate 0.6 rad/s at 40 fps)."""
 
 
 def cheap_sequence(T: int, size: tuple[int, int], seed: int, hook=None, outdoor_rig=False):
-    """A procedural indoor-like sequence with the fields the trackers and metrics read.
+    """A procedural indoor-like :class:`LongRunSequence` of ``T`` frames.
 
-    ``silhouettes`` (lazy), ``imu`` (tracking sensors, noisy), ``ground_truth.poses (T, 31)``,
-    ``skeleton``, ``cameras``, ``rig``, ``fps``. The camera ring is centred on the circle the
-    body walks (from its first full circle, so it does not depend on ``T``). IMUs:
-    ``IMURig.thesis_indoor`` (or ``thesis_outdoor``, which ikst needs) with ``IMUNoise.indoor``.
+    ``silhouettes`` (lazy), ``imu`` (tracking sensors, noisy), ``ground_truth`` (``poses (T, 31)``,
+    ``joints (T, J, 3)``),
+    ``skeleton``, ``cameras``, ``rig``, ``fps``, ``start_pose`` (the truth of frame 0). The camera
+    ring is centred on the circle the body walks (from its first full circle, so it does not
+    depend on ``T``). IMUs: ``IMURig.thesis_indoor`` (or ``thesis_outdoor``, which ikst needs)
+    with ``IMUNoise.indoor``.
     """
     fps = 40.0
     n = max(T + 1, TURN_PERIOD_FRAMES)
@@ -119,19 +134,29 @@ def cheap_sequence(T: int, size: tuple[int, int], seed: int, hook=None, outdoor_
     tr = sim.select(imu_rig.names("tracking"))
     imu = IMUData(tr.quats[:T], tr.accel[:T], fps, tr.names)  # no truth, as the tracker sees it
     mesh = BodyMesh(skel)
-    return SimpleNamespace(silhouettes=LazySilhouettes(mesh, poses[:T], rig, hook), imu=imu,
-                           ground_truth=SimpleNamespace(poses=poses[:T]), skeleton=skel,
-                           cameras=rig, rig=imu_rig, fps=fps)
+    return LongRunSequence(cameras=rig, silhouettes=LazySilhouettes(mesh, poses[:T], rig, hook), imu=imu,
+                           rig=imu_rig, skeleton=skel, fps=fps, start_pose=poses[0], name="turning",
+                           ground_truth=_truth(chain, poses[:T]))
+
+
+def _truth(chain: KinematicChain, poses: torch.Tensor) -> SimpleNamespace:
+    with torch.no_grad():
+        return SimpleNamespace(poses=poses, joints=chain.joint_positions(poses.double()))
 
 
 def prefix(seq, n: int):
     """The first ``n`` frames of a :func:`cheap_sequence` (the same data, no hook)."""
     s = seq.silhouettes
     imu = seq.imu
-    return SimpleNamespace(**{**vars(seq),
-                              "silhouettes": LazySilhouettes(s.mesh, s.poses[:n], s.rig),
-                              "imu": IMUData(imu.quats[:n], imu.accel[:n], imu.fps, imu.names),
-                              "ground_truth": SimpleNamespace(poses=seq.ground_truth.poses[:n])})
+    return replace(seq, silhouettes=LazySilhouettes(s.mesh, s.poses[:n], s.rig),
+                   imu=IMUData(imu.quats[:n], imu.accel[:n], imu.fps, imu.names),
+                   ground_truth=SimpleNamespace(poses=seq.ground_truth.poses[:n],
+                                                joints=seq.ground_truth.joints[:n]))
+
+
+def track(name: str, seq, cfg: dict):
+    """The runner's :class:`~posenet_hybrid.evaluation.runner.Run` of tracker ``name`` on ``seq``."""
+    return run_experiment([seq], [name], configs={name: cfg}, progress=False).runs[0]
 
 
 def configs():
@@ -165,7 +190,7 @@ def reference(T: int, seed: int, out: Path) -> None:
     seq = cheap_sequence(T, (320, 240), seed)
     cfg = resolve(LHTConfig, "configs/lht.yaml").to_dict()
     c0 = time.process_time()
-    res = make_tracker("lht", seq, cfg).track(seq, progress=False)
+    res = track("lht", seq, cfg).result
     r = {"frames": T, "image_size": [320, 240], "cameras": list(CAMERAS), "config": cfg,
          "cpu_s": time.process_time() - c0, "finite": bool(torch.isfinite(res.poses_all).all()),
          "blocks": error_blocks(seq, res.poses, 100)}
@@ -187,11 +212,10 @@ def long_run(T: int, every: int, size, seed: int) -> dict:
                             "cpu_s": time.process_time() - c0})
 
     seq = cheap_sequence(T, size, seed, hook)
-    tracker = make_tracker("lht", seq, configs()["lht"])
-    res = tracker.track(seq, progress=False)
+    run = track("lht", seq, configs()["lht"])
+    res, m = run.result, run.metrics
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     finite = bool(torch.isfinite(res.poses_all).all())
-    m = evaluate_sequence(seq, res.poses, res.fps)
     return {"samples": samples, "blocks": error_blocks(seq, res.poses, BLOCK), "poses": res.poses,
             "wall_s": wall, "cpu_s": cpu, "finite": finite,
             "mean_deg": m["mean_deg"], "mpjpe_mm": m["mpjpe_mm"], "fps": res.fps,
@@ -225,7 +249,7 @@ def determinism(T: int, n: int, size, seed: int, long_poses: torch.Tensor | None
         for s in (seed, seed, seed + 1):
             seq = prefix(cheap_sequence(T, size, seed, outdoor_rig=name == "ikst"), n)
             c = {**cfg[name], "seed": s}
-            runs.append(make_tracker(name, seq, c).track(seq, progress=False).poses_all)
+            runs.append(track(name, seq, c).result.poses_all)
         a, b, other = runs
         out[name] = {"identical": bool(torch.equal(a, b)),
                      "max_abs_diff": float((a - b).abs().max()),
@@ -237,11 +261,8 @@ def determinism(T: int, n: int, size, seed: int, long_poses: torch.Tensor | None
 
 
 def plot(samples, path: Path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """RSS and live Python objects vs frame."""
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.2))
     ax.plot([x["frame"] for x in samples], [x["rss_mb"] for x in samples], "o-", ms=3)
     ax.set_xlabel("frame")
@@ -250,9 +271,7 @@ def plot(samples, path: Path):
     ax2 = ax.twinx()
     ax2.plot([x["frame"] for x in samples], [x["objects"] for x in samples], color="C1", lw=1)
     ax2.set_ylabel("live Python objects", color="C1")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv=None):

@@ -51,19 +51,16 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import cpu_model, update_benchmarks_section  # noqa: E402
-from _posebits_report import markdown, plots  # noqa: E402
-
-from posenet_hybrid.body.kinematics import KinematicChain  # noqa: E402
-from posenet_hybrid.body.presets import thesis31  # noqa: E402
-from posenet_hybrid.errors import ConfigError  # noqa: E402
-from posenet_hybrid.geometry import so3  # noqa: E402
-from posenet_hybrid.posebits.database import MoCapDatabase, remove_yaw  # noqa: E402
-from posenet_hybrid.posebits.definitions import THESIS_POOL  # noqa: E402
-from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, project_hypotheses  # noqa: E402
-from posenet_hybrid.posebits.evaluation import (  # noqa: E402
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.presets import thesis31
+from posenet_hybrid.errors import ConfigError
+from posenet_hybrid.evaluation.benchmarks import cpu_model, update_benchmarks_section
+from posenet_hybrid.evaluation.posebits_report import markdown, plots
+from posenet_hybrid.geometry import so3
+from posenet_hybrid.posebits.database import MoCapDatabase, remove_yaw
+from posenet_hybrid.posebits.definitions import THESIS_POOL
+from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, project_hypotheses
+from posenet_hybrid.posebits.evaluation import (
     camera_frame_poses,
     estimate_in_chunks,
     independent_top_k,
@@ -73,17 +70,17 @@ from posenet_hybrid.posebits.evaluation import (  # noqa: E402
     view_angle,
     wrap_angle,
 )
-from posenet_hybrid.posebits.hog import SpatialPyramidHOG  # noqa: E402
-from posenet_hybrid.posebits.imageset import load_image_set  # noqa: E402
-from posenet_hybrid.posebits.model import (  # noqa: E402
+from posenet_hybrid.posebits.hog import SpatialPyramidHOG
+from posenet_hybrid.posebits.imageset import load_image_set
+from posenet_hybrid.posebits.model import (
     fit_one_bit_svms,
     fit_pairwise_ssvm,
     posebit_features,
     rank_posebits,
     validation_split,
 )
-from posenet_hybrid.posebits.proposals import proposals  # noqa: E402
-from posenet_hybrid.posebits.render import render_posebit_images  # noqa: E402
+from posenet_hybrid.posebits.proposals import proposals
+from posenet_hybrid.posebits.render import render_posebit_images
 
 SECTION = "Posebits (Fig. 6.9–6.12)"
 N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10

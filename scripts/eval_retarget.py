@@ -11,24 +11,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import torch
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _benchlib import update_benchmarks_section  # noqa: E402
-
-from posenet_hybrid.body.formats import (  # noqa: E402
+from posenet_hybrid.body.formats import (
     read_asf_amc,
     read_bvh,
     read_cmu_expmap,
     read_deepmimic,
 )
-from posenet_hybrid.body.retarget import retarget  # noqa: E402
+from posenet_hybrid.body.retarget import retarget
+from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
 
 CMU = 0.056444
 

@@ -100,3 +100,15 @@ def test_run_experiment_saves_what_it_scores(tmp_path):
     assert all(p.is_file() and p.stat().st_size > 1000 for p in paths)
     s = json.loads(exp.write_summary().read_text())
     assert set(s["average"]) == {"video-local", "lht"}
+
+
+def test_plot_curves_file_names_and_title(tmp_path):
+    seq = make_sequence(procedural_motion("walking", 0.3), "indoor", seed=0, frames=3)
+    seq.name = "walk"
+    exp = run_experiment([seq], ["lht"], configs={"lht": CHEAP_LHT}, progress=False)
+    assert exp.out is None
+    paths = exp.plot_curves(tmp_path, curves="curves_{sequence}.png", histogram=None,
+                            title="{sequence}: {which}")
+    assert paths == [tmp_path / "curves_walk.png"] and paths[0].stat().st_size > 1000
+    paths = exp.plot_curves(tmp_path, curves="c.png", histogram="h.png")
+    assert [p.name for p in paths] == ["c.png", "h.png"]

@@ -4,7 +4,6 @@ import importlib.util
 import itertools
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,6 @@ PNGS = ("fig6_9.png", "fig6_10.png", "fig6_11.png", "fig6_12.png")
 
 
 def _script():
-    sys.path.insert(0, str(SCRIPT.parent))
     spec = importlib.util.spec_from_file_location("eval_posebits", SCRIPT)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -1,13 +1,17 @@
-"""Plots (Fig. 6.9–6.12) and the markdown report of ``scripts/eval_posebits.py`` (not part of the package).
+"""Plots (Fig. 6.9–6.12) and the markdown report of the posebits evaluation (``scripts/eval_posebits.py``).
 
-``plots(summary, out)`` writes ``fig6_9.png`` … ``fig6_12.png``; ``markdown(summary, argv, cpu)``
-returns the ``summary.md`` / RESULTS.md section. ``summary`` is the dict that the evaluation
-writes to ``summary.json``.
+:func:`plots` ``(summary, out)`` writes ``fig6_9.png`` … ``fig6_12.png``; :func:`markdown`
+``(summary, argv, cpu)`` returns the ``summary.md`` / RESULTS.md section. ``summary`` is the
+dict that the evaluation writes to ``summary.json`` (errors in mm, accuracies in [0, 1]).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+from .report import pyplot, save_figure
+
+__all__ = ["markdown", "plots"]
 
 
 def _ranked(summary) -> list[str]:
@@ -18,11 +22,7 @@ def _ranked(summary) -> list[str]:
 
 def plots(summary: dict, out: Path) -> None:
     """fig6_9.png … fig6_12.png (matplotlib, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     cat = summary["error_mm_by_category"]
     groups = list(cat["selected10"])
     series = [("selected10", "10 selected (SSVM)", "tab:red"),
@@ -43,9 +43,7 @@ def plots(summary: dict, out: Path) -> None:
     ax.set_ylabel("3D error (mm)")
     ax.set_title("Fig. 6.9: posebit selection", fontsize=9)
     ax.legend(fontsize=7, ncol=3, loc="upper center")
-    fig.tight_layout()
-    fig.savefig(out / "fig6_9.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "fig6_9.png")
 
     acc = summary["accuracy_by_category_selected10_per_posebit"]
     cats = list(acc)
@@ -62,9 +60,7 @@ def plots(summary: dict, out: Path) -> None:
     ax.set_ylabel("accuracy (%)")
     ax.set_title("Fig. 6.10: top 10 posebits on the test images (black: mean)", fontsize=9)
     ax.legend(fontsize=5, ncol=2)
-    fig.tight_layout()
-    fig.savefig(out / "fig6_10.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "fig6_10.png")
 
     ranked = _ranked(summary)
     fig, ax = plt.subplots(figsize=(7, 0.22 * len(ranked) + 1))
@@ -79,8 +75,7 @@ def plots(summary: dict, out: Path) -> None:
     ax.set_title("Fig. 6.11: posebit accuracies (red: 10 selected)", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     fig.subplots_adjust(left=0.42, right=0.97, top=0.95, bottom=0.08)
-    fig.savefig(out / "fig6_11.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "fig6_11.png", tight_layout=False)
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
     curve, gt = summary["error_mm_by_num_posebits"], summary["error_mm_gt_by_num_posebits"]
@@ -93,9 +88,7 @@ def plots(summary: dict, out: Path) -> None:
     ax.set_ylabel("mean 3D error (mm)")
     ax.set_title("Fig. 6.12: error vs number of posebits", fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "fig6_12.png", dpi=90)
-    plt.close(fig)
+    save_figure(fig, out / "fig6_12.png")
 
 
 def _verdict(ok: bool) -> str:

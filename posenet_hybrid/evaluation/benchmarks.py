@@ -1,10 +1,12 @@
-"""Shared helpers of the ``scripts/bench_*.py`` benchmarks (not part of the package).
+"""What every benchmark and evaluation script shares: timers, the machine, its command, its section.
 
-``update_benchmarks_section(path, title, markdown)`` keeps one ``## title``
-section of ``BENCHMARKS.md`` up to date and leaves every other section as it
-is; ``median_time`` times a callable; ``machine_info`` describes the machine.
-Import from a script in ``scripts/`` with ``from _benchlib import ...`` (the
-script's folder is on ``sys.path`` when it is run as ``python scripts/x.py``).
+``scripts/bench_*.py`` write ``BENCHMARKS.md`` and ``scripts/eval_*.py`` write ``RESULTS.md``,
+one ``## title`` section each (:func:`update_benchmarks_section`, which keeps every other
+section as it is). :func:`median_time` / :func:`median_times` time a callable,
+:func:`repeat_times` until a time budget is spent, :func:`interleaved_medians` several callables
+in turn; :func:`machine_info` describes the
+machine; :func:`command_line` is the command a section quotes (without ``--write``);
+:func:`fmt_seconds` prints a duration from seconds to hours.
 """
 
 from __future__ import annotations
@@ -15,8 +17,11 @@ import platform
 import re
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+
+__all__ = ["command_line", "cpu_model", "fmt_seconds", "interleaved_medians", "machine_info", "median_time",
+           "median_times", "repeat_times", "update_benchmarks_section"]
 
 _FILE_HEADER = (
     "# Benchmarks\n\n"
@@ -52,26 +57,86 @@ def machine_info() -> dict[str, str]:
         info["torch threads"] = str(torch.get_num_threads())
         if torch.cuda.is_available():
             info["gpu"] = torch.cuda.get_device_name(0)
-    except ImportError:
+    except ImportError:  # pragma: no cover - torch is a dependency
         info["torch"] = "not installed"
     for name in ("numpy", "scipy"):
         try:
             info[name] = __import__(name).__version__
-        except ImportError:
+        except ImportError:  # pragma: no cover
             pass
     return info
 
 
-def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
-    """Median wall-clock seconds of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+def median_times(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> tuple[float, float]:
+    """Median wall-clock and median process CPU seconds of ``fn()`` over ``repeats`` runs after
+    ``warmup`` runs."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
     for _ in range(warmup):
         fn()
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
+    """Median wall-clock seconds of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+    return median_times(fn, repeats, warmup)[0]
+
+
+def repeat_times(fn: Callable[[], object], min_time: float, min_reps: int = 3,
+                 max_reps: int | None = None, warmup: int = 1) -> list[float]:
+    """Wall-clock seconds of each call of ``fn()`` after ``warmup`` calls: at least ``min_reps``
+    calls and until ``min_time`` seconds are spent, at most ``max_reps`` calls."""
+    for _ in range(warmup):
+        fn()
+    times, start = [], time.perf_counter()
+    while max_reps is None or len(times) < max_reps:
+        if len(times) >= min_reps and time.perf_counter() - start >= min_time:
+            break
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def interleaved_medians(fns: dict[str, Callable[[], object]], repeats: int,
+                        warmup: int = 0) -> dict[str, float]:
+    """Median wall-clock seconds of each of ``fns`` over ``repeats`` rounds that call each once in
+    turn (so that a change of load hits all alike), after ``warmup`` such rounds."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for r in range(warmup + repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            if r >= warmup:
+                times[name].append(time.perf_counter() - start)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def command_line(script: str, argv: Sequence[str], drop: Sequence[str] = ("--write",)) -> str:
+    """``python scripts/<script> ARGS`` for a section of a results file: ``argv`` without empty
+    arguments and without the options ``drop`` and their value (where the file is written, not
+    what was measured)."""
+    args = [str(a) for a in argv if str(a)]
+    for flag in drop:
+        while flag in args:
+            i = args.index(flag)
+            del args[i:i + 2]
+    return (f"python scripts/{script} " + " ".join(args)).strip()
+
+
+def fmt_seconds(s: float) -> str:
+    """``s`` seconds as ``"1.5 h"``, ``"2.0 min"`` or ``"0.123 s"``."""
+    if s >= 3600:
+        return f"{s / 3600:,.1f} h"
+    if s >= 60:
+        return f"{s / 60:.1f} min"
+    return f"{s:.3g} s"
 
 
 def _headings(lines: list[str]) -> list[tuple[int, str]]:
