@@ -142,6 +142,13 @@ TRACKER_COLORS = {"video-local": "tab:red", "lht": "black", "video-global": "tab
                   "global-sensor-cost": "tab:green", "rejection": "tab:purple", "hybrid": "tab:cyan"}
 
 
+def tracker_label(name: str) -> str:
+    """A tracker's name with the thesis' label where it has one: ``"lht (LS)"``, ``"ikst (P)"``."""
+    from ..tracking.registry import LABELS
+
+    return f"{name} ({LABELS[name]})" if name in LABELS else name
+
+
 def plot_error_curves(curves: dict[str, torch.Tensor], sensor_names: list[str], path: Path,
                       fps: float, title: str = "", marks: dict[str, list[int]] | None = None) -> Path:
     """Error curves per sensor (Fig. 4.7 / 4.9 style): one panel per sensor, one line per tracker.
@@ -158,7 +165,7 @@ def plot_error_curves(curves: dict[str, torch.Tensor], sensor_names: list[str], 
     for s, ax in enumerate(axes[:, 0]):
         for k, (name, e) in enumerate(curves.items()):
             t = torch.arange(e.shape[0]) / fps
-            ax.plot(t, e[:, s], color=colors.get(name, f"C{k}"), lw=1, label=name)
+            ax.plot(t, e[:, s], color=colors.get(name, f"C{k}"), lw=1, label=tracker_label(name))
             frames = (marks or {}).get(name, [])
             if frames:
                 ax.plot([f / fps for f in frames], [1.0] * len(frames), "|", color=colors.get(name, f"C{k}"),
@@ -180,7 +187,7 @@ def plot_error_histogram(errors: dict[str, torch.Tensor], path: Path, bins: int 
     for k, (name, e) in enumerate(errors.items()):
         e = e.flatten()
         ax.hist(e[~torch.isnan(e)].numpy(), bins=bins, range=(0, 180), density=True, histtype="step",
-                lw=1.5, color=colors.get(name, f"C{k}"), label=name)
+                lw=1.5, color=colors.get(name, f"C{k}"), label=tracker_label(name))
     ax.set_xlabel("orientation error (deg)")
     ax.set_ylabel("normalised frequency")
     ax.set_yscale("log")

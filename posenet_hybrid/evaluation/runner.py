@@ -29,9 +29,16 @@ from pathlib import Path
 import torch
 
 from ..errors import ConfigError
-from ..tracking.registry import LABELS, make_tracker
+from ..tracking.registry import make_tracker
 from ..tracking.result import TrackResult
-from .report import evaluate_sequence, plot_error_curves, plot_error_histogram, sensor_errors, write_metrics
+from .report import (
+    evaluate_sequence,
+    plot_error_curves,
+    plot_error_histogram,
+    sensor_errors,
+    tracker_label,
+    write_metrics,
+)
 
 __all__ = ["Experiment", "Run", "evaluate_result", "headline_error", "run_experiment"]
 
@@ -189,7 +196,7 @@ class Experiment:
 
 
 def _label(tracker: str) -> str:
-    return f"{tracker} ({LABELS[tracker]})" if tracker in LABELS else tracker
+    return tracker_label(tracker)
 
 
 def _finite(x):
