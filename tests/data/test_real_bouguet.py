@@ -337,3 +337,52 @@ def test_one_camera_twice_and_no_files(tmp_path):
     (cal / "notes.txt").write_text("calibrated on Monday")
     with pytest.raises(FormatError, match=r"nor calibration toolbox file \(\*\.m\)"):
         read_opencv_calibration(cal)
+
+
+def _mutations(text: str, seed: int, n: int = 60):
+    """Damaged copies of ``text``: truncation, deleted/duplicated lines, bad numbers, byte flips."""
+    import re
+
+    g = np.random.default_rng(seed)
+    lines = text.splitlines(keepends=True)
+    nums = list(re.finditer(r"-?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?", text))
+    bad = ["NaN", "Inf", "-Inf", "1e308", "-1e308", "1e999", "1e-320", "0", "0x1F", "1_000", "", "[",
+           "]", "'", ";", "...", "%"]
+    for k in range(n):
+        kind = k % 5
+        if kind == 0:
+            yield text[:int(g.integers(0, len(text)))]
+        elif kind == 1:
+            i = int(g.integers(0, len(lines)))
+            yield "".join(lines[:i] + lines[i + 1:])
+        elif kind == 2:
+            i = int(g.integers(0, len(lines)))
+            yield "".join(lines[:i] + [lines[i]] * 2 + lines[i + 1:])
+        elif kind == 3:
+            m = nums[int(g.integers(0, len(nums)))]
+            yield text[:m.start()] + str(g.choice(bad)) + text[m.end():]
+        else:
+            b = bytearray(text.encode())
+            for _ in range(3):
+                b[int(g.integers(0, len(b)))] ^= 1 << int(g.integers(0, 8))
+            yield b.decode("utf-8", errors="replace")
+
+
+def test_damaged_toolbox_files_raise_format_error_or_read_a_valid_camera(tmp_path):
+    cal = tmp_path / "calibration"
+    cal.mkdir()
+    p = cal / "cam.m"
+    text = toolbox_text(*known_camera(seed=11))
+    ok = 0
+    for k, bad in enumerate(_mutations(text, seed=0, n=150)):
+        p.write_text(bad)
+        try:
+            calib = read_opencv_calibration(cal, {"cam": (W, H)})
+        except FormatError as e:
+            assert e.path == p, (k, str(e))
+            continue
+        ok += 1
+        for a in (calib.rig.K, calib.rig.R, calib.rig.t):
+            assert torch.isfinite(a).all(), k
+        assert calib.dist[0] is None or np.isfinite(calib.dist[0]).all()
+    assert 0 < ok < 150  # some damage is harmless (a comment), most is not
