@@ -96,6 +96,50 @@ def _table(per_seq: dict, key: str, fmt: str) -> list[str]:
     return [f"| {s} | " + " | ".join(format(per_seq[s][t][key], fmt) for t in LABELS) + " |" for s in per_seq]
 
 
+V2 = ("video-local", "lht", "video-global", "ikst")
+
+
+def _version_2(args, seqs: dict, lht: Path, ikst: Path) -> None:
+    """Benchmark v2: the main table (d_quat, MPJPE, fps) for L, LS, G, P after the body and start fit."""
+    from posenet_hybrid.body.shape import BodyShape
+
+    exp = run_experiment(seqs.values(), V2, out=args.out, frames=args.frames,
+                         configs={t: lht if t in LOCAL else ikst for t in V2},
+                         prepare={"body": "auto", "start": "auto"})
+    per_seq = {name: {t: exp.get(name, t).metrics for t in V2} for name in seqs}
+    fits = {}
+    for name, seq in seqs.items():
+        rep = exp.get(name, "ikst").result.info.get("prepare", {})
+        err = BodyShape.from_dict(rep["shape"]).errors(BodyShape.from_dict(seq.meta["body"]["subject"]))
+        fits[name] = {**err, "seconds": rep.get("seconds")}
+    (args.out / "summary.json").write_text(json.dumps({"sequences": per_seq, "body_fit": fits,
+                                                       "benchmark_version": 2}, indent=1))
+    cols = " | ".join(ALL_LABELS[t] for t in V2)
+    sep = "|---|" + "---:|" * len(V2)
+    tab = lambda key, fmt: "\n".join(
+        f"| {s} | " + " | ".join(format(per_seq[s][t][key], fmt) for t in V2) + " |" for s in per_seq)
+    avg = {t: sum(per_seq[s][t]["validation_mean_deg"] for s in per_seq) / len(per_seq) for t in V2}
+    files = " ".join(str(p) for p in args.mocap)
+    md = (f"Command: `python scripts/eval_ik_tracker.py --mocap {files} --out {args.out} "
+          f"--frames {args.frames} --version 2`\n\nOutdoor suite, benchmark v2: the template body and an "
+          "approximate start pose (BENCHMARK.md); body and start fitted first "
+          "(`posenet_hybrid.tracking.init.prepare`), errors over all frames including frame 0.\n\n"
+          f"d_quat (Eq. 5.40), degrees:\n\n| sequence | {cols} |\n{sep}\n"
+          f"{tab('validation_mean_deg', '.1f')}\n"
+          "| **average** | " + " | ".join(f"**{avg[t]:.1f}**" for t in V2) + " |\n\n"
+          "MPJPE (the fitted body's joints against the subject's), mm:\n\n"
+          f"| sequence | {cols} |\n{sep}\n"
+          f"{tab('mpjpe_mm', '.0f')}\n\nBody fit (mean relative error; seconds of the whole start):\n\n"
+          "| sequence | bone lengths % | radii % | height % | seconds |\n|---|---:|---:|---:|---:|\n"
+          + "\n".join(f"| {n} | {f['bone_length_percent']:.1f} | {f['radius_percent']:.1f} | "
+                      f"{f['height_percent']:.1f} | {f['seconds']:.1f} |" for n, f in fits.items()) + "\n")
+    (args.out / "summary.md").write_text(md)
+    print(md)
+    if args.write:
+        update_benchmarks_section(args.write, "IK sampling tracker (outdoor suite), benchmark v2", md,
+                                  record_machine=False)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mocap", nargs="+", required=True, type=Path)
@@ -106,6 +150,9 @@ def main(argv=None):
                     help="most proposals per row of Fig. 5.15b (scripts/bench_rejection.py)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--version", type=int, choices=(1, 2), default=1,
+                    help="benchmark version: 2 (template body, approximate start, both fitted first) "
+                         "runs the main table only, for L, LS, G and P")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -118,9 +165,12 @@ def main(argv=None):
     base = resolve(IKSTConfig, ikst).to_dict()
     seqs = {}
     for i, p in enumerate(args.mocap):
-        seq = make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i, frames=args.frames)
+        seq = make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i, frames=args.frames,
+                            version=args.version)
         seq.name = Path(p).stem
         seqs[seq.name] = seq
+    if args.version == 2:
+        return _version_2(args, seqs, lht, ikst)
     exp = run_experiment(seqs.values(), LABELS, out=args.out, frames=args.frames,
                          configs={t: lht if t in LOCAL else ikst for t in LABELS})
     per_seq = {name: {t: metrics(exp.get(name, t)) for t in LABELS} for name in seqs}

@@ -36,6 +36,17 @@ def _row(name: str, frames: int | None, v: dict, h: dict) -> str:
     return f"| {name} | {'' if frames is None else f'{frames} '}| " + " | ".join(cells) + " |"
 
 
+def _body_fit(seq, result) -> dict:
+    """Errors of the fitted body of ``result`` against the sequence's subject (benchmark v2)."""
+    from posenet_hybrid.body.shape import BodyShape
+
+    rep = result.info.get("prepare", {})
+    truth = BodyShape.from_dict(seq.meta["body"]["subject"])
+    err = BodyShape.from_dict(rep["shape"]).errors(truth) if "shape" in rep else {
+        "bone_length_percent": float("nan"), "radius_percent": float("nan"), "height_percent": float("nan")}
+    return {**err, "seconds": rep.get("seconds", float("nan"))}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mocap", nargs="+", required=True, type=Path)
@@ -46,6 +57,9 @@ def main(argv=None):
                     help="override tracker settings, e.g. per_camera=80")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest here)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--version", type=int, choices=(1, 2), default=1,
+                    help="benchmark version: 2 gives the trackers the template body and an approximate "
+                         "start, fitted first (posenet_hybrid.tracking.init.prepare)")
     ap.add_argument("--write", type=Path, help="update the section in this markdown file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -56,10 +70,12 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     seqs = []
     for i, path in enumerate(args.mocap):
-        seq = make_sequence(read_mocap(path), suite="indoor", seed=args.seed + i, frames=args.frames)
+        seq = make_sequence(read_mocap(path), suite="indoor", seed=args.seed + i, frames=args.frames,
+                            version=args.version)
         seq.name = Path(path).stem
         seqs.append(seq)
-    exp = run_experiment(seqs, TRACKERS, out=args.out, configs=dict.fromkeys(TRACKERS, cfg))
+    prep = {"body": "auto", "start": "auto"} if args.version == 2 else None
+    exp = run_experiment(seqs, TRACKERS, out=args.out, configs=dict.fromkeys(TRACKERS, cfg), prepare=prep)
     exp.plot_curves(args.out, curves="curves_{sequence}.png", histogram="histogram.png",
                     title="{sequence}: video-only (red) vs hybrid (black)")
     keys = ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "fps")
@@ -71,6 +87,13 @@ def main(argv=None):
     summary["thesis_table_4_1_average"] = THESIS
     summary["ratio_hybrid_over_video"] = avg["lht"]["mean_deg"] / avg["video-local"]["mean_deg"]
     summary["settings"] = cfg
+    summary["benchmark_version"] = args.version
+    fit_rows = []
+    if args.version == 2:
+        summary["body_fit"] = {s.name: _body_fit(s, exp.get(s.name, "lht").result) for s in seqs}
+        fit_rows = [f"| {n} | {f['bone_length_percent']:.1f} | {f['radius_percent']:.1f} | "
+                    f"{f['height_percent']:.1f} | {f['seconds']:.1f} |"
+                    for n, f in summary["body_fit"].items()]
     (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     rows = [_row(name, per["frames"], per["video-local"], per["lht"])
             for name, per in summary["sequences"].items()]
@@ -80,20 +103,28 @@ def main(argv=None):
     files = " ".join(str(p) for p in args.mocap)
     sets = "".join(f" {kv}" for kv in args.set)
     cmd = (f"python scripts/eval_local_tracker.py --mocap {files} --out {args.out} "
-           f"--frames {args.frames}" + (f" --set{sets}" if sets else ""))
-    md = (f"Command: `{cmd}`\n\nIndoor suite (BENCHMARK.md v1), errors against the noise-free "
+           f"--frames {args.frames}" + (f" --set{sets}" if sets else "")
+           + (f" --version {args.version}" if args.version != 1 else ""))
+    md = (f"Command: `{cmd}`\n\nIndoor suite (BENCHMARK.md v{args.version}), errors against the "
+          "noise-free "
           "truth: d_ang (Eq. 4.29) over the five tracking sensors, MPJPE over all joints; V = "
           "video-only local tracker, H = hybrid (λ = 0.5). fps on the 2-core CPU, "
           f"{args.threads} torch thread(s).\n\n"
           "| sequence | frames | µV (deg) | µH (deg) | σV | σH | τV(45) % | τH(45) % | MPJPE V (mm) "
           "| MPJPE H (mm) | fps V | fps H |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
           + "\n".join(rows) + f"\n\nµH / µV = {summary['ratio_hybrid_over_video']:.2f} "
-          "(thesis 0.44). Figures: `curves_<sequence>.png`, `histogram.png` in the output folder.\n")
+          "(thesis 0.44). Figures: `curves_<sequence>.png`, `histogram.png` in the output folder.\n"
+          + ("" if not fit_rows else
+             "\nBody fit (template → subject, from the first frames' silhouettes), mean relative error "
+             "over bones / radius groups, and the seconds of the whole start (search + fits):\n\n"
+             "| sequence | bone lengths % | radii % | height % | seconds |\n|---|---:|---:|---:|---:|\n"
+             + "\n".join(fit_rows) + "\n"))
     (args.out / "summary.md").write_text(md)
     print(md)
     if args.write:
-        update_benchmarks_section(args.write, "Local hybrid tracker (Table 4.1, indoor suite)", md,
-                                  record_machine=False)
+        title = "Local hybrid tracker (Table 4.1, indoor suite)" + (
+            f", benchmark v{args.version}" if args.version != 1 else "")
+        update_benchmarks_section(args.write, title, md, record_machine=False)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,64 @@
+"""Speed of the start without the truth: locate, start-pose search, pose fit, body fit (8 cameras).
+
+    python scripts/bench_bodyfit.py [--cameras 8] [--repeats 3] [--threads 2] [--write BENCHMARKS.md]
+
+A benchmark-version-2 indoor sequence of the built-in procedural walk (no external data):
+8 cameras at 320×240, the template body, an approximate start. Times ``prepare`` (the whole
+initialisation, ``posenet_hybrid.tracking.init``) with the default settings, stage by stage,
+median over repeats. The peer is one frame of the local hybrid tracker on the same sequence
+(the initialisation costs that many tracked frames); the goal of the issue is 10 s in all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import torch
+
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
+from posenet_hybrid.tracking.init import prepare
+from posenet_hybrid.tracking.registry import make_tracker
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--write", default=None, help="update this markdown file's section")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    seq = make_sequence(procedural_motion("walking", 0.6), "indoor", seed=3, frames=12, version=2)
+    runs = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        p = prepare(seq)
+        runs.append((time.perf_counter() - t0, p.report))
+    total = statistics.median(r[0] for r in runs)
+    rep = runs[0][1]
+    trk = make_tracker("lht", p.sequence)
+    res = trk.track(p.sequence, frames=6, progress=False)
+    frame_s = float(res.seconds[1:].median())
+    search = total - rep.get("fit_seconds", 0.0)
+    md = (f"Command: `{command_line('bench_bodyfit.py', argv)}`\n\n"
+          f"Benchmark v2 indoor, procedural walk, {seq.n_cameras} cameras 320×240, default settings, "
+          f"{args.threads} torch thread(s), median of {args.repeats}.\n\n"
+          "| stage | seconds |\n|---|---:|\n"
+          f"| locate + start-pose search + pose fit | {search:.2f} |\n"
+          f"| body + pose fit of the first frames | {rep.get('fit_seconds', 0.0):.2f} |\n"
+          f"| **prepare in all** | **{total:.2f}** |\n"
+          f"| peer: one lht frame (default settings) | {frame_s:.3f} |\n\n"
+          f"The initialisation costs {total / frame_s:.0f} tracked lht frames; goal 10 s "
+          f"({'met' if total <= 10 else 'not met'}).\n")
+    print(md)
+    if args.write:
+        update_benchmarks_section(args.write, "Body fit and start-pose search", md)
+
+
+if __name__ == "__main__":
+    main()
