@@ -17,15 +17,22 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def register(subparsers):
     p = subparsers.add_parser(NAME, help="run scripts/bench_*.py and rewrite BENCHMARKS.md")
-    p.add_argument("--quick", action="store_true", help="fewer sizes")
+    p.add_argument("--quick", action="store_true",
+                   help="fewer sizes, for the scripts that have a --quick mode (the others run as they are)")
     add_common(p)
     return p
 
 
+def has_quick_mode(script: Path) -> bool:
+    """Whether a benchmark script defines a ``--quick`` option."""
+    return '"--quick"' in script.read_text(encoding="utf-8")
+
+
 def bench_commands(root: Path, quick: bool) -> list[list[str]]:
-    """One command line per ``root/scripts/bench_*.py`` (sorted), each writing ``BENCHMARKS.md``."""
+    """One command line per ``root/scripts/bench_*.py`` (sorted), each writing ``BENCHMARKS.md``;
+    ``quick`` adds ``--quick`` to the scripts that have it."""
     out = root / "BENCHMARKS.md"
-    return [[sys.executable, str(s), "--write", str(out)] + (["--quick"] if quick else [])
+    return [[sys.executable, str(s), "--write", str(out)] + (["--quick"] if quick and has_quick_mode(s) else [])
             for s in sorted((root / "scripts").glob("bench_*.py"))]
 
 
