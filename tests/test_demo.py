@@ -33,17 +33,35 @@ def test_quick_demo(tmp_path):
     for m in tracking.values():
         assert math.isfinite(m["mpjpe_mm"]) and math.isfinite(m["mean_deg"])
         assert m["mpjpe_mm"] < 1000  # a tracker that ran away would be far off
-    assert (out / "error_curves.png").stat().st_size > 10_000
+    for suite in ("indoor", "outdoor"):  # both suites' error curves
+        assert (out / f"error_curves_{suite}_walking.png").stat().st_size > 10_000
+        assert f"](error_curves_{suite}_walking.png)" in report
     assert "## Tracking" in report
+    # the preamble: the command, the trackers with the thesis' names, the numbers in words
+    assert f"`posenet-hybrid demo --out {out} --quick`" in report
+    for words in ("`video-local` (L)", "`lht` (LS)", "`video-global` (G)", "`ikst` (P)",
+                  "*MPJPE* (mm): mean per-joint position error", "*pass checks*",
+                  "*What is good*"):
+        assert words in report, words
+    assert "-0.000" not in report and "](BENCHMARK.md" not in report
+    assert "| pass |" in report and "**fail**" not in report
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<table>" in html
+    assert "<title>posenet_hybrid demo</title>" in html
     import cv2
 
     for stem in ("tracked_indoor_lht", "tracked_outdoor_ikst"):
         tracked = read_bvh(out / f"{stem}.bvh")
         assert len(tracked) == tracking[stem.replace("tracked_", "").replace("_", "/")]["frames"]
         cap = cv2.VideoCapture(str(out / f"{stem}.mp4"))
-        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(tracked)
+        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == len(tracked)  # every tracked frame
+        assert (out / f"{stem}.webm").stat().st_size > 1000
+        assert f'<source src="{stem}.mp4" type="video/mp4">' in html
+        # the tracked BVH is read back as thesis31 by every command that takes mocap
+        from posenet_hybrid.body.formats import read_motion
+        from posenet_hybrid.body.presets import is_thesis31
+
+        assert is_thesis31(read_motion(out / f"{stem}.bvh").skeleton)
     bits = json.loads((out / "posebits.json").read_text())
     for k in ("accuracy_mean", "accuracy_constant_mean", "error_mm_selected", "error_mm_no_posebits", "fps"):
         assert isinstance(bits[k], float) and math.isfinite(bits[k]), (k, bits[k])

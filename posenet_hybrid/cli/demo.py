@@ -26,10 +26,12 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from ..demo import DemoSettings, run_demo
+    from ..demo import DemoSettings, demo_command, run_demo
     from ..settings import resolve
 
     settings = resolve(DemoSettings, args.config, args.set)
-    report = run_demo(out=args.out, quick=args.quick, device=args.device, config=settings)
+    command = demo_command(args.out, args.quick, args.device, args.config, args.set)
+    report = run_demo(out=args.out, quick=args.quick, device=args.device, config=settings,
+                      command=command)
     print(f"report: {report}")
     return 0

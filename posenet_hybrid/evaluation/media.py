@@ -34,27 +34,37 @@ from ..errors import PosenetWarning, ShapeError
 GREY, AGREE, MODEL_ONLY = (90, 90, 90), (60, 200, 60), (40, 40, 220)   # BGR
 
 
-def overlay_frames(silhouettes: torch.Tensor, model: torch.Tensor, max_cameras: int = 4) -> np.ndarray:
-    """Tiled overlay images ``(T, H, W·C', 3)`` uint8 BGR of observed vs model silhouettes.
+def overlay_frames(silhouettes: torch.Tensor, model: torch.Tensor, max_cameras: int = 4,
+                   columns: int | None = None) -> np.ndarray:
+    """Tiled overlay images ``(T, rows·H, columns·W, 3)`` uint8 BGR of observed vs model silhouettes.
 
     Args:
         silhouettes: ``(T, C, H, W)`` observed masks (bool).
         model: ``(T, C, H, W)`` masks of the tracked body rendered in the same cameras.
         max_cameras: cameras shown (the first ``C' = min(C, max_cameras)``).
+        columns: tiles per row (default ``C'``: one row); rows fill left to right, top to bottom
+            (unused tiles black). A white line separates the tiles.
     """
     if silhouettes.shape != model.shape or silhouettes.dim() != 4:
         raise ShapeError(f"silhouettes and model must both be (T, C, H, W), got {tuple(silhouettes.shape)} "
                          f"and {tuple(model.shape)}")
     C = min(silhouettes.shape[1], max_cameras)
+    cols = C if columns is None else max(1, min(int(columns), C))
+    rows = -(-C // cols)
     obs = silhouettes[:, :C].bool().numpy()
     mod = model[:, :C].bool().numpy()
     T, _, H, W = obs.shape
-    img = np.zeros((T, C, H, W, 3), np.uint8)
-    img[obs] = GREY
-    img[mod & obs] = AGREE
-    img[mod & ~obs] = MODEL_ONLY
+    img = np.zeros((T, rows * cols, H, W, 3), np.uint8)
+    tiles = img[:, :C]
+    tiles[obs] = GREY
+    tiles[mod & obs] = AGREE
+    tiles[mod & ~obs] = MODEL_ONLY
+    img[:, :C] = tiles
     img[:, :, :, -1] = 255                       # a white line between the cameras
-    return img.transpose(0, 2, 1, 3, 4).reshape(T, H, C * W, 3)
+    if rows > 1:
+        img[:, :, -1, :] = 255
+    img = img.reshape(T, rows, cols, H, W, 3).transpose(0, 1, 3, 2, 4, 5)
+    return img.reshape(T, rows * H, cols * W, 3)
 
 
 def ffmpeg_exe() -> str | None:
@@ -68,9 +78,18 @@ def ffmpeg_exe() -> str | None:
         return shutil.which("ffmpeg")
 
 
-#: height (pixels) of the title bar :func:`label_frames` adds above the frames
-BAR = 44
 _FONT = 0  # cv2.FONT_HERSHEY_SIMPLEX
+
+
+def _font_scale(width: int) -> float:
+    """OpenCV font scale for a video ``width`` pixels wide: text about 13 px high when the video
+    is shown about 1000 px wide (a report page), never smaller than scale 0.5."""
+    return max(0.5, 0.6 * width / 1000)
+
+
+def bar_height(width: int) -> int:
+    """Height (pixels) of the title bar :func:`label_frames` adds above frames ``width`` wide."""
+    return int(round(28 * _font_scale(width) / 0.5))
 
 
 def _ascii(text: str) -> str:
@@ -80,41 +99,57 @@ def _ascii(text: str) -> str:
     return text.encode("ascii", "ignore").decode()
 
 
-def label_frames(frames: np.ndarray, title: str = "", tile_labels=(), fps: float | None = None
-                 ) -> np.ndarray:
-    """``frames (T, H, W, 3)`` uint8 BGR with a title bar of :data:`BAR` pixels drawn above them:
-    line 1 ``title`` and ``frame t/T`` (with the time at ``fps``), line 2 one label per
-    tile (``tile_labels``: the tiles split the width equally, e.g. camera names). Text is
-    drawn in ASCII (``·`` as ``-``, ``°`` as ``deg``)."""
+def label_frames(frames: np.ndarray, title: str = "", tile_labels=(), fps: float | None = None,
+                 grid: tuple[int, int] | None = None) -> np.ndarray:
+    """``frames (T, H, W, 3)`` uint8 BGR with a title bar (:func:`bar_height`) above them:
+    ``title`` and ``frame t/T`` (with its time at ``fps``, the sequence's rate); each tile's
+    label (``tile_labels``, e.g. camera names; tiles in a ``grid`` of ``(rows, columns)``,
+    default one row) in its top-left corner on a dark box. The font grows with the width, so
+    the text stays readable where the video is shown at page width. Text is drawn in ASCII
+    (``·`` as ``-``, ``°`` as ``deg``)."""
     import cv2
 
     T, H, W, _ = frames.shape
-    out = np.zeros((T, H + BAR, W, 3), np.uint8)
-    out[:, :BAR] = (45, 45, 45)
-    out[:, BAR:] = frames
+    fs = _font_scale(W)
+    bar, th = bar_height(W), max(1, int(round(fs * 2)))
+    out = np.zeros((T, H + bar, W, 3), np.uint8)
+    out[:, :bar] = (45, 45, 45)
+    out[:, bar:] = frames
     n = len(tile_labels)
+    rows, cols = grid or (1, max(n, 1))
+    base = int(round(bar * 0.68))
     for t in range(T):
         img = out[t]
         clock = f"frame {t + 1}/{T}" + (f"  {t / fps:5.2f} s" if fps else "")
-        (cw, _), _ = cv2.getTextSize(clock, _FONT, 0.5, 1)
-        cv2.putText(img, _ascii(title), (6, 17), _FONT, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-        cv2.putText(img, clock, (max(W - cw - 6, 0), 17), _FONT, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
-        for c, name in enumerate(tile_labels):
-            cv2.putText(img, _ascii(str(name)), (c * W // n + 6, 37), _FONT, 0.45, (200, 200, 200), 1,
+        (cw, _), _ = cv2.getTextSize(clock, _FONT, fs, th)
+        cv2.putText(img, _ascii(title), (8, base), _FONT, fs, (255, 255, 255), th, cv2.LINE_AA)
+        cv2.putText(img, clock, (max(W - cw - 8, 0), base), _FONT, fs, (255, 255, 255), th,
+                    cv2.LINE_AA)
+        for k, name in enumerate(tile_labels):
+            r, c = divmod(k, cols)
+            text = _ascii(str(name))
+            (tw, tht), _ = cv2.getTextSize(text, _FONT, 0.85 * fs, th)
+            x, y = c * W // cols + 6, bar + r * H // rows + 6
+            cv2.rectangle(img, (x - 3, y - 3), (x + tw + 3, y + tht + 6), (30, 30, 30), -1)
+            cv2.putText(img, text, (x, y + tht + 1), _FONT, 0.85 * fs, (230, 230, 230), th,
                         cv2.LINE_AA)
     return out
 
 
 def write_overlay_video(path: str | Path, frames: np.ndarray, fps: float, scale: int = 2,
-                        title: str = "", tile_labels=(), webm: bool = True) -> Path:
-    """Write ``frames (T, H, W, 3)`` uint8 BGR as a video, each pixel ``scale``×``scale``.
+                        title: str = "", tile_labels=(), webm: bool = True,
+                        grid: tuple[int, int] | None = None, clock_fps: float | None = None) -> Path:
+    """Write ``frames (T, H, W, 3)`` uint8 BGR as a video at ``fps`` frames per second, each
+    pixel ``scale``×``scale``.
 
-    With a ``title`` or ``tile_labels`` a title bar is drawn into the frames
-    (:func:`label_frames`, after scaling, so the text is sharp). The MP4 is H.264 (baseline
-    profile, ``yuv420p``, ``+faststart``) and, with ``webm``, ``path`` with ``.webm`` is
-    written too (VP9), both by one ffmpeg process (:func:`ffmpeg_exe`). Without ffmpeg the
-    MP4 is OpenCV's ``mp4v`` (MPEG-4 part 2, which web browsers do not play) and a
-    :class:`~posenet_hybrid.errors.PosenetWarning` says so; no WebM then.
+    With a ``title`` or ``tile_labels`` a title bar and the tiles' labels are drawn into the
+    frames (:func:`label_frames`, after scaling, so the text is sharp; ``grid`` the tiles'
+    ``(rows, columns)``; the clock at ``clock_fps``, the sequence's rate, default ``fps``).
+    The MP4 is H.264 (baseline profile, ``yuv420p``, ``+faststart``) and, with ``webm``,
+    ``path`` with ``.webm`` is written too (VP9), both by one ffmpeg process
+    (:func:`ffmpeg_exe`). Without ffmpeg the MP4 is OpenCV's ``mp4v`` (MPEG-4 part 2, which
+    web browsers do not play) and a :class:`~posenet_hybrid.errors.PosenetWarning` says so;
+    no WebM then.
 
     Returns:
         the MP4's path.
@@ -132,7 +167,7 @@ def write_overlay_video(path: str | Path, frames: np.ndarray, fps: float, scale:
     big = np.stack([cv2.resize(f, (W, H), interpolation=cv2.INTER_NEAREST) for f in frames]) \
         if scale != 1 else frames
     if title or len(tile_labels):
-        big = label_frames(big, title, tile_labels, fps)
+        big = label_frames(big, title, tile_labels, clock_fps or fps, grid)
     # yuv420p needs even sizes: pad a black row/column where odd
     pad_h, pad_w = big.shape[1] % 2, big.shape[2] % 2
     if pad_h or pad_w:
@@ -187,8 +222,8 @@ def video_html(mp4: str | Path, caption: str = "", base: str | Path | None = Non
         sources.append(f'<source src="{rel(webm)}" type="video/webm">')
         links.append(f'<a href="{rel(webm)}">{_html.escape(webm.name)}</a> (VP9)')
     cap = (_html.escape(caption) + " " if caption else "") + "Files: " + ", ".join(links) + "."
-    return (f'<figure class="video"><video controls loop muted playsinline preload="auto" '
-            f'width="100%">{"".join(sources)}Your browser does not play these videos: '
+    return (f'<figure class="video"><video controls loop muted playsinline preload="auto">'
+            f'{"".join(sources)}Your browser does not play these videos: '
             f'{", ".join(links)}.</video><figcaption>{cap}</figcaption></figure>')
 
 
@@ -231,7 +266,7 @@ def markdown_to_html(markdown_text: str, base: str | Path, title: str | None = N
              "color:#222}table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;"
              "padding:3px 8px;text-align:right}th{background:#f3f3f3}td:first-child,th:first-child"
              "{text-align:left}img{max-width:100%}code{background:#f3f3f3;padding:1px 3px}"
-             "figure.video{margin:1em 0}figure.video video{background:#000;max-width:100%}"
+             "figure.video{margin:1em 0}figure.video video{background:#000;width:100%;max-width:900px}"
              "figcaption{font-size:.9em;color:#444}")
     return (f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
             f"<meta name='viewport' content='width=device-width, initial-scale=1'>"

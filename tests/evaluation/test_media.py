@@ -10,9 +10,9 @@ import torch
 from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.evaluation.media import (
     AGREE,
-    BAR,
     GREY,
     MODEL_ONLY,
+    bar_height,
     markdown_to_html,
     overlay_frames,
     video_html,
@@ -35,6 +35,12 @@ def test_overlay_colours_every_pixel_class():
             assert (tile[~o & m] == MODEL_ONLY).all() and (tile[~o & ~m] == 0).all()
     with pytest.raises(ShapeError):
         overlay_frames(obs, mod[:, :1])
+    # a grid of 2 columns: 3 cameras in 2 rows, the fourth tile black
+    obs3, mod3 = obs[:, :1].repeat(1, 3, 1, 1), mod[:, :1].repeat(1, 3, 1, 1)
+    grid = overlay_frames(obs3, mod3, columns=2)
+    assert grid.shape == (3, 40, 60, 3)
+    assert (grid[:, 20:39, 30:59] == 0).all()
+    np.testing.assert_array_equal(grid[:, 20:39, :29], overlay_frames(obs3, mod3)[:, :19, :29])
 
 
 def test_mp4_reads_back(tmp_path):
@@ -90,11 +96,13 @@ def test_video_is_h264_with_a_vp9_webm_and_labels(tmp_path):
     assert _codec(path) == "h264" and _codec(path.with_suffix(".webm")) == "vp9"
     cap = cv2.VideoCapture(str(path))
     ok, first = cap.read()
+    BAR = bar_height(192)
     assert ok and first.shape == (72 + BAR, 192, 3)            # a title bar above the frames
     assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
     bar = first[:BAR]
     assert (bar.max(-1) > 150).sum() > 50                      # text drawn into the bar
-    assert abs(int(first[BAR + 24, 40, 1]) - AGREE[1]) < 40    # the picture below it
+    assert abs(int(first[BAR + 30, 50, 1]) - AGREE[1]) < 40    # the picture below it
+    assert bar_height(1280) > bar_height(640) >= BAR           # text grows with the width
 
 
 def test_without_ffmpeg_mp4v_and_a_clear_warning(tmp_path, monkeypatch):
