@@ -432,7 +432,8 @@ def _preamble(command: str, quick: bool, device: str) -> list[str]:
         "indoors LS 5.2° vs L 30.4° (MPJPE 42 vs 67 mm; the thesis' MPI08 study: 13.5° vs 30.3°) "
         "and outdoors P 13.3° vs G 69.4° (the thesis: P 10.8°). This demo's sequences are short "
         "(a second or less), so differences are smaller than over long sequences.",
-        "- The kinematics table's last columns are *pass checks*, not measurements: bone lengths "
+        "- The kinematics table's drift, lowest-point and Jacobian columns are *pass checks*, not "
+        "measurements: bone lengths "
         "must not change while the body moves, the feet stand on the ground (lowest point 0 m) and "
         "the analytic Jacobian must equal autograd's. Values around 1e-16 are floating-point "
         "round-off, i.e. exactly right; the check passes below 1e-9.", ""]
@@ -493,7 +494,8 @@ def run_demo(out: Path | str = "runs/demo", quick: bool = False, device: str = "
              "## The body model in motion", "",
              f"Body: thesis31 ({skel.n_bones} bones, {skel.pose_dim} DoF), {len(motions)} procedural "
              f"motions at {motions[0].fps:g} fps. Forward kinematics (FK) of all frames in one "
-             "batched call; the last three columns are pass checks (see above).", "",
+             "batched call; bone-length drift, lowest point and the Jacobian difference are pass checks "
+             "(see above).", "",
              "| motion | frames | FK of all frames (ms) | bone-length drift (m) | lowest point (m) "
              "| max abs(J_analytic − J_autograd) | checks |",
              "|---|---:|---:|---:|---:|---:|:---:|"]
