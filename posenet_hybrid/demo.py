@@ -210,8 +210,8 @@ def _comment(suite: str, rows: dict, base: str, hybrid: str) -> str:
                 f"away: {eh:.1f}° and {h['mpjpe_mm']:.0f} mm (the thesis' Fig. 5.14: P 10.8°, "
                 "well below G).")
     return (f"On this short walk {B} stays near {H} ({eb:.1f}° vs {eh:.1f}° on the validation "
-            f"sensors): video-only global tracking fails outdoors over longer sequences (on real "
-            f"mocap, RESULTS.md: G 69.4°, P 13.3°).")
+            f"sensors), as on real mocap over 60 frames (RESULTS.md: G 14.8°, P 13.1°; P's MPJPE is "
+            f"lower on 2 of the 4 sequences).")
 
 
 def _tracked_outputs(out: Path, runs: list) -> list[str]:
@@ -430,7 +430,7 @@ def _preamble(command: str, quick: bool, device: str) -> list[str]:
         "- *What is good*: a few degrees and a few centimetres mean the tracked body follows the "
         "truth; tens of degrees mean limbs in the wrong place. On real mocap this project measures "
         "indoors LS 5.2° vs L 30.4° (MPJPE 42 vs 67 mm; the thesis' MPI08 study: 13.5° vs 30.3°) "
-        "and outdoors P 13.3° vs G 69.4° (the thesis: P 10.8°). This demo's sequences are short "
+        "and outdoors P 13.1° vs G 14.8° (the thesis: P 10.8°). This demo's sequences are short "
         "(a second or less), so differences are smaller than over long sequences.",
         "- The kinematics table's drift, lowest-point and Jacobian columns are *pass checks*, not "
         "measurements: bone lengths "
