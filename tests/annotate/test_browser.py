@@ -8,13 +8,10 @@ skips with the reason.
 
 import csv
 import json
-import os
-import shutil
 import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 import urllib.request
 from pathlib import Path
@@ -29,7 +26,6 @@ from posenet_hybrid.posebits.definitions import THESIS_POOL
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = os.environ.get("POSENET_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 HTML_QUESTION = '<img src=x onerror="window.__xss=1">Is the <b>head</b> up?'
@@ -85,19 +81,9 @@ def started():
 
 
 @pytest.fixture
-def browser():
-    pw = pytest.importorskip("playwright.sync_api", reason="the playwright package is not "
-                             "installed (pip install playwright)")
-    if not Path(CHROMIUM).is_file():
-        pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install -y chromium)")
-    with pw.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-        try:
-            ctx = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM,
-                                                       headless=True, args=ARGS)
-        except Exception as e:  # noqa: BLE001 - a browser that cannot start is unavailable
-            pytest.skip(f"Chromium at {CHROMIUM} does not start: {e}")
+def browser(launch_chromium):
+    with launch_chromium(ARGS) as ctx:
         yield ctx
-        ctx.close()
 
 
 def answer_page(page, start: int, n: int) -> list[str]:

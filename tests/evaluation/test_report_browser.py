@@ -7,9 +7,6 @@ Debian's chromium decodes H.264 (``canPlayType('video/mp4; codecs="avc1.42E01E"'
 WebM source, which every Chromium decodes, is checked instead.
 """
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +14,6 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-CHROMIUM = os.environ.get("POSENET_CHROMIUM") or shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
         "--disable-background-networking", "--disable-component-update", "--disable-sync",
         "--autoplay-policy=no-user-gesture-required"]
@@ -25,23 +21,13 @@ H264 = 'video/mp4; codecs="avc1.42E01E"'
 
 
 @pytest.fixture
-def page():
-    pw = pytest.importorskip("playwright.sync_api", reason="the playwright package is not "
-                             "installed (pip install playwright)")
-    if not Path(CHROMIUM).is_file():
-        pytest.skip(f"no Chromium at {CHROMIUM} (apt-get install -y chromium)")
-    with pw.sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-        try:
-            ctx = p.chromium.launch_persistent_context(profile, executable_path=CHROMIUM,
-                                                       headless=True, args=ARGS)
-        except Exception as e:  # noqa: BLE001 - a browser that cannot start is unavailable
-            pytest.skip(f"Chromium at {CHROMIUM} does not start: {e}")
+def page(launch_chromium):
+    with launch_chromium(ARGS) as ctx:
         pg = ctx.new_page()
         errors = []
         pg.on("pageerror", lambda e: errors.append(str(e)))
         yield pg
-        ctx.close()
-        assert not errors
+    assert not errors
 
 
 DECODED = """async (src) => {
