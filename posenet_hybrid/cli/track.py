@@ -71,22 +71,10 @@ def tracker_settings(tracker: str, config=None, overrides=()) -> dict:
 def body_option(value: str):
     """``--body``: a mode of :data:`~posenet_hybrid.tracking.init.BODY_MODES`, or a body.json file
     holding ``{"shape": ...}`` (as a fit writes it) read as a BodyShape."""
-    from ..body.shape import BodyShape
-    from ..data.sequence import read_json
-    from ..errors import FormatError, ShapeError
+    from ..data.real_body import read_body_shape
     from ..tracking.init import BODY_MODES
 
-    if value in BODY_MODES:
-        return value
-    path = Path(value)
-    d = read_json(path)
-    if not isinstance(d, dict) or "shape" not in d:
-        raise FormatError(path, f"--body: expected one of {', '.join(BODY_MODES)} or a body.json with "
-                                f"a 'shape' field (as posenet-hybrid fit-body writes it)")
-    try:
-        return BodyShape.from_dict(d["shape"])
-    except ShapeError as e:
-        raise FormatError(path, f"field 'shape': {e}") from None
+    return value if value in BODY_MODES else read_body_shape(Path(value))
 
 
 def frames_note(frames: int, fps: float, prepare: dict | None = None) -> str:

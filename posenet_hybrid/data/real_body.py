@@ -60,8 +60,8 @@ from ..errors import FormatError, PosenetError, PosenetWarning, ShapeError
 from ..geometry import quaternion, se3, so3
 from .sequence import read_json
 
-__all__ = ["read_body", "read_radius_scale", "start_pose_is_exact", "read_start_pose", "write_body_json",
-           "START_POSE_FILES"]
+__all__ = ["read_body", "read_body_shape", "read_radius_scale", "start_pose_is_exact", "read_start_pose",
+           "write_body_json", "START_POSE_FILES"]
 
 START_POSE_FILES = ("start_pose.npy", "start_pose.json", "start_pose.bvh")
 _LIMIT_SLACK = 1e-6
@@ -95,6 +95,17 @@ def _body_shape(path: Path, d: dict):
         return BodyShape.from_dict(d["shape"])
     except (ShapeError, TypeError, ValueError) as e:
         raise FormatError(path, f"field 'shape': {e}") from None
+
+
+def read_body_shape(path: str | Path):
+    """The :class:`~posenet_hybrid.body.shape.BodyShape` of a body.json holding ``{"shape": {...}}``
+    (as a body fit writes it); FormatError naming the file otherwise."""
+    path = Path(path)
+    d = read_json(path)
+    if not isinstance(d, dict) or "shape" not in d:
+        raise FormatError(path, "expected a body.json with a 'shape' field (as posenet-hybrid "
+                                "fit-body writes it)")
+    return _body_shape(path, d)
 
 
 def read_radius_scale(directory: str | Path) -> dict[str, float] | None:
