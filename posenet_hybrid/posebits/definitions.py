@@ -25,6 +25,19 @@ positions and compares it with a threshold:
    ``left × up``. ``direction`` picks the normal (``left``/``right``,
    ``above``/``below``, ``front``/``behind``); the bit is ``feature > t``,
    with ``t = 0`` the half-space test of the thesis.
+4. ``"camera"`` — camera-relative (not in the thesis; issue 15): the bit depends on the
+   view, so it tells a pose from its left–right mirror turned by 180°, which unlabelled
+   2D joints under an orthographic camera cannot (the mirror ambiguity). ``direction``
+   ``"nearer"``: joint ``A`` is closer to the camera than joint ``B`` along the camera's
+   viewing axis, feature ``(p_A − p_B)·c / H`` with ``c`` the unit vector towards the
+   camera; ``"facing"``: the person faces the camera, feature ``f·c`` (a cosine) with ``f``
+   the body's forward axis (``left × up`` of the hips line ``right_hip → left_hip`` and the
+   torso ``root → neck``, as for relative posebits), joints ``("left_hip", "right_hip")``.
+   The joints are given in the frame of the estimator's camera
+   (:mod:`.estimate`: the camera on the +x axis looking along −x, so ``c = +x``) unless
+   ``toward_camera`` is passed. :func:`camera_vectors` returns the vectors whose dot
+   product with ``c`` is the feature, so the estimator evaluates the bits of every
+   (pose, yaw) hypothesis without forward kinematics.
 
 Joint positions use the world frame of :func:`~posenet_hybrid.body.presets.thesis31`
 (x forward, y left, z up, metres). :func:`evaluate` is batched: one vectorised
@@ -45,8 +58,12 @@ from ..body.skeleton import Skeleton
 from ..errors import ShapeError
 from ..geometry.vector import safe_norm
 
-KINDS = ("distance", "angle", "relative")
+KINDS = ("distance", "angle", "relative", "camera")
+#: The kinds that depend on the pose alone (the thesis' three): the MoCap classes use these.
+BODY_KINDS = ("distance", "angle", "relative")
 DIRECTIONS = ("left", "right", "above", "below", "front", "behind")
+#: Directions of camera-relative posebits.
+CAMERA_DIRECTIONS = ("nearer", "facing")
 
 #: Joints whose relative-position plane takes its *left* axis from the shoulders line
 #: (all other anchors use the hips line).
@@ -60,14 +77,16 @@ class Posebit:
 
     Attributes:
         name: unique identifier, e.g. ``"right_wrist_above_hips"``.
-        kind: ``"distance"``, ``"angle"`` or ``"relative"``.
-        joints: joint names: ``(A, B)`` for distance and relative, ``(A, B, C)`` (bend at
-            ``B``) or ``(A, B)`` (tilt of ``A→B`` from vertical) for angle.
-        threshold: distance: fraction of body height; angle: radians; relative: signed
-            offset along the plane normal as a fraction of body height (0 = the plane).
+        kind: ``"distance"``, ``"angle"``, ``"relative"`` or ``"camera"``.
+        joints: joint names: ``(A, B)`` for distance, relative and camera, ``(A, B, C)``
+            (bend at ``B``) or ``(A, B)`` (tilt of ``A→B`` from vertical) for angle.
+        threshold: distance: fraction of body height; angle: radians; relative and camera
+            "nearer": signed offset as a fraction of body height (0 = the plane); camera
+            "facing": cosine between the body's forward axis and the direction to the camera.
         greater: the bit is true when the feature is above the threshold (``False``: below;
-            e.g. "close to", "upright"). Relative posebits always use ``True``.
-        direction: relative posebits only: one of :data:`DIRECTIONS`.
+            e.g. "close to", "upright"). Relative and camera posebits always use ``True``.
+        direction: relative posebits: one of :data:`DIRECTIONS`; camera posebits: one of
+            :data:`CAMERA_DIRECTIONS`.
         question: the question in plain words, as shown to annotators (§6.6).
     """
 
@@ -85,13 +104,15 @@ class Posebit:
         n = len(self.joints)
         if self.kind == "angle" and n not in (2, 3) or self.kind != "angle" and n != 2:
             raise ShapeError(f"posebit {self.name!r}: wrong number of joints ({n}) for {self.kind}")
-        if self.kind == "relative":
-            if self.direction not in DIRECTIONS:
-                raise ShapeError(f"posebit {self.name!r}: direction must be one of {DIRECTIONS}")
+        if self.kind in ("relative", "camera"):
+            allowed = DIRECTIONS if self.kind == "relative" else CAMERA_DIRECTIONS
+            if self.direction not in allowed:
+                raise ShapeError(f"posebit {self.name!r}: direction must be one of {allowed}")
             if not self.greater:
-                raise ShapeError(f"posebit {self.name!r}: relative posebits use greater=True")
+                raise ShapeError(f"posebit {self.name!r}: {self.kind} posebits use greater=True")
         elif self.direction is not None:
-            raise ShapeError(f"posebit {self.name!r}: only relative posebits have a direction")
+            raise ShapeError(f"posebit {self.name!r}: only relative and camera posebits have a "
+                             "direction")
         if not math.isfinite(self.threshold):
             raise ShapeError(f"posebit {self.name!r}: threshold must be finite")
 
@@ -129,17 +150,64 @@ def _check(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton
                 raise ShapeError(f"posebit {p.name!r}: no joint {j!r} in skeleton {skeleton.name!r}")
 
 
-def features(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+def is_camera(posebit: Posebit) -> bool:
+    """Whether ``posebit`` is camera-relative (its value depends on the view)."""
+    return posebit.kind == "camera"
+
+
+def camera_vectors(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton
+                   ) -> torch.Tensor:
+    """``(B, m, 3)`` vectors ``v_i`` of camera posebits: the feature is ``v_i · c`` for the unit
+    vector ``c`` towards the camera (``"nearer"``: ``(p_A − p_B) / H``, ``"facing"``: the
+    body's forward axis; see the module docstring).
+
+    Args:
+        posebits: ``m`` posebits, all of kind ``"camera"``.
+        joints: ``(B, J, 3)`` joint positions (m).
+        skeleton: joint names and body size.
+    """
+    _check(posebits, joints, skeleton)
+    bad = [p.name for p in posebits if not is_camera(p)]
+    if bad:
+        raise ShapeError(f"camera_vectors needs camera posebits, got {bad}")
+    B, m = joints.shape[0], len(posebits)
+    out = joints.new_zeros(B, m, 3)
+    H = body_size(skeleton)
+    idx = skeleton.joint_index
+    near = [i for i, p in enumerate(posebits) if p.direction == "nearer"]
+    if near:
+        a = torch.tensor([idx(posebits[i].joints[0]) for i in near], device=joints.device)
+        b = torch.tensor([idx(posebits[i].joints[1]) for i in near], device=joints.device)
+        out[:, near] = (joints[:, a] - joints[:, b]) / H
+    face = [i for i, p in enumerate(posebits) if p.direction == "facing"]
+    if face:
+        P = joints
+        fwd = []
+        for i in face:
+            lj, rj = posebits[i].joints
+            left = _unit(P[:, idx(lj)] - P[:, idx(rj)])
+            t = P[:, idx("neck")] - P[:, idx("root")]
+            up = _unit(t - (t * left).sum(-1, keepdim=True) * left)
+            fwd.append(torch.cross(left, up, dim=-1))
+        out[:, face] = torch.stack(fwd, 1)
+    return out
+
+
+def features(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton,
+             toward_camera: torch.Tensor | None = None) -> torch.Tensor:
     """Continuous posebit features ``(B, m)`` of poses ``joints`` ``(B, J, 3)`` (§6.3.1).
 
-    Distance and relative features are fractions of the body size :func:`body_size`;
-    angle features are radians (see the module docstring). One vectorised computation
-    per kind, no loop over the batch.
+    Distance, relative and camera "nearer" features are fractions of the body size
+    :func:`body_size`; angle features are radians, camera "facing" a cosine (see the
+    module docstring). One vectorised computation per kind, no loop over the batch.
 
     Args:
         posebits: ``m`` posebits.
         joints: ``(B, J, 3)`` joint positions (m) in the skeleton's joint order.
         skeleton: gives the joint names and the body size.
+        toward_camera: camera posebits only: ``(3,)`` or ``(B, 3)`` unit vector from the person
+            towards the camera in the frame of ``joints`` (default ``+x``, the estimator's
+            camera, :mod:`.estimate`).
 
     Returns:
         ``(B, m)`` features in the dtype of ``joints``.
@@ -187,16 +255,24 @@ def features(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skelet
         normal = normal[:, torch.arange(len(cols), device=dev), which]  # (B, m_r, 3)
         d = ((gather(bits, 0) - gather(bits, 1)) * normal).sum(-1)
         out[:, cols] = sign * d / H
+    cols, bits = select("camera")
+    if cols:
+        c = joints.new_tensor([1.0, 0.0, 0.0]) if toward_camera is None else toward_camera.to(joints)
+        if c.shape not in ((3,), (B, 3)):
+            raise ShapeError(f"toward_camera must have shape (3,) or ({B}, 3), got {tuple(c.shape)}")
+        c = _unit(c).expand(B, 3)
+        out[:, cols] = (camera_vectors(bits, joints, skeleton) * c[:, None]).sum(-1)
     return out
 
 
-def evaluate(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+def evaluate(posebits: Sequence[Posebit], joints: torch.Tensor, skeleton: Skeleton,
+             toward_camera: torch.Tensor | None = None) -> torch.Tensor:
     """Posebits ``(B, m)`` bool of poses ``joints`` ``(B, J, 3)`` (§6.3.1, Fig. 6.3).
 
     Bit ``i`` is ``features[:, i] > threshold_i`` (``<`` when ``greater`` is false);
-    see :func:`features`.
+    see :func:`features` (``toward_camera``: the camera of camera posebits).
     """
-    f = features(posebits, joints, skeleton)
+    f = features(posebits, joints, skeleton, toward_camera)
     t = f.new_tensor([p.threshold for p in posebits])
     g = torch.tensor([p.greater for p in posebits], dtype=torch.bool, device=f.device)
     return torch.where(g, f > t, f < t)
@@ -233,6 +309,19 @@ def _question(kind: str, joints: tuple[str, ...], greater: bool, direction: str 
     """
     a = _part(joints[0])
     verb = "Are" if a == "hips" else "Is"
+    if kind == "camera":
+        if direction == "facing":
+            base = "Is the person facing the camera (the front of the hips turned towards it"
+            if abs(threshold) < 1e-9:
+                return base + ")?"
+            deg = round(math.degrees(math.acos(max(-1.0, min(1.0, threshold)))))
+            return base + f", less than {deg}° away from facing it)?"
+        base = f"{verb} the {a} closer to the camera than the {_part(joints[1])}"
+        if abs(threshold) < 1e-9:
+            return base + "?"
+        cm = round(100 * abs(threshold) * QUESTION_HEIGHT_M)
+        return base + (f", by more than {cm} cm?" if threshold > 0
+                       else f", or less than {cm} cm farther away?")
     if kind == "distance":
         cm = round(100 * threshold * QUESTION_HEIGHT_M)
         if greater:
@@ -266,6 +355,12 @@ def describe_feature(posebit: Posebit, value: float) -> str:
     if posebit.kind == "angle":
         deg = round(math.degrees(value))
         return f"{deg}° from vertical" if len(posebit.joints) == 2 else f"bent {deg}° from straight"
+    if posebit.kind == "camera":
+        if posebit.direction == "facing":
+            deg = round(math.degrees(math.acos(max(-1.0, min(1.0, value)))))
+            return f"turned {deg}° away from facing the camera"
+        word = "closer to" if value >= 0 else "farther from"
+        return f"{_part(posebit.joints[0])} {cm} cm {word} the camera than the {_part(posebit.joints[1])}"
     d = posebit.direction
     word = _REL_WORDS[d] if value >= 0 else _REL_WORDS[DIRECTIONS[DIRECTIONS.index(d) ^ 1]]
     return f"{_part(posebit.joints[0])} {cm} cm {word} the {_part(posebit.joints[1])}"
@@ -288,6 +383,9 @@ def make_posebit(kind: str, joints: Sequence[str], threshold: float = 0.0, great
         elif kind == "relative":
             rel = {"left": "left_of", "right": "right_of", "front": "front_of"}.get(direction, direction)
             name = f"{part(joints[0])}_{rel}_{part(joints[1])}"
+        elif kind == "camera":
+            name = ("facing_camera" if direction == "facing"
+                    else f"{part(joints[0])}_nearer_camera_than_{part(joints[1])}")
         elif len(joints) == 3:
             name = f"{part(joints[1])}_{'bent' if greater else 'straight'}"
         else:
@@ -359,7 +457,23 @@ def _thesis_pool() -> tuple[Posebit, ...]:
 THESIS_POOL: tuple[Posebit, ...] = _thesis_pool()
 
 
-def by_name(names: Sequence[str], pool: Sequence[Posebit] = THESIS_POOL) -> list[Posebit]:
+def _camera_pool() -> tuple[Posebit, ...]:
+    """The 9 camera-relative posebits of issue 15: facing the camera, and for each side's
+    wrist, elbow, ankle and knee "closer to the camera than the pelvis" (``root``)."""
+    out = [make_posebit("camera", ("left_hip", "right_hip"), 0.0, True, "facing")]
+    out += [make_posebit("camera", (f"{s}_{j}", "root"), 0.0, True, "nearer")
+            for j in ("wrist", "elbow", "ankle", "knee") for s in ("left", "right")]
+    return tuple(out)
+
+
+#: Camera-relative posebits (not in the thesis): they break the mirror ambiguity of unlabelled
+#: 2D joints; they are evaluated per (pose, yaw) hypothesis (:func:`camera_vectors`).
+CAMERA_POOL: tuple[Posebit, ...] = _camera_pool()
+#: The thesis' 30 posebits followed by the 9 camera posebits.
+FULL_POOL: tuple[Posebit, ...] = THESIS_POOL + CAMERA_POOL
+
+
+def by_name(names: Sequence[str], pool: Sequence[Posebit] = FULL_POOL) -> list[Posebit]:
     """The posebits of ``pool`` with the given names, in the order of ``names``."""
     table = {p.name: p for p in pool}
     missing = [n for n in names if n not in table]
@@ -385,7 +499,7 @@ def generate_pool(n: int = 30, seed: int = 0, joints: torch.Tensor | None = None
     """Draw ``n`` distinct random posebit candidates (§6.3.1: "we automatically generate a
     random set of 30 posebits").
 
-    Each candidate picks a kind uniformly, then joints (from :data:`POOL_JOINTS` /
+    Each candidate picks one of the three body kinds (:data:`BODY_KINDS`) uniformly, then joints (from :data:`POOL_JOINTS` /
     :data:`POOL_ANGLES`) and, for relative posebits, a direction. With a MoCap
     database (``joints``) distance and angle thresholds are the median feature over the
     database, so those bits are balanced; relative posebits keep the thesis' sign test
@@ -416,7 +530,7 @@ def generate_pool(n: int = 30, seed: int = 0, joints: torch.Tensor | None = None
     for _ in range(max_tries):
         if len(out) == n:
             break
-        kind = KINDS[pick(3)]
+        kind = BODY_KINDS[pick(3)]
         direction, greater = None, True
         if kind == "angle":
             js = POOL_ANGLES[pick(len(POOL_ANGLES))]

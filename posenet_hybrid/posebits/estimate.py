@@ -18,6 +18,11 @@ axis (32 in the thesis), and the estimate is (§6.4)
 
 evaluated for every candidate and yaw of a frame in one batched computation.
 
+Camera-relative posebits (:data:`~.definitions.CAMERA_POOL`, issue 15) depend on the
+hypothesis' yaw, so they weigh every (candidate, yaw) pair instead of the candidate:
+``log p(c(M(θ; x)) | r) = Σ_i log p_i^{c_i} (1 − p_i)^{1 − c_i}`` with ``p_i`` the probability
+that camera bit ``i`` is true (:func:`camera_log_prior`), added to the log-posterior.
+
 Camera: the person at yaw ``θ`` is seen from the front (along −x of the
 rotated pose), image ``u`` = world ``y`` (the person's left appears on the
 image's right) and image ``v`` = ``−z`` (image rows grow downwards) or ``+z``
@@ -126,6 +131,37 @@ def chamfer_energy(points2d: torch.Tensor, projected: torch.Tensor,
     return q.clamp_min(0).sum(1).reshape(B, *lead)
 
 
+def camera_log_prior(vectors: torch.Tensor, posebits: Sequence, prob: torch.Tensor,
+                     yaws: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """``(B, K, Y)`` log-probability of the camera posebits of every (candidate, yaw) hypothesis.
+
+    At yaw ``θ`` the candidate's joints are ``Rz(θ) P``, seen by the estimator's camera on the
+    +x axis, so the feature ``v · Rz(θ)ᵀ e_x = v_x cos θ − v_y sin θ`` of the vector ``v`` of
+    :func:`~.definitions.camera_vectors` (yaw-free frame) decides the bit ``c_i(θ)``; the prior
+    is ``Σ_i log(p_i)`` where the bit is true and ``log(1 − p_i)`` where false, ``p_i`` clamped
+    to ``[eps, 1 − eps]`` (finite when ``p`` is 0 or 1: a hard gate with a floor).
+
+    Args:
+        vectors: ``(B, K, m, 3)`` camera vectors of the candidates (yaw-free frame).
+        posebits: the ``m`` camera posebits (thresholds, ``greater``).
+        prob: ``(B, m)`` probability that each bit is true (e.g. classifier output).
+        yaws: ``(Y,)`` yaw angles (rad).
+        eps: probability floor.
+    """
+    B, K, m, _ = vectors.shape
+    if len(posebits) != m or prob.shape != (B, m):
+        raise ShapeError(f"camera prior needs {m} posebits and prob of shape ({B}, {m}), got "
+                         f"{len(posebits)} and {tuple(prob.shape)}")
+    dt = vectors.dtype
+    c, s = torch.cos(yaws).to(dt), torch.sin(yaws).to(dt)
+    f = vectors[..., 0, None] * c - vectors[..., 1, None] * s  # (B, K, m, Y)
+    t = vectors.new_tensor([p.threshold for p in posebits])[:, None]
+    g = torch.tensor([p.greater for p in posebits], device=vectors.device)[:, None]
+    bit = torch.where(g, f > t, f < t)
+    p = prob.to(dt).clamp(eps, 1 - eps)[:, None, :, None]
+    return torch.where(bit, p.log(), (1 - p).log()).sum(2)
+
+
 def _default_chain(skeleton: Skeleton | None, dtype, device) -> KinematicChain:
     return KinematicChain(skeleton or thesis31(), dtype=dtype).to(device)
 
@@ -146,8 +182,10 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
                   n_yaw: int = 32, candidate_joints: torch.Tensor | None = None,
                   model_joints: Sequence[int] | Sequence[str] | None = None,
                   skeleton: Skeleton | None = None, chain: KinematicChain | None = None,
-                  beta: float = 1.0, image_y_down: bool = True,
-                  max_elements: int = 2 ** 20) -> PoseEstimate:
+                  beta: float | torch.Tensor = 1.0, image_y_down: bool = True,
+                  max_elements: int = 2 ** 20, camera_posebits: Sequence | None = None,
+                  camera_vectors: torch.Tensor | None = None,
+                  camera_prob: torch.Tensor | None = None) -> PoseEstimate:
     """Pose estimate from unlabelled 2D joints and weighted candidates (§6.4, Eq. 6.12–6.14).
 
     Args:
@@ -161,10 +199,15 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
         model_joints: joints projected as ``F(x; j)`` (indices or names; default: all).
         skeleton: skeleton of the candidates (default :func:`thesis31`), used for FK and names.
         chain: optional prebuilt :class:`KinematicChain` of ``skeleton``.
-        beta: factor of ``Σ e²`` in the log-likelihood (1: Eq. 6.13 as written).
+        beta: factor of ``Σ e²`` in the log-likelihood (1: Eq. 6.13 as written), a float or
+            ``(B,)`` per frame (e.g. ``1 / (2 σ²)`` with ``σ`` a fraction of the person's height).
         image_y_down: image rows grow downwards.
         max_elements: the ``(B, J2, Jm, K·Y)`` distance tensor is evaluated in chunks of
             frames of at most this many elements (small chunks stay in the CPU cache).
+        camera_posebits: optional ``m_c`` camera posebits; with ``camera_vectors``
+            ``(B, K, m_c, 3)`` (:func:`~.definitions.camera_vectors` of the candidates' full
+            joints) and ``camera_prob`` ``(B, m_c)`` (probability each bit is true)
+            :func:`camera_log_prior` is added to every hypothesis' log-posterior.
 
     Returns:
         :class:`PoseEstimate`.
@@ -191,6 +234,16 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
     elif candidate_joints.shape[:2] != (B, K) or candidate_joints.shape[-1] != 3:
         raise ShapeError(f"candidate_joints must have shape ({B}, {K}, J, 3), "
                          f"got {tuple(candidate_joints.shape)}")
+    use_cam = camera_posebits is not None and len(camera_posebits) > 0
+    if use_cam and (camera_vectors is None or camera_prob is None
+                    or camera_vectors.shape[:3] != (B, K, len(camera_posebits))):
+        raise ShapeError(f"camera posebits need camera_vectors ({B}, {K}, {len(camera_posebits)}, 3) "
+                         "and camera_prob")
+    beta_t = torch.as_tensor(beta, dtype=joints2d.dtype, device=joints2d.device)
+    if beta_t.dim() == 0:
+        beta_t = beta_t.expand(B)
+    if beta_t.shape != (B,) or not (beta_t > 0).all():
+        raise ShapeError(f"beta must be positive, a float or ({B},), got shape {tuple(beta_t.shape)}")
     if model_joints is not None:
         if skel is None and any(isinstance(j, str) for j in model_joints):
             skel = thesis31()
@@ -213,7 +266,10 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
         s_all.append(scale)
     E = torch.cat(E_all)  # (B, K, Y)
     scale = torch.cat(s_all)
-    score = -beta * E + logw[:, :, None]
+    score = -beta_t[:, None, None] * E + logw[:, :, None]
+    if use_cam:
+        score = score + camera_log_prior(camera_vectors.to(dtype), camera_posebits, camera_prob,
+                                         yaws).to(dtype)
     best = score.reshape(B, -1).argmax(-1)
     k, y = best // n_yaw, best % n_yaw
     ar = torch.arange(B, device=dev)

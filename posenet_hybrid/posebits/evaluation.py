@@ -133,7 +133,10 @@ def joint_errors_mm(chain: KinematicChain, poses_est: torch.Tensor, poses_true: 
 
 def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights: torch.Tensor,
                        candidate_joints: torch.Tensor, n_yaw: int = 32, chunk: int = 64,
-                       block: int | None = None, progress: str | None = None
+                       block: int | None = None, progress: str | None = None,
+                       beta: float | torch.Tensor = 1.0, camera_posebits: Sequence | None = None,
+                       camera_vectors: torch.Tensor | None = None,
+                       camera_prob: torch.Tensor | None = None
                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`~.estimate.estimate_pose` evaluated ``chunk`` frames and ``block`` candidates at a time.
 
@@ -151,6 +154,8 @@ def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights
         chunk: frames per call.
         block: candidates per call (``None``: all).
         progress: tqdm description (``None``: no bar).
+        beta: float or ``(B,)``; camera_posebits, camera_vectors ``(B, K, m_c, 3)``, camera_prob
+            ``(B, m_c)``: as :func:`~.estimate.estimate_pose` takes them.
 
     Returns:
         ``(pose (B, D), yaw (B,), candidate (B,))``: the estimate ``M(θ*; x*)``, ``θ*`` (rad) and
@@ -161,14 +166,21 @@ def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights
     B, K = candidates.shape[:2]
     step = K if block is None else max(1, int(block))
     poses, yaws, cands = [], [], []
+    beta = torch.as_tensor(beta, dtype=joints2d.dtype)
+    beta = beta.expand(B) if beta.dim() == 0 else beta
+    cam = camera_posebits is not None and len(camera_posebits) > 0
     for s in tqdm(range(0, B, max(1, chunk)), desc=progress, unit="chunk", disable=progress is None,
                   leave=False):
         sl = slice(s, s + chunk)
         best = None
         for k0 in range(0, K, step):
             ks = slice(k0, k0 + step)
+            extra = {} if not cam else dict(
+                camera_posebits=camera_posebits, camera_vectors=camera_vectors[sl, ks].contiguous(),
+                camera_prob=camera_prob[sl])
             est = estimate_pose(joints2d[sl], candidates[sl, ks].contiguous(), weights[sl, ks].contiguous(),
-                                n_yaw=n_yaw, candidate_joints=candidate_joints[sl, ks].contiguous())
+                                n_yaw=n_yaw, candidate_joints=candidate_joints[sl, ks].contiguous(),
+                                beta=beta[sl], **extra)
             cur = (est.log_posterior, est.pose, est.yaw, est.candidate + k0)
             if best is None:
                 best = cur
