@@ -89,6 +89,51 @@ def normalise_poses(poses: torch.Tensor, template: Skeleton) -> torch.Tensor:
     return out
 
 
+def _mirror_names(names: Sequence[str]) -> list[int]:
+    """Index of the left–right counterpart of every name (itself when it has no side)."""
+    swap = [n.replace("left_", "\0").replace("right_", "left_").replace("\0", "right_") for n in names]
+    index = {n: i for i, n in enumerate(names)}
+    return [index[n] for n in swap]
+
+
+def mirror_poses(poses: torch.Tensor, template: Skeleton) -> torch.Tensor:
+    """Left–right mirror images ``(T, D)`` of normalised thesis31 pose vectors ``(T, D)`` (§6.5).
+
+    The mirror reflects the body in its sagittal plane (world ``y → −y`` with ``M = diag(1, −1,
+    1)``) and swaps the sides: a rotation ``R(a, θ)`` becomes ``M R(a, θ) M = R(−M a, θ)``, so
+    DoF ``d`` (axis ``a``) gives its counterpart ``d'`` (axis ``a'``) the angle ``θ (a'·(−M a))``;
+    the root rotation becomes ``M R M``. The result is normalised again (root at the origin, yaw
+    removed). Needs a left–right symmetric template (thesis31 is).
+
+    Raises:
+        ShapeError: the template is not symmetric or a DoF has no mirror axis.
+    """
+    if poses.dim() != 2 or poses.shape[1] != template.pose_dim:
+        raise ShapeError(f"poses must have shape (T, {template.pose_dim}), got {tuple(poses.shape)}")
+    M = torch.tensor([1.0, -1.0, 1.0], dtype=torch.float64)
+    rest = template.rest_positions.to(torch.float64)
+    jm = _mirror_names(template.joint_names)
+    if not torch.allclose(rest[jm] * M, rest, atol=1e-9):
+        raise ShapeError(f"template {template.name!r} is not left–right symmetric")
+    names = [d.name for d in template.dofs]
+    dm = _mirror_names(names)
+    sign = []
+    for i, d in enumerate(template.dofs):
+        a = -M * torch.tensor(d.axis, dtype=torch.float64)
+        b = torch.tensor(template.dofs[dm[i]].axis, dtype=torch.float64)
+        dot = float(a @ b)
+        if abs(abs(dot) - 1) > 1e-9:
+            raise ShapeError(f"DoF {d.name!r} has no mirror axis in {names[dm[i]]!r}")
+        sign.append(dot)
+    x = poses.to(torch.float64)
+    out = x.clone()
+    out[:, 6:] = x[:, 6 + torch.tensor(dm)] * torch.tensor(sign, dtype=torch.float64)
+    R = so3.exp(x[:, 3:6])
+    Rm = M[:, None] * R * M[None, :]  # M R M
+    out[:, :6] = root_twist(Rm, torch.zeros_like(Rm[:, :, 0]), rest[0])
+    return normalise_poses(out, template).to(poses.dtype)
+
+
 def _min_distance_subsample(joints: torch.Tensor, min_distance: float) -> torch.Tensor:
     """Indices of frames kept greedily: each at RMS joint distance ≥ ``min_distance`` (m) from
     the previously kept frame (the first frame is always kept)."""
@@ -380,6 +425,41 @@ class MoCapDatabase:
         db = cls.from_motions(motions, cats, steps, min_distance, progress=progress)
         db.sources = [str(p.relative_to(root)) if p.is_relative_to(root) else str(p) for p in found]
         return db
+
+    def with_mirrors(self) -> MoCapDatabase:
+        """This database followed by the left–right mirror of every pose (:func:`mirror_poses`);
+        a mirrored pose keeps the source, frame and category of its original."""
+        chain = KinematicChain(self.skeleton, dtype=torch.float64)
+        m = mirror_poses(self.poses.double(), self.skeleton)
+        return MoCapDatabase(torch.cat([self.poses, m.float()]),
+                             torch.cat([self.joints, chain.joint_positions(m).float()]),
+                             self.source.repeat(2), self.frame.repeat(2), self.category.repeat(2),
+                             self.sources, self.categories, self.skeleton)
+
+    def subsample(self, min_distance: float) -> MoCapDatabase:
+        """The poses kept by a greedy min-distance pass over the whole database: a pose is kept
+        when its RMS joint distance (m) to every kept pose is at least ``min_distance``
+        (blocks of 256 against the kept set; order: database order)."""
+        X = self.joints.reshape(len(self), -1).double()
+        J = self.joints.shape[1]
+        keep: list[int] = []
+        kept = X[:0]
+        for s in range(0, len(self), 256):
+            blk = X[s:s + 256]
+            d = (torch.cdist(blk, kept) / math.sqrt(J)).amin(1) if len(kept) else torch.full(
+                (len(blk),), math.inf, dtype=X.dtype)
+            for i in range(len(blk)):
+                if d[i] < min_distance:
+                    continue
+                if keep and keep[-1] >= s:  # compare with the poses just kept in this block
+                    new = X[[k for k in keep if k >= s]]
+                    if float((blk[i] - new).norm(dim=1).min()) / math.sqrt(J) < min_distance:
+                        continue
+                keep.append(s + i)
+            kept = X[keep]
+        idx = torch.tensor(keep, dtype=torch.long)
+        return MoCapDatabase(self.poses[idx], self.joints[idx], self.source[idx], self.frame[idx],
+                             self.category[idx], self.sources, self.categories, self.skeleton)
 
     # ---------------------------------------------------------------- posebits
     def posebits(self, posebits: Sequence[Posebit] = THESIS_POOL) -> torch.Tensor:

@@ -14,6 +14,8 @@
 * :func:`joint_errors_mm` — root-centred mean joint position error (mm).
 * :func:`estimate_in_chunks` — :func:`~.estimate.estimate_pose` over chunks of frames and
   blocks of candidates (for proposals as large as the whole MoCap database).
+* :func:`procrustes_errors_mm` — the error after a similarity alignment (PA-MPJPE).
+* :func:`platt_fit` / :func:`platt_prob` — classifier margins → probabilities (the soft prior).
 * :func:`oracle_errors_mm` — the error of the best candidate at the true yaw (what the
   proposals allow; the 2D likelihood's choice among them costs the rest).
 """
@@ -221,10 +223,67 @@ def oracle_errors_mm(candidate_joints: torch.Tensor, valid: torch.Tensor, yaw: t
     return 1000.0 * torch.cat(out)
 
 
+def procrustes_align(est: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """``est`` ``(B, J, 3)`` after the similarity transform (scale, rotation, translation) that
+    brings it closest to ``true`` ``(B, J, 3)`` in the least-squares sense (Umeyama; proper
+    rotations only: a mirror image is not aligned away)."""
+    if est.shape != true.shape or est.dim() != 3 or est.shape[-1] != 3:
+        raise ShapeError(f"est and true must be (B, J, 3) of one shape, got {tuple(est.shape)} "
+                         f"and {tuple(true.shape)}")
+    X = est.double() - est.double().mean(1, keepdim=True)
+    Y = true.double() - true.double().mean(1, keepdim=True)
+    U, S, Vh = torch.linalg.svd(X.transpose(1, 2) @ Y)  # X^T Y = U S V^T
+    d = torch.sign(torch.linalg.det(U @ Vh))
+    D = torch.ones_like(S)
+    D[:, -1] = torch.where(d == 0, torch.ones_like(d), d)
+    R = (U * D[:, None, :]) @ Vh  # maps rows: X R ≈ Y / s
+    var = X.square().sum((1, 2)).clamp_min(1e-300)
+    scale = (S * D).sum(1) / var
+    return scale[:, None, None] * (X @ R) + true.double().mean(1, keepdim=True)
+
+
+def procrustes_errors_mm(est: torch.Tensor, true: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` mean joint error (mm) of joints ``est`` ``(B, J, 3)`` (m) after
+    :func:`procrustes_align` onto ``true`` (PA-MPJPE)."""
+    return 1000.0 * (procrustes_align(est, true) - true.double()).norm(dim=-1).mean(-1)
+
+
+def platt_fit(margins: torch.Tensor, labels: torch.Tensor, iters: int = 50,
+              reg: float = 1e-3) -> torch.Tensor:
+    """Per-column Platt scaling: ``(m, 2)`` ``(a, b)`` with ``p(true) = σ(a s + b)`` fitted by
+    Newton's method on the log-loss of margins ``(n, m)`` against bool ``labels`` ``(n, m)``
+    (a small ridge ``reg`` keeps separable columns finite)."""
+    if margins.shape != labels.shape or margins.dim() != 2:
+        raise ShapeError(f"margins and labels must be (n, m) of one shape, got "
+                         f"{tuple(margins.shape)} and {tuple(labels.shape)}")
+    s, y = margins.double(), labels.double()
+    n, m = s.shape
+    X = torch.stack([s, torch.ones_like(s)], -1)  # (n, m, 2)
+    w = torch.zeros(m, 2, dtype=torch.float64)
+    w[:, 0] = 1.0
+    for _ in range(iters):
+        z = (X * w).sum(-1)
+        q = torch.sigmoid(z)
+        g = ((q - y)[..., None] * X).sum(0) / n + reg * w
+        Hm = ((q * (1 - q))[..., None, None] * X[..., :, None] * X[..., None, :]).sum(0) / n
+        Hm = Hm + reg * torch.eye(2, dtype=torch.float64)
+        step = torch.linalg.solve(Hm, g[..., None])[..., 0]
+        w = w - step
+        if float(step.abs().max()) < 1e-10:
+            break
+    return w
+
+
+def platt_prob(margins: torch.Tensor, ab: torch.Tensor) -> torch.Tensor:
+    """``(B, m)`` probabilities ``σ(a s + b)`` of margins ``(B, m)`` and :func:`platt_fit` ``(m, 2)``."""
+    return torch.sigmoid(margins.double() * ab[:, 0] + ab[:, 1])
+
+
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Angles (rad) wrapped to ``(−π, π]``."""
     return torch.atan2(torch.sin(a), torch.cos(a))
 
 
 __all__ = ["camera_frame_poses", "estimate_in_chunks", "independent_top_k", "joint_errors_mm",
-           "oracle_errors_mm", "stacked_margins", "view_angle", "wrap_angle"]
+           "oracle_errors_mm", "platt_fit", "platt_prob", "procrustes_align", "procrustes_errors_mm",
+           "stacked_margins", "view_angle", "wrap_angle"]

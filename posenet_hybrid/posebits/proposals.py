@@ -7,6 +7,16 @@ its ``K`` code poses (k-medoids of the MoCap class, equally probable), so that
 ``Q(x|r) = {w_{k,a_n}, x_{k,a_n}}`` with ``w_{k,a_n} = π_{a_n} / K`` (Eq. 6.6).
 Defaults follow §6.7.3: ``N = 4``, ``K = 10``, ``τ = 0.5``.
 
+:func:`soft_proposals` (the default of ``scripts/eval_posebits.py``, issue 15) drops the hard
+gate: every database pose is weighed by the probability of its own posebits,
+``Q(x|r) ∝ Π_i p(a_i(x) | r)`` with ``p(a_i = 1 | r)`` from the classifier (:func:`soft_prior`),
+so a pose whose posebyte the classifier ranks low but not impossible keeps a weight, and
+no class can be empty. The search then evaluates a budget of ``M`` of them, drawn from ``Q``
+without replacement (Gumbel top-``M``), each with its weight ``Q(x|r)``: the estimate is the
+MAP ``argmax p(z|x) Q(x|r)`` over those. With ``p ∈ {0, 1}`` ``Q`` is uniform on the poses of
+the one posebyte the classifier names — the gate of Eq. 6.4 with ``N = 1`` and every class
+member a code pose.
+
 Two cases the thesis does not meet are handled here: a class with fewer than
 ``K`` poses keeps all of them, each with weight ``π_n / K_n`` (slots beyond
 ``K_n`` repeat its first code pose with weight 0); a posebyte with no pose in
@@ -16,6 +26,7 @@ the database is replaced by the present class nearest in Hamming distance
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -121,6 +132,71 @@ def proposals(labelings: torch.Tensor, scores: torch.Tensor, database: MoCapData
         poses=database.poses[flat].to(dev), joints=database.joints[flat].to(dev),
         weights=w.reshape(B, N * K).to(dev, database.poses.dtype), index=flat.to(dev),
         component=comp.to(dev), posebytes=med.classes[rows].to(dev), pi=pi.to(dev))
+
+
+def soft_prior(prob: torch.Tensor, bits: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """``(B, N)`` log ``Q(x_n | r) = Σ_i log p(a_i(x_n) | r) − log Σ_n (…)`` over the database.
+
+    Args:
+        prob: ``(B, m)`` probability that each posebit is true in each image.
+        bits: ``(N, m)`` bool posebits of the database poses (:meth:`MoCapDatabase.posebits`).
+        eps: ``p`` is clamped to ``[eps, 1 − eps]`` (finite at ``p = 0`` or ``1``).
+
+    Returns:
+        Log-weights normalised over the ``N`` poses of every row (``logsumexp = 0``).
+    """
+    if prob.dim() != 2 or bits.dim() != 2 or prob.shape[1] != bits.shape[1]:
+        raise ShapeError(f"prob (B, m) and bits (N, m) must share m, got {tuple(prob.shape)} and "
+                         f"{tuple(bits.shape)}")
+    p = prob.double().clamp(eps, 1 - eps)
+    b = bits.to(p.device, torch.float64)
+    logq = p.log() @ b.T + (1 - p).log() @ (1 - b).T  # (B, N)
+    return logq - torch.logsumexp(logq, dim=1, keepdim=True)
+
+
+def soft_proposals(prob: torch.Tensor, database: MoCapDatabase, posebits: Sequence[Posebit],
+                   M: int = 40, seed: int = 0, bits: torch.Tensor | None = None,
+                   eps: float = 1e-6) -> Proposals:
+    """``M`` weighted candidates from the soft prior over the whole database (see the module
+    docstring): ``M`` poses drawn from ``Q(x|r)`` without replacement by the Gumbel top-``M``
+    trick (``torch.Generator().manual_seed(seed)``), weights ``Q(x|r)`` renormalised over them.
+
+    Args:
+        prob: ``(B, m)`` probability that each posebit is true (e.g. Platt-scaled SVM margins).
+        database: the MoCap database.
+        posebits: the ``m`` posebits, in the columns' order (body posebits: camera posebits
+            depend on the yaw and weigh the estimator's hypotheses instead).
+        M: candidates per image (the budget), ``≤ len(database)``.
+        seed: seed of the Gumbel noise.
+        bits: optional precomputed ``(N, m)`` posebits of the database.
+        eps: probability floor of :func:`soft_prior`.
+
+    Returns:
+        :class:`Proposals` with one component per image (``component`` 0, ``posebytes`` the
+        most probable posebyte ``p > 0.5``, ``pi`` 1).
+    """
+    if prob.dim() != 2 or prob.shape[1] != len(posebits):
+        raise ShapeError(f"prob must have shape (B, {len(posebits)}), got {tuple(prob.shape)}")
+    N = len(database)
+    if not 1 <= M <= N:
+        raise ShapeError(f"M must be in [1, {N}] (the database size), got {M}")
+    B, dev = prob.shape[0], prob.device
+    b = database.posebits(posebits) if bits is None else bits
+    if len(posebits) == 0:
+        logq = torch.full((B, N), -math.log(N), dtype=torch.float64)
+    else:
+        logq = soft_prior(prob.cpu(), b.cpu(), eps)
+    g = torch.Generator().manual_seed(int(seed))
+    u = torch.rand(B, N, generator=g, dtype=torch.float64).clamp(1e-300, 1.0)
+    idx = (logq - torch.log(-torch.log(u))).topk(M, dim=1).indices  # Gumbel top-M
+    lw = logq.gather(1, idx)
+    w = torch.softmax(lw, dim=1)
+    return Proposals(
+        poses=database.poses[idx].to(dev), joints=database.joints[idx].to(dev),
+        weights=w.to(dev, database.poses.dtype), index=idx.to(dev),
+        component=torch.zeros(B, M, dtype=torch.long, device=dev),
+        posebytes=pack_bits(prob > 0.5)[:, None] if len(posebits) else torch.zeros(B, 1, dtype=torch.long),
+        pi=torch.ones(B, 1, dtype=torch.float64, device=dev))
 
 
 def sample(prop: Proposals, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
