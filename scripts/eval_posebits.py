@@ -58,7 +58,8 @@ from posenet_hybrid.evaluation.benchmarks import cpu_model, update_benchmarks_se
 from posenet_hybrid.evaluation.posebits_report import markdown, plots
 from posenet_hybrid.geometry import so3
 from posenet_hybrid.posebits.database import MoCapDatabase, remove_yaw
-from posenet_hybrid.posebits.definitions import THESIS_POOL
+from posenet_hybrid.posebits.database import normalise_poses
+from posenet_hybrid.posebits.definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, camera_vectors
 from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, project_hypotheses
 from posenet_hybrid.posebits.evaluation import (
     camera_frame_poses,
@@ -66,6 +67,9 @@ from posenet_hybrid.posebits.evaluation import (
     independent_top_k,
     joint_errors_mm,
     oracle_errors_mm,
+    platt_fit,
+    platt_prob,
+    procrustes_errors_mm,
     stacked_margins,
     view_angle,
     wrap_angle,
@@ -79,14 +83,21 @@ from posenet_hybrid.posebits.model import (
     rank_posebits,
     validation_split,
 )
-from posenet_hybrid.posebits.proposals import proposals
+from posenet_hybrid.posebits.proposals import proposals, soft_proposals
 from posenet_hybrid.posebits.render import render_posebit_images
+from posenet_hybrid.posebits.selection import select_by_error
 
 SECTION = "Posebits (Fig. 6.9–6.12)"
 N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10
+BUDGET = N_MIX * K_CODES  # candidates per image of every arm (the thesis' N·K)
+POOL = FULL_POOL  # the thesis' 30 posebits + the 9 camera-relative ones
+N_THESIS = len(THESIS_POOL)
+SIGMAS = (0.02, 0.03, 0.05)  # 2D noise σ (fraction of the person's height) tried on validation
 CELLS = (8, 16, 32)
-DEFAULTS = dict(train_per_file=150, test_per_file=60, render_fps=60.0, db_fps=15.0, random_subsets=20)
-QUICK = dict(train_per_file=12, test_per_file=6, render_fps=15.0, db_fps=7.5, random_subsets=4)
+DEFAULTS = dict(train_per_file=150, test_per_file=60, render_fps=60.0, db_fps=15.0, random_subsets=20,
+                selection_frames=300)
+QUICK = dict(train_per_file=12, test_per_file=6, render_fps=15.0, db_fps=7.5, random_subsets=4,
+             selection_frames=48)
 
 
 # ----------------------------------------------------------------------------- data
@@ -125,6 +136,18 @@ def load_motions(paths: list[Path], fps: float):
     return out, [category_of(p) for p in paths]
 
 
+def extra_mocap_files(root: Path, exclude: list[str]) -> list[str]:
+    """The motion files of the shared mocap folder ``root`` (the layout of
+    :meth:`MoCapDatabase.from_mocap_dir`) whose resolved paths are not in ``exclude``."""
+    root = Path(root)
+    found = sorted((root / "cmu38_expmap" / "train").glob("*/*.txt"))
+    found += sorted((root / "cmu_bvh").glob("*/*.bvh"))
+    found += sorted((root / "cmu_asfamc").glob("*.amc"))
+    found += sorted((root / "deepmimic").glob("humanoid3d_*.txt"))
+    skip = {Path(f).resolve() for f in exclude}
+    return [str(f.relative_to(root)) for f in found if f.resolve() not in skip]
+
+
 def procedural_motions(fps: float, kinds):
     """Smoke-test data: built-in procedural motions (train) and shorter ones at another rate (test)."""
     from posenet_hybrid.data.procedural import procedural_motion
@@ -138,99 +161,182 @@ def procedural_motions(fps: float, kinds):
 
 # ----------------------------------------------------------------------------- evaluation
 class Evaluator:
-    """3D errors of proposals + 2D-joint fit on the test images, for any posebit subset.
+    """3D errors of proposals + 2D-joint fit on a set of frames, for any posebit subset.
 
-    ``diagnostics[name]`` (for named runs): mean error, share of frames whose estimated yaw is
-    more than 90° off, the error of the other frames, and the error of the best candidate at the
-    true yaw (what the proposals allow).
+    Every arm returns three ``(B,)`` errors (mm, the 15 detector joints, template body):
+    ``camera`` — root-centred in the camera frame (estimated yaw against the true one: a yaw flip
+    counts; the headline), ``yaw_free`` — the chosen yaw-free code pose ``x*`` against the true
+    pose with its yaw removed (the thesis' error, blind to flips), ``procrustes`` — after a
+    similarity alignment of the estimate onto the truth (PA-MPJPE; a flip of the whole body is
+    aligned away, a left–right mirror is not).
+
+    ``diagnostics[name]`` (named arms): the three means, share of frames whose estimated yaw is
+    more than 90° off, the error of the other frames, the error of the best candidate at the true
+    yaw (what the proposals allow).
+
+    Args:
+        db: MoCap database of the candidates.
+        j2d: ``(B, 15, 2)`` unlabelled 2D joints.
+        gt: ``(B, D)`` true poses in the estimator's camera frame (:func:`camera_frame_poses`).
+        gt_yaw: ``(B,)`` their yaw (rad) in that frame.
+        det: template joint indices of the 15 detector joints.
+        sigma: 2D noise as a fraction of the person's height: ``β = 1 / (2 (σ h)²)`` per frame.
     """
 
-    def __init__(self, db: MoCapDatabase, j2d, gt, gt_yaw, det: list[int], max_points: int = 1000):
+    def __init__(self, db: MoCapDatabase, j2d, gt, gt_yaw, det: list[int], sigma: float = 0.03,
+                 max_points: int = 1000, seed: int = 0):
         self.db, self.j2d, self.gt, self.gt_yaw, self.det = db, j2d, gt, gt_yaw, det
         self.chain = KinematicChain(db.skeleton, torch.float64)
         J = self.chain.joint_positions(gt)
         self.gt_joints = (J - J[:, :1])[:, det]
-        self.max_points = max_points
+        self.gt_free = normalise_poses(gt.double(), db.skeleton)
+        self.max_points, self.seed = max_points, seed
+        self.sigma = sigma
+        self.db_cam = camera_vectors(list(CAMERA_POOL), db.joints.double(), db.skeleton).float()
+        self.db_bits = db.posebits([p for p in POOL if p.kind != "camera"])  # (N, 30)
         self.diagnostics: dict[str, dict] = {}
 
-    def _finish(self, name, est, cand_joints, valid) -> torch.Tensor:
-        pose, yaw, _ = est
-        err = joint_errors_mm(self.chain, pose, self.gt, self.det)
+    @property
+    def beta(self) -> torch.Tensor:
+        h = self.j2d[:, :, 1].amax(1) - self.j2d[:, :, 1].amin(1)
+        return 1.0 / (2 * (self.sigma * h.double()).clamp_min(1e-6) ** 2)
+
+    def subset(self, rows) -> Evaluator:
+        """The same evaluator on the frames ``rows``."""
+        ev = Evaluator.__new__(Evaluator)
+        ev.__dict__.update(self.__dict__)
+        ev.j2d, ev.gt, ev.gt_yaw = self.j2d[rows], self.gt[rows], self.gt_yaw[rows]
+        ev.gt_joints, ev.gt_free = self.gt_joints[rows], self.gt_free[rows]
+        ev.diagnostics = {}
+        return ev
+
+    def _finish(self, name, est, cand_poses, cand_joints, valid) -> dict[str, torch.Tensor]:
+        pose, yaw, k = est
+        ar = torch.arange(len(k))
+        Pe = self.chain.joint_positions(pose.double())
+        Pe = (Pe - Pe[:, :1])[:, self.det]
+        err = {"camera": 1000.0 * (Pe - self.gt_joints).norm(dim=-1).mean(-1),
+               "yaw_free": joint_errors_mm(self.chain, cand_poses[ar, k].double(), self.gt_free, self.det),
+               "procrustes": procrustes_errors_mm(Pe, self.gt_joints)}
         if name is not None:
             flip = wrap_angle(yaw.double() - self.gt_yaw).abs() > math.pi / 2
+            e = err["camera"]
             self.diagnostics[name] = {
-                "error_mm": float(err.mean()), "yaw_flip_rate": float(flip.double().mean()),
-                "error_mm_without_flips": float(err[~flip].mean()) if (~flip).any() else float("nan"),
+                "error_mm": float(e.mean()), "error_mm_yaw_free": float(err["yaw_free"].mean()),
+                "error_mm_procrustes": float(err["procrustes"].mean()),
+                "yaw_flip_rate": float(flip.double().mean()),
+                "error_mm_without_flips": float(e[~flip].mean()) if (~flip).any() else float("nan"),
                 "oracle_error_mm": float(oracle_errors_mm(cand_joints, valid, self.gt_yaw,
                                                           self.gt_joints).mean())}
         return err
 
-    def errors(self, cols, labelings, scores, n_mix, name=None) -> torch.Tensor:
-        bits = [THESIS_POOL[c] for c in cols]
+    def run(self, index, weights, cam_prob=None, cam_cols=(), name=None) -> dict[str, torch.Tensor]:
+        """Candidates ``index`` ``(B, K)`` into the database with ``weights`` ``(B, K)``; camera
+        posebits ``cam_cols`` (indices into CAMERA_POOL) with probabilities ``cam_prob`` ``(B, m_c)``."""
+        cp = self.db.poses[index]
+        cj = self.db.joints[index][:, :, self.det]
+        extra = {}
+        if len(cam_cols):
+            cols = list(cam_cols)
+            extra = dict(camera_posebits=[CAMERA_POOL[c] for c in cols],
+                         camera_vectors=self.db_cam[index][:, :, cols], camera_prob=cam_prob)
+        est = estimate_in_chunks(self.j2d, cp, weights, cj, N_YAW, beta=self.beta, **extra)
+        return self._finish(name, est, cp, cj, weights > 0)
+
+    # ------------------------------------------------------------------ arms
+    def soft(self, cols, prob, name=None, M: int = BUDGET) -> dict[str, torch.Tensor]:
+        """The default pipeline: pool posebits ``cols`` with probabilities ``prob`` ``(B, len(cols))``;
+        body posebits weigh the whole database (soft prior, ``M`` candidates), camera posebits the
+        (candidate, yaw) hypotheses."""
+        cols = list(cols)
+        body = [i for i, c in enumerate(cols) if c < N_THESIS]
+        cam = [i for i, c in enumerate(cols) if c >= N_THESIS]
+        bits = [POOL[cols[i]] for i in body]
+        pr = soft_proposals(prob[:, body], self.db, bits, M=M, seed=self.seed,
+                            bits=self.db_bits[:, [cols[i] for i in body]])
+        return self.run(pr.index, pr.weights, prob[:, cam], [cols[i] - N_THESIS for i in cam], name)
+
+    def gated(self, cols, labelings, scores, n_mix, cam_prob=None, cam_cols=(), name=None):
+        """The thesis' gated proposals (Eq. 6.4–6.6: top ``n_mix`` posebytes × K k-medoids) of the
+        body posebits ``cols``, optionally with camera posebits in the estimator."""
+        bits = [POOL[c] for c in cols]
         med = self.db.class_medoids(bits, K=K_CODES, max_points=self.max_points)
         pr = proposals(labelings, scores, self.db, bits, N=n_mix, K=K_CODES, tau=TAU, medoids=med)
-        cj = pr.joints[:, :, self.det]
-        return self._finish(name, estimate_in_chunks(self.j2d, pr.poses, pr.weights, cj, N_YAW),
-                            cj, pr.weights > 0)
+        return self.run(pr.index, pr.weights, cam_prob, cam_cols, name)
 
-    def independent(self, cols, margins, name=None) -> torch.Tensor:
-        n = min(N_MIX, 2 ** len(cols))
-        lab, sc = independent_top_k(margins[:, cols], n)
-        return self.errors(cols, lab, sc, n, name)
+    def gated_independent(self, cols, margins, prob=None, name=None):
+        """Gated proposals from one-bit SVM margins ``(B, 39)``; camera posebits of ``cols`` (if any)
+        weigh the hypotheses with ``prob`` ``(B, 39)``."""
+        body = [c for c in cols if c < N_THESIS]
+        cam = [c - N_THESIS for c in cols if c >= N_THESIS]
+        n = min(N_MIX, 2 ** len(body))
+        lab, sc = independent_top_k(margins[:, body], n)
+        cp = prob[:, [c + N_THESIS for c in cam]] if cam else None
+        return self.gated(body, lab, sc, n, cp, cam, name)
 
-    def ground_truth(self, cols, labels, name=None) -> torch.Tensor:
-        B = labels.shape[0]
-        return self.errors(cols, labels[:, cols][:, None], torch.zeros(B, 1), 1, name)
+    def medoids(self, n: int, name=None) -> dict[str, torch.Tensor]:
+        """No posebits: the ``n`` k-medoids of the whole database, equal weights (``n = K``: the
+        thesis' 0 posebits; ``n = BUDGET``: the same-budget baseline)."""
+        B = self.j2d.shape[0]
+        med = self.db.class_medoids([], K=n, max_points=self.max_points)
+        idx = med.medoids[0][: int(med.counts[0])][None].expand(B, -1)
+        return self.run(idx, torch.full(idx.shape, 1.0 / idx.shape[1]), name=name)
 
     def orthographic(self) -> Evaluator:
-        """The same test frames with ideal 2D joints: the true pose on the template body, projected
+        """The same frames with ideal 2D joints: the true pose on the template body, projected
         orthographically (the estimator's camera) at the rendered person's height and centre."""
         lo, hi = self.j2d.amin(1), self.j2d.amax(1)
         uv, _ = project_hypotheses(self.gt_joints[:, None].float(), torch.zeros(1), hi[:, 1] - lo[:, 1],
                                    0.5 * (lo + hi))
-        return Evaluator(self.db, uv[:, 0, 0], self.gt, self.gt_yaw, self.det, self.max_points)
+        ev = self.subset(slice(None))
+        ev.j2d = uv[:, 0, 0]
+        return ev
 
-    def uniform(self, n: int, seed: int, name=None) -> torch.Tensor:
-        """``n`` database poses drawn uniformly per frame, equal weights (0 posebits, same budget)."""
-        B = self.j2d.shape[0]
-        g = torch.Generator().manual_seed(seed)
-        idx = torch.stack([torch.randperm(len(self.db), generator=g)[:n] for _ in range(B)])
-        cj = self.db.joints[idx][:, :, self.det]
-        est = estimate_in_chunks(self.j2d, self.db.poses[idx], torch.full(idx.shape, 1.0 / n), cj, N_YAW)
-        return self._finish(name, est, cj, torch.ones(idx.shape, dtype=torch.bool))
-
-    def whole_database(self, name=None) -> torch.Tensor:
+    def whole_database(self, name=None) -> dict[str, torch.Tensor]:
         B, N = self.j2d.shape[0], len(self.db)
         cand = self.db.poses[None].expand(B, -1, -1)
         cj = self.db.joints[:, self.det][None].expand(B, -1, -1, -1)
         w = torch.full((B, N), 1.0 / N).expand(B, N)
         est = estimate_in_chunks(self.j2d, cand, w, cj, N_YAW, chunk=8, block=64,
                                  progress="0 posebits (whole database)")
-        return self._finish(name, est, cj, torch.ones(1, 1, dtype=torch.bool).expand(B, N))
+        return self._finish(name, est, cand, cj, torch.ones(1, 1, dtype=torch.bool).expand(B, N))
 
 
-def time_pipeline(images, svm, cols, db, det, batch: int, max_points: int = 1000) -> dict[str, float]:
-    """Frames/s of HOG + SSVM top-4 + proposals + 2D-joint fit and of each step (median of 3 runs,
-    ``batch`` frames per call, 2D joints from the image set; images already decoded)."""
+def time_pipeline(images, svms, platt, cols, ev: Evaluator, batch: int) -> dict[str, float]:
+    """Frames/s of the default pipeline and of each step (median of 3 runs, ``batch`` frames per
+    call, 2D joints from the image set; images already decoded): HOG, the one-bit SVMs of the
+    selected posebits + Platt scaling, the soft proposals over the whole database, the 2D-joint
+    fit with the camera posebits."""
     from posenet_hybrid.posebits.estimate import estimate_pose
 
-    bits = [THESIS_POOL[c] for c in cols]
-    med = db.class_medoids(bits, K=K_CODES, max_points=max_points)
     hog = SpatialPyramidHOG(cells=CELLS)
     imgs, j2d = images
-    steps = {k: 0.0 for k in ("hog", "ssvm_top_k", "proposals", "estimate")}
+    cols = list(cols)
+    body = [c for c in cols if c < N_THESIS]
+    cam = [c - N_THESIS for c in cols if c >= N_THESIS]
+    bits = [POOL[c] for c in body]
+    sel_svms = [svms[c] for c in cols]
+    ab = platt[cols]
+    db_bits = ev.db_bits[:, body]
+    steps = {k: 0.0 for k in ("hog", "classifiers", "proposals", "estimate")}
+    det = ev.det
 
     def run():
         for s in range(0, len(imgs), batch):
             t = [time.perf_counter()]
             F = posebit_features(hog, imgs[s:s + batch], batch)
             t.append(time.perf_counter())
-            lab, sc = svm.top_k(F, N_MIX)
+            prob = platt_prob(stacked_margins(sel_svms, F), ab)
             t.append(time.perf_counter())
-            pr = proposals(lab, sc, db, bits, N=N_MIX, K=K_CODES, tau=TAU, medoids=med)
+            pr = soft_proposals(prob[:, [cols.index(c) for c in body]],
+                                ev.db, bits, M=BUDGET, bits=db_bits)
             t.append(time.perf_counter())
+            h = j2d[s:s + batch, :, 1].amax(1) - j2d[s:s + batch, :, 1].amin(1)
             estimate_pose(j2d[s:s + batch], pr.poses, pr.weights, n_yaw=N_YAW,
-                          candidate_joints=pr.joints[:, :, det])
+                          candidate_joints=pr.joints[:, :, det], beta=1.0 / (2 * (ev.sigma * h) ** 2),
+                          camera_posebits=[CAMERA_POOL[c] for c in cam],
+                          camera_vectors=ev.db_cam[pr.index][:, :, cam],
+                          camera_prob=prob[:, [cols.index(c + N_THESIS) for c in cam]])
             t.append(time.perf_counter())
             for k, a, b in zip(steps, t[:-1], t[1:], strict=True):
                 steps[k] += b - a
@@ -275,6 +381,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--mu", type=float, default=1.0, help="weight µ of the reliability gain")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--db-min-distance", type=float, default=0.03,
+                    help="min-distance subsampling of the database (RMS joint distance, m; 0: off)")
+    ap.add_argument("--no-mirrors", action="store_true", help="no mirrored copies in the database")
+    ap.add_argument("--db-mocap-dir", type=Path, help="also put every motion of this shared mocap "
+                    "folder (MoCapDatabase.from_mocap_dir) into the database, except the test files "
+                    "(and, for the selection, the validation files)")
+    ap.add_argument("--selection-frames", type=int, help="validation frames of the 3D-error "
+                    "selection (default 300; --quick 48)")
     args = ap.parse_args(argv)
     for k, v in (QUICK if args.quick else DEFAULTS).items():
         if getattr(args, k) is None:
@@ -313,17 +427,42 @@ def main(argv=None) -> dict:
     # 2. database and images ----------------------------------------------------
     t0 = time.perf_counter()
     template = thesis31()
-    db = MoCapDatabase.from_motions(train_m, train_c, step=max(1, int(round(args.render_fps / args.db_fps))),
-                                    template=template)
+    step = max(1, int(round(args.render_fps / args.db_fps)))
+    # validation motions (validation_split's rule: the last motion of each category with ≥ 3)
+    last = {c: m.name for m, c in zip(train_m, train_c, strict=True)}
+    val_names = {last[c] for c in last if train_c.count(c) >= 3}
+    is_val_motion = torch.tensor([m.name in val_names for m in train_m], dtype=torch.bool)
+
+    def build_db(motions, cats, exclude):
+        d = MoCapDatabase.from_motions(motions, cats, step=step, template=template)
+        if args.db_mocap_dir is not None:
+            extra = extra_mocap_files(args.db_mocap_dir, exclude)
+            if extra:
+                e = MoCapDatabase.from_mocap_dir(args.db_mocap_dir, extra, fps=args.db_fps, progress=True)
+                d = MoCapDatabase(torch.cat([d.poses, e.poses]), torch.cat([d.joints, e.joints]),
+                                  torch.cat([d.source, e.source + len(d.sources)]),
+                                  torch.cat([d.frame, e.frame]),
+                                  torch.cat([d.category, torch.tensor(
+                                      [len(d.categories) + i for i in e.category.tolist()], dtype=torch.long)]),
+                                  d.sources + e.sources, d.categories + e.categories, template)
+        if args.db_min_distance > 0:
+            d = d.subsample(args.db_min_distance)
+        return d if args.no_mirrors else d.with_mirrors()
+
+    held = [] if args.procedural else test_files + train_files  # train files are in already
+    db = build_db(train_m, train_c, held)
+    fit_m = [(m, c) for m, c, v in zip(train_m, train_c, is_val_motion.tolist(), strict=True) if not v]
+    val_files = [f for f, v in zip(train_files, is_val_motion.tolist(), strict=True) if v]
+    db_fit = build_db([m for m, _ in fit_m], [c for _, c in fit_m], held) if val_names else db
     tm["database"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tr_dir = render_posebit_images(train_m, out / "images" / "train", per_motion=args.train_per_file,
-                                   seed=args.seed)
-    te_dir = render_posebit_images(test_m, out / "images" / "test", per_motion=args.test_per_file,
-                                   seed=args.seed + 1)
+    tr_dir = render_posebit_images(train_m, out / "images" / "train", posebits=POOL,
+                                   per_motion=args.train_per_file, seed=args.seed)
+    te_dir = render_posebit_images(test_m, out / "images" / "test", posebits=POOL,
+                                   per_motion=args.test_per_file, seed=args.seed + 1)
     tm["render"] = time.perf_counter() - t0
     tr_set, te_set = load_image_set(tr_dir), load_image_set(te_dir)
-    names = [p.name for p in THESIS_POOL]
+    names = [p.name for p in POOL]
     y_tr, y_te = tr_set.labels, te_set.labels
     src_tr, src_te = tr_set.meta["sources"], te_set.meta["sources"]
     cats_te = [cat_of[s] for s in src_te]
@@ -335,15 +474,57 @@ def main(argv=None) -> dict:
     F_tr, F_te = posebit_features(hog, tr_set.read_images()), posebit_features(hog, te_images)
     tm["hog"] = time.perf_counter() - t0
 
-    # 4. one-bit SVMs, selection, final classifiers ---------------------------------
+    # 4. one-bit SVMs (fit split), Platt scaling, the two selections, final classifiers ---------
     t0 = time.perf_counter()
     val = validation_split([m.name for m in train_m], train_c, src_tr, args.seed)
     n_rank = min(15, len(names))
-    ranking = rank_posebits(F_tr, y_tr, val, THESIS_POOL, db, C=args.C, n_select=n_rank, mu=args.mu,
-                            seed=args.seed, progress="one-bit SVMs (fit split)")
-    val_acc = ranking.validation_accuracy(y_tr[val])
-    order = ranking.selection.order
+    # the thesis' criterion (Eq. 6.7–6.11) ranks the thesis' 30 posebits over the database poses
+    # (camera posebits have no value on the yaw-free database)
+    ranking = rank_posebits(F_tr, y_tr[:, :N_THESIS], val, THESIS_POOL, db, C=args.C, n_select=n_rank,
+                            mu=args.mu, seed=args.seed, progress="one-bit SVMs (fit split)")
+    fit_svms = ranking.svms + fit_one_bit_svms(F_tr[~val], y_tr[~val, N_THESIS:], args.C,
+                                               "camera one-bit SVMs (fit split)")
+    m_val = stacked_margins(fit_svms, F_tr[val])
+    val_acc = ((m_val > 0) == y_tr[val]).double().mean(0)
+    platt = platt_fit(m_val, y_tr[val])
+    order_thesis = ranking.selection.order
+    sel_thesis = order_thesis[:N_SEL]
+    tm["one_bit_svms_fit_split"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    jn = te_set.meta["joint_names"]
+    det_img = [jn.index(j) for j in DETECTOR_JOINTS]
+    det = [template.joint_index(j) for j in DETECTOR_JOINTS]
+
+    def frames_of(iset, rows=None):
+        rows = torch.arange(len(iset)) if rows is None else rows
+        src, fr = iset.meta["sources"], iset.meta["frames"]
+        P = torch.stack([motion_of[src[i]].poses[fr[i]] for i in rows.tolist()])
+        yaw = torch.tensor([iset.meta["yaw"][i] for i in rows.tolist()], dtype=torch.float64)
+        _, psi = remove_yaw(so3.exp(P[:, 3:6].double()))
+        return (iset.joints2d[rows][:, det_img].float(), camera_frame_poses(P, yaw, template),
+                wrap_angle(psi - yaw), P, yaw)
+
+    vrows = torch.nonzero(val).flatten()
+    g = torch.Generator().manual_seed(args.seed + 5)
+    vsel = torch.randperm(len(vrows), generator=g)[:args.selection_frames]
+    j2d_v, gt_v, yaw_v, _, _ = frames_of(tr_set, vrows[vsel])
+    prob_v = platt_prob(m_val[vsel], platt)
+    ev_val = Evaluator(db_fit, j2d_v, gt_v, yaw_v, det, sigma=0.03, seed=args.seed)
+    selection = select_by_error(lambda c: float(ev_val.soft(c, prob_v[:, c])["camera"].mean()),
+                                len(POOL), n_rank, progress="selection by 3D error (validation)")
+    order = selection.order
     sel10 = order[:N_SEL]
+    sigma_val = {}
+    for sg in SIGMAS:  # the 2D noise of the likelihood, chosen on the validation frames
+        ev_val.sigma = sg
+        sigma_val[sg] = float(ev_val.soft(sel10, prob_v[:, sel10])["camera"].mean())
+    sigma = min(sigma_val, key=sigma_val.get)
+    ev_val.sigma = sigma
+    val_thesis_soft = float(ev_val.soft(sel_thesis, prob_v[:, sel_thesis])["camera"].mean())
+    tm["selection_by_3d_error"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
     learning = {}  # test accuracy of the one-bit SVMs vs number of training images
     g = torch.Generator().manual_seed(args.seed + 3)
     perm = torch.randperm(len(y_tr), generator=g)
@@ -353,59 +534,65 @@ def main(argv=None) -> dict:
         learning[str(len(sub))] = float(((stacked_margins(part, F_te) > 0) == y_te).double().mean())
     svms = fit_one_bit_svms(F_tr, y_tr, args.C, "one-bit SVMs (all training)")
     margins = stacked_margins(svms, F_te)
+    prob_te = platt_prob(margins, platt)
     pred_te = margins > 0
     acc = (pred_te == y_te).double().mean(0)
     learning[str(len(y_tr))] = float(acc.mean())
     const = torch.where(y_tr.double().mean(0) >= 0.5, y_te.double().mean(0), 1 - y_te.double().mean(0))
-    tm["one_bit_svms_and_selection"] = time.perf_counter() - t0
+    tm["one_bit_svms_all"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    svm10 = fit_pairwise_ssvm(F_tr, y_tr, sel10, THESIS_POOL, db, args.C_ssvm, progress=True)
+    svm10 = fit_pairwise_ssvm(F_tr, y_tr, sel_thesis, POOL, db, args.C_ssvm, progress=True)
     lab10, sc10 = svm10.top_k(F_te, N_MIX)
     pred10 = lab10[:, 0]
-    acc10 = (pred10 == y_te[:, sel10]).double().mean(0)
+    acc10 = (pred10 == y_te[:, sel_thesis]).double().mean(0)
     tm["pairwise_ssvm"] = time.perf_counter() - t0
 
     # 5. pose estimation ----------------------------------------------------------
     t0 = time.perf_counter()
-    jn = te_set.meta["joint_names"]
-    det_img = [jn.index(j) for j in DETECTOR_JOINTS]
-    det = [template.joint_index(j) for j in DETECTOR_JOINTS]
-    j2d = te_set.joints2d[:, det_img].float()
-    poses_te = torch.stack([motion_of[s].poses[f]
-                            for s, f in zip(src_te, te_set.meta["frames"], strict=True)])
-    yaw_te = torch.tensor(te_set.meta["yaw"], dtype=torch.float64)
-    _, psi_te = remove_yaw(so3.exp(poses_te[:, 3:6].double()))
-    ev = Evaluator(db, j2d, camera_frame_poses(poses_te, yaw_te, template), psi_te - yaw_te, det)
-    err = {"selected10": ev.errors(sel10, lab10, sc10, N_MIX, name="10 selected, SSVM"),
-           "selected10_one_bit": ev.independent(sel10, margins, name="10 selected, one-bit SVMs"),
-           "gt10": ev.ground_truth(sel10, y_te, name="true posebits of the 10 selected")}
+    j2d, gt_te, yaw_rel, poses_te, yaw_te = frames_of(te_set)
+    ev = Evaluator(db, j2d, gt_te, yaw_rel, det, sigma=sigma, seed=args.seed)
+    B = j2d.shape[0]
+    yb = y_te.double()
+    err = {
+        "selected10": ev.soft(sel10, prob_te[:, sel10],
+                              name="10 selected by 3D error: soft prior + camera posebits"),
+        "selected10_gated": ev.gated_independent(sel10, margins, prob_te,
+                                                 name="10 selected by 3D error: gated K-medoids (option)"),
+        "selected10_thesis": ev.gated(sel_thesis, lab10, sc10, N_MIX,
+                                      name="thesis: 10 selected by Eq. 6.7, SSVM, gated K-medoids"),
+        "selected10_one_bit": ev.gated_independent(sel_thesis, margins,
+                                                   name="thesis: 10 selected by Eq. 6.7, one-bit SVMs, gated"),
+        "selected10_thesis_soft": ev.soft(sel_thesis, prob_te[:, sel_thesis],
+                                          name="10 selected by Eq. 6.7: soft prior"),
+        "gt10": ev.soft(sel10, yb[:, sel10], name="true posebits of the 10 selected (soft prior, p = 0/1)"),
+        "gt10_thesis": ev.gated(sel_thesis, y_te[:, sel_thesis][:, None], torch.zeros(B, 1), 1,
+                                name="thesis: true posebits of its 10 selected, gated"),
+    }
     ortho = ev.orthographic()  # the same frames with ideal 2D joints (estimator's camera and body)
-    ortho.errors(sel10, lab10, sc10, N_MIX, name="ideal orthographic 2D joints: 10 selected, SSVM")
-    ortho.ground_truth(sel10, y_te, name="ideal orthographic 2D joints: true posebits of the 10 selected")
+    ortho.soft(sel10, prob_te[:, sel10], name="ideal orthographic 2D joints: 10 selected")
+    ortho.soft(sel10, yb[:, sel10], name="ideal orthographic 2D joints: true posebits of the 10 selected")
     ortho.whole_database(name="ideal orthographic 2D joints: no posebits, whole database")
     g = torch.Generator().manual_seed(args.seed + 7)
     subsets = [sorted(torch.randperm(len(names), generator=g)[:N_SEL].tolist())
                for _ in range(args.random_subsets)]
-    rand = torch.stack([ev.independent(s, margins) for s in tqdm(subsets, desc="random subsets")])
-    rand_gt = torch.stack([ev.ground_truth(s, y_te) for s in subsets])
-    err["random10_mean"] = rand.mean(0)
-    B = j2d.shape[0]
-    # 0 posebits as the thesis evaluates it (Fig. 6.12): one class, the K code poses of the whole database
-    err["no_posebits"] = ev.errors([], torch.zeros(B, 1, 0, dtype=torch.bool), torch.zeros(B, 1), 1,
-                                   name=f"no posebits, {K_CODES} code poses of the whole database")
+    rand = [ev.soft(s, prob_te[:, s]) for s in tqdm(subsets, desc="random subsets")]
+    rand_gt = [ev.soft(s, yb[:, s]) for s in subsets]
+    err["random10_mean"] = {k: torch.stack([r[k] for r in rand]).mean(0) for k in rand[0]}
+    err["no_posebits"] = ev.medoids(K_CODES, name=f"no posebits, {K_CODES} code poses of the whole database")
+    err["same_budget"] = ev.medoids(BUDGET, name=f"no posebits, {BUDGET} k-medoids of the whole database "
+                                    "(same budget)")
+    err["uniform40"] = ev.soft([], prob_te[:, []], name=f"no posebits, {BUDGET} database poses drawn "
+                               "uniformly")
     err["whole_database"] = ev.whole_database(name="no posebits, whole database")
-    curve = [err["no_posebits"]]
-    err["uniform40"] = ev.uniform(N_MIX * K_CODES, args.seed + 11,
-                                  name=f"no posebits, {N_MIX * K_CODES} uniform database poses")
-    curve_gt = [curve[0]]
+    curve, curve_gt = [err["no_posebits"]], [err["no_posebits"]]
     for k in tqdm(range(1, n_rank + 1), desc="error vs number of posebits"):
-        curve.append(ev.independent(order[:k], margins))
-        curve_gt.append(ev.ground_truth(order[:k], y_te))
+        curve.append(ev.soft(order[:k], prob_te[:, order[:k]]))
+        curve_gt.append(ev.soft(order[:k], yb[:, order[:k]]))
     ev.diagnostics.update(ortho.diagnostics)
     tm["pose_estimation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fps = time_pipeline((te_images, j2d), svm10, sel10, db, det, batch=64)
-    fps1 = time_pipeline((te_images[:32], j2d[:32]), svm10, sel10, db, det, batch=1)["total"]
+    fps = time_pipeline((te_images, j2d), svms, platt, sel10, ev, batch=64)
+    fps1 = time_pipeline((te_images[:32], j2d[:32]), svms, platt, sel10, ev, batch=1)["total"]
     tm["timing"] = time.perf_counter() - t0
     tm["total"] = time.perf_counter() - t_all
 
@@ -414,49 +601,64 @@ def main(argv=None) -> dict:
     q = math.pi / 4
     sectors = {"front (<45°)": view < q, "side (45–135°)": (view >= q) & (view <= 3 * q),
                "back (>135°)": view > 3 * q}
-    rel = torch.tensor([p.kind == "relative" for p in THESIS_POOL])
+    kinds = sorted({p.kind for p in POOL})
+    kind_mask = {k: torch.tensor([p.kind == k for p in POOL]) for k in kinds}
     correct = (pred_te == y_te).double()
-    acc_view = {k: {"relative": float(correct[v][:, rel].mean()), "other": float(correct[v][:, ~rel].mean()),
+    acc_view = {k: {**{kd: float(correct[v][:, msk].mean()) for kd, msk in kind_mask.items()},
                     "images": int(v.sum())} for k, v in sectors.items() if v.any()}
+    cam_mean = lambda e: float(e["camera"].mean())
     summary = {
         "accuracy_mean": float(acc.mean()),
         "accuracy_per_posebit": dict(zip(names, acc.tolist(), strict=True)),
+        "accuracy_by_kind": {k: float(acc[m].mean()) for k, m in kind_mask.items()},
         "accuracy_constant_baseline": dict(zip(names, const.tolist(), strict=True)),
         "accuracy_validation_per_posebit": dict(zip(names, val_acc.tolist(), strict=True)),
-        "accuracy_selected10_ssvm": dict(zip([names[c] for c in sel10], acc10.tolist(), strict=True)),
+        "accuracy_selected10_ssvm": dict(zip([names[c] for c in sel_thesis], acc10.tolist(), strict=True)),
         "accuracy_selected10_ssvm_mean": float(acc10.mean()),
+        "accuracy_selected10_mean": float(acc[sel10].mean()),
         "accuracy_selected10_by_category": {
-            c: float((pred10 == y_te[:, sel10]).double()[[i for i, x in enumerate(cats_te) if x == c]].mean())
-            for c in sorted(set(cats_te))},
+            c: float((pred_te[:, sel10] == y_te[:, sel10]).double()[
+                [i for i, x in enumerate(cats_te) if x == c]].mean()) for c in sorted(set(cats_te))},
         "accuracy_by_view": acc_view,
         "accuracy_by_category_selected10_per_posebit": {
-            c: dict(zip([names[b] for b in sel10], (pred10 == y_te[:, sel10]).double()[
+            c: dict(zip([names[b] for b in sel10], (pred_te[:, sel10] == y_te[:, sel10]).double()[
                 [i for i, x in enumerate(cats_te) if x == c]].mean(0).tolist(), strict=True))
             for c in sorted(set(cats_te))},
         "images_by_category": {c: cats_te.count(c) for c in sorted(set(cats_te))},
         "selected": [names[c] for c in order],
-        "error_mm_by_num_posebits": [float(e.mean()) for e in curve],
-        "error_mm_gt_by_num_posebits": [float(e.mean()) for e in curve_gt],
-        "error_mm_selected10": float(err["selected10"].mean()),
-        "error_mm_selected10_one_bit": float(err["selected10_one_bit"].mean()),
-        "error_mm_random10_mean": float(err["random10_mean"].mean()),
-        "error_mm_random10_per_subset": rand.mean(1).tolist(),
-        "error_mm_random10_gt_mean": float(rand_gt.mean()),
+        "selected_thesis_criterion": [names[c] for c in order_thesis],
+        "selection_validation_error_mm": selection.error.tolist(),
+        "selection_validation_error_mm_thesis_criterion": val_thesis_soft,
+        "sigma_validation_error_mm": {str(k): v for k, v in sigma_val.items()},
+        "sigma": sigma,
+        "error_mm_by_num_posebits": [cam_mean(e) for e in curve],
+        "error_mm_gt_by_num_posebits": [cam_mean(e) for e in curve_gt],
+        "error_mm_selected10": cam_mean(err["selected10"]),
+        "error_mm_selected10_one_bit": cam_mean(err["selected10_one_bit"]),
+        "error_mm_random10_mean": cam_mean(err["random10_mean"]),
+        "error_mm_random10_per_subset": [cam_mean(r) for r in rand],
+        "error_mm_random10_gt_mean": float(torch.stack([r["camera"] for r in rand_gt]).mean()),
         "random_subsets": [[names[c] for c in s] for s in subsets],
-        "error_mm_gt10": float(err["gt10"].mean()),
-        "error_mm_no_posebits": float(curve[0].mean()),
-        "error_mm_whole_database": float(err["whole_database"].mean()),
-        "error_mm_by_category": {k: by_group(v, cats_te) for k, v in err.items()},
+        "error_mm_gt10": cam_mean(err["gt10"]),
+        "error_mm_no_posebits": cam_mean(curve[0]),
+        "error_mm_same_budget": cam_mean(err["same_budget"]),
+        "error_mm_whole_database": cam_mean(err["whole_database"]),
+        "error_mm_uniform40": cam_mean(err["uniform40"]),
+        "metrics": {k: {m: float(v.mean()) for m, v in e.items()} for k, e in err.items()},
+        "error_mm_by_category": {k: by_group(v["camera"], cats_te) for k, v in err.items()},
         "fps": fps["total"], "fps_single_frame": fps1, "fps_by_step": fps,
-        "diagnostics": ev.diagnostics, "error_mm_uniform40": float(err["uniform40"].mean()),
+        "diagnostics": ev.diagnostics,
         "accuracy_learning_curve": learning,
-        "train_files": train_files, "test_files": test_files,
+        "train_files": train_files, "test_files": test_files, "validation_files": val_files,
         "counts": {"train_images": len(y_tr), "validation_images": int(val.sum()), "test_images": len(y_te),
-                   "database_poses": len(db), "classes_selected10": int(len(db.class_medoids(
-                       [THESIS_POOL[c] for c in sel10], K=K_CODES, max_points=ev.max_points).classes))},
+                   "selection_frames": len(vsel), "database_poses": len(db),
+                   "database_poses_selection": len(db_fit), "classes_selected10": int(len(db.class_medoids(
+                       [POOL[c] for c in sel_thesis], K=K_CODES, max_points=ev.max_points).classes))},
         "settings": {**{k: getattr(args, k) for k in (
             "train_per_file", "test_per_file", "render_fps", "db_fps", "random_subsets", "C", "C_ssvm", "mu",
-            "seed", "threads", "quick")}, "n_mix": N_MIX, "k_codes": K_CODES, "tau": TAU, "n_yaw": N_YAW,
+            "seed", "threads", "quick", "db_min_distance", "no_mirrors", "selection_frames")},
+            "db_mocap_dir": str(args.db_mocap_dir) if args.db_mocap_dir else None,
+            "n_mix": N_MIX, "k_codes": K_CODES, "tau": TAU, "n_yaw": N_YAW, "budget": BUDGET,
             "n_selected": N_SEL, "medoid_max_points": ev.max_points},
         "timings_s": tm,
     }

@@ -98,25 +98,24 @@ def _verdict(ok: bool) -> str:
 def _reading(s: dict) -> list[str]:
     """A paragraph that reads the diagnostics table (empty if a row is missing)."""
     d = s["diagnostics"]
-    keys = ("10 selected, SSVM", "true posebits of the 10 selected", "no posebits, whole database",
-            "ideal orthographic 2D joints: 10 selected, SSVM",
-            "ideal orthographic 2D joints: true posebits of the 10 selected",
-            "ideal orthographic 2D joints: no posebits, whole database")
+    keys = ("10 selected by 3D error: soft prior + camera posebits",
+            "true posebits of the 10 selected (soft prior, p = 0/1)", "no posebits, whole database",
+            f"no posebits, {s['settings']['k_codes']} code poses of the whole database",
+            "ideal orthographic 2D joints: 10 selected",
+            "ideal orthographic 2D joints: true posebits of the 10 selected")
     if any(k not in d for k in keys):
         return []
-    sel, gt, db, osel, ogt, odb = (d[k] for k in keys)
+    sel, gt, db, zero, osel, ogt = (d[k] for k in keys)
     return [
-        f"Reading: the classifiers' mistakes cost {sel['error_mm'] - gt['error_mm']:.0f} mm (10 selected, "
-        f"SSVM {sel['error_mm']:.0f} mm vs true posebits {gt['error_mm']:.0f} mm). Even with the true "
-        f"posebits the best of the code poses at the true yaw is {gt['oracle_error_mm']:.0f} mm off "
-        f"(nearest database pose {db['oracle_error_mm']:.0f} mm), and the unlabelled 2D-joint "
-        f"likelihood picks a yaw more than 90° off in {100 * gt['yaw_flip_rate']:.0f} % of the frames "
-        "(an unlabelled orthographic view cannot tell a pose from its left–right mirror turned by "
-        "180°, and the posebits break that tie only where they differ between the two). With ideal "
-        "orthographic 2D joints of the template body the errors are: 10 selected (SSVM) "
-        f"{osel['error_mm']:.0f} mm, true posebits {ogt['error_mm']:.0f} mm "
-        f"({100 * ogt['yaw_flip_rate']:.0f} % flips), whole database {odb['error_mm']:.0f} mm; the "
-        "difference to the rows above comes from the renderer's perspective camera (pitch −10…15°, "
+        f"Reading: the classifiers' mistakes cost {sel['error_mm'] - gt['error_mm']:.0f} mm (10 selected "
+        f"{sel['error_mm']:.0f} mm vs their true posebits {gt['error_mm']:.0f} mm). Yaw flips (estimated "
+        f"yaw > 90° off; an unlabelled orthographic view cannot tell a pose from its left–right mirror "
+        f"turned by 180°): {100 * zero['yaw_flip_rate']:.0f} % of the frames with 0 posebits, "
+        f"{100 * sel['yaw_flip_rate']:.0f} % with the 10 selected, {100 * gt['yaw_flip_rate']:.0f} % with "
+        f"their true values. The best candidate at the true yaw is {sel['oracle_error_mm']:.0f} mm off "
+        f"(nearest database pose {db['oracle_error_mm']:.0f} mm). With ideal orthographic 2D joints of "
+        f"the template body: 10 selected {osel['error_mm']:.0f} mm, true posebits {ogt['error_mm']:.0f} mm; "
+        "the difference to the rows above comes from the renderer's perspective camera (pitch −10…15°, "
         "3.5–5 m) and the subjects' own proportions.",
         "",
     ]
@@ -126,34 +125,48 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     """The summary.md / RESULTS.md section."""
     c, st = s["counts"], s["settings"]
     n_sel, n_mix, k_codes = st["n_selected"], st["n_mix"], st["k_codes"]
+    budget = st.get("budget", n_mix * k_codes)
     n_rand = len(s["random_subsets"])
     cat = s["error_mm_by_category"]
     f0 = lambda v: f"{v:.0f}"
-    cols = ("selected10", "selected10_one_bit", "random10_mean", "gt10", "no_posebits", "whole_database",
-            "uniform40")
+    cols = ("selected10", "selected10_gated", "selected10_thesis", "selected10_thesis_soft",
+            "random10_mean", "gt10", "no_posebits", "same_budget", "whole_database")
+    head = ("10 selected by 3D error (default: soft prior + camera posebits)",
+            "10 selected by 3D error, gated K-medoids", "thesis: Eq. 6.7 selection, SSVM, gated",
+            "Eq. 6.7 selection, soft prior", f"random 10 of the pool (mean of {n_rand})",
+            "true posebits of the 10 selected", f"no posebits ({k_codes} code poses)",
+            f"no posebits ({budget} k-medoids, same budget)", "no posebits (whole database)")
     rows = [f"| {'**average**' if g == 'average' else g} | "
             f"{s['images_by_category'].get(g, c['test_images'])} | "
             + " | ".join(f0(cat[k][g]) for k in cols) + " |" for g in cat["selected10"]]
+    mt = s["metrics"]
+    metric_rows = [f"| {k} | {f0(v['camera'])} | {f0(v['yaw_free'])} | {f0(v['procrustes'])} |"
+                   for k, v in mt.items()]
     curve, gt = s["error_mm_by_num_posebits"], s["error_mm_gt_by_num_posebits"]
     sel = s["selected"][:n_sel]
     acc_rows = [f"| {i + 1} | {b} | {100 * s['accuracy_per_posebit'][b]:.1f} | "
                 f"{100 * s['accuracy_constant_baseline'][b]:.1f} | "
                 f"{100 * s['accuracy_validation_per_posebit'][b]:.1f} | "
-                + (f"{100 * s['accuracy_selected10_ssvm'][b]:.1f}" if b in sel else "") + " |"
+                + (f"{100 * s['accuracy_selected10_ssvm'][b]:.1f}" if b in s["accuracy_selected10_ssvm"]
+                   else "") + " |"
                 for i, b in enumerate(_ranked(s))]
-    diag = [f"| {k} | {v['error_mm']:.0f} | {100 * v['yaw_flip_rate']:.0f} % | "
-            f"{v['error_mm_without_flips']:.0f} | {v['oracle_error_mm']:.0f} |"
-            for k, v in s["diagnostics"].items()]
+    diag = [f"| {k} | {v['error_mm']:.0f} | {v['error_mm_yaw_free']:.0f} | {v['error_mm_procrustes']:.0f} | "
+            f"{100 * v['yaw_flip_rate']:.0f} % | {v['error_mm_without_flips']:.0f} | "
+            f"{v['oracle_error_mm']:.0f} |" for k, v in s["diagnostics"].items()]
     e0, e10, er = s["error_mm_no_posebits"], s["error_mm_selected10"], s["error_mm_random10_mean"]
-    e10b, eu = s["error_mm_selected10_one_bit"], s["error_mm_uniform40"]
-    ew = s["error_mm_whole_database"]
+    eb, ew = s["error_mm_same_budget"], s["error_mm_whole_database"]
     files = lambda fs: ", ".join(f"`{Path(f).name}`" for f in fs)
-    view = "; ".join(f"{k} ({v['images']} images): relative posebits {100 * v['relative']:.1f} %, the "
-                     f"others {100 * v['other']:.1f} %" for k, v in s["accuracy_by_view"].items())
+    view = "; ".join(f"{k} ({v['images']} images): " + ", ".join(
+        f"{kd} {100 * a:.1f} %" for kd, a in v.items() if kd != "images")
+        for k, v in s["accuracy_by_view"].items())
+    kinds = ", ".join(f"{k} {100 * v:.1f} %" for k, v in s["accuracy_by_kind"].items())
     const_mean = sum(s["accuracy_constant_baseline"].values()) / len(s["accuracy_constant_baseline"])
     learn = ", ".join(f"{k} images {100 * v:.1f} %" for k, v in s["accuracy_learning_curve"].items())
     fs = s["fps_by_step"]
     cmd = "python scripts/eval_posebits.py " + " ".join(str(a) for a in argv)
+    sv = s["selection_validation_error_mm"]
+    sig = ", ".join(f"σ = {k} → {v:.0f} mm" for k, v in s["sigma_validation_error_mm"].items())
+    n_pool = len(s["accuracy_per_posebit"])
     return "\n".join([
         f"Command: `{cmd}`",
         "",
@@ -164,92 +177,109 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"Images rendered by `render_posebit_images` (128×64, random view over 360°, part colours, "
         f"texture, background): {c['train_images']} training (≤ {st['train_per_file']} per file at "
         f"{st['render_fps']:g} fps; {c['validation_images']} of them, the last training file of each "
-        "category with ≥ 3 files, are held out for the selection's reliabilities, then the final "
-        f"classifiers use all), {c['test_images']} test "
-        f"(≤ {st['test_per_file']} per file). MoCap database: {c['database_poses']} poses at "
-        f"{st['db_fps']:g} fps, {c['classes_selected10']} posebyte classes for the 10 selected "
-        f"(k-medoids on ≤ {st['medoid_max_points']} poses per class). Features: spatial-pyramid HOG "
-        f"8/16/32 px + constant; one-bit SVMs C = {st['C']:g}, 10-bit SSVM C = {st['C_ssvm']:g}, slack "
-        f"rescaling; selection µ = {st['mu']:g}. Estimate: N = {n_mix} mixtures, K = {k_codes} code "
-        f"poses, τ = {st['tau']}, {st['n_yaw']} yaws, 15 unlabelled 2D joints from the renderer "
-        "(perspective camera; the estimator is orthographic). 3D error: mean over those 15 joints "
-        "(mm), template body, root-centred, estimated yaw vs true yaw. Total run time "
-        f"{s['timings_s']['total']:.0f} s on {st['threads']} thread(s).",
+        "category with ≥ 3 files, are held out for the selections and the Platt scaling, then the "
+        f"final classifiers use all), {c['test_images']} test (≤ {st['test_per_file']} per file). Pool: "
+        f"{n_pool} posebits (the thesis' 30 + 9 camera-relative: facing the camera; left/right wrist, "
+        "elbow, ankle, knee closer to the camera than the pelvis). MoCap database: "
+        f"{c['database_poses']} poses ({st['db_fps']:g} fps, min-distance subsampling "
+        f"{st['db_min_distance']:g} m{', no mirrors' if st['no_mirrors'] else ', with mirrored copies'}"
+        + (f", plus every motion of `{st['db_mocap_dir']}` except the test files" if st.get("db_mocap_dir")
+           else "") + f"; {c['database_poses_selection']} without the validation motions for the "
+        f"selection). Features: spatial-pyramid HOG 8/16/32 px + constant; one-bit SVMs C = {st['C']:g} "
+        f"(Platt-scaled on the validation images), 10-bit SSVM C = {st['C_ssvm']:g}. Every arm has "
+        f"{budget} candidates per image and {st['n_yaw']} yaws. Default pipeline: soft prior "
+        f"Q(x|r) ∝ Π p(a_i(x)|r) over the whole database ({budget} poses drawn from Q, weights Q), "
+        "camera posebits weighing every (candidate, yaw) hypothesis, likelihood "
+        f"exp(−Σe² / 2(σh)²) with σ = {s['sigma']} of the person's height h (chosen on validation: "
+        f"{sig}). Thesis arms: N = {n_mix} posebytes × K = {k_codes} k-medoids, τ = {st['tau']}. 15 "
+        "unlabelled 2D joints from the renderer (perspective camera; the estimator is orthographic). "
+        f"Total run time {s['timings_s']['total']:.0f} s on {st['threads']} thread(s).",
         "",
-        f"Selected (ranked): {', '.join(f'{i + 1}. {b}' for i, b in enumerate(s['selected']))}.",
+        "Metrics (mm, the 15 joints, template body): **camera** — root-centred in the camera frame, "
+        "estimated yaw against the true one (a yaw flip counts; the headline and every table below); "
+        "**yaw-free** — the chosen yaw-free code pose against the true pose without its yaw (the thesis' "
+        "x*, blind to flips); **Procrustes** — after a similarity alignment (PA-MPJPE).",
         "",
-        "### Fig. 6.9: 3D error (mm) per motion category",
+        f"Selected by the pipeline's 3D error on {c['selection_frames']} validation frames (greedy, the "
+        f"classifiers' real predictions): {', '.join(f'{i + 1}. {b}' for i, b in enumerate(s['selected']))} "
+        f"(validation error {sv[0]:.0f} → {sv[min(n_sel, len(sv) - 1)]:.0f} mm with {n_sel}; the thesis' "
+        f"criterion's {n_sel} through the same pipeline: "
+        f"{s['selection_validation_error_mm_thesis_criterion']:.0f} mm). Selected by the thesis' "
+        f"criterion (Eq. 6.7–6.11, the 30 thesis posebits): "
+        f"{', '.join(f'{i + 1}. {b}' for i, b in enumerate(s['selected_thesis_criterion']))}.",
         "",
-        f"| category | test images | 10 selected, SSVM (Eq. 6.3) | 10 selected, one-bit SVMs | "
-        f"random 10, one-bit SVMs (mean of {n_rand}) | true posebits of the 10 selected | no posebits "
-        f"({k_codes} code poses of the whole database) | no posebits (whole database) | no posebits "
-        f"({n_mix * k_codes} uniform database poses) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "### Three metrics per arm (mean over the test images, mm)",
+        "",
+        "| arm | camera | yaw-free | Procrustes |",
+        "|---|---:|---:|---:|",
+        *metric_rows,
+        "",
+        "### Fig. 6.9: 3D error (mm, camera frame) per motion category",
+        "",
+        "| category | test images | " + " | ".join(head) + " |",
+        "|---|---:|" + "---:|" * len(head),
         *rows,
         "",
         f"With the true posebits instead of the classifiers': 10 selected {s['error_mm_gt10']:.0f} mm, "
         f"random 10 (mean of {n_rand}) {s['error_mm_random10_gt_mean']:.0f} mm.",
         "",
-        "Thesis (Fig. 6.9, HumanEva walking/jog/gestures/throw/box): the 10 selected posebits below "
-        "the mean of 20 random subsets on average, true posebits lowest; the text gives no numbers.",
-        "",
-        "### Fig. 6.12: mean 3D error (mm) vs number of selected posebits",
+        "### Fig. 6.12: mean 3D error (mm, camera frame) vs number of selected posebits",
         "",
         "| posebits | " + " | ".join(str(k) for k in range(len(curve))) + " |",
         "|---|" + "---:|" * len(curve),
-        "| inferred (one-bit SVMs) | " + " | ".join(f0(v) for v in curve) + " |",
+        "| inferred (one-bit SVMs, Platt) | " + " | ".join(f0(v) for v in curve) + " |",
         "| true posebits | " + " | ".join(f0(v) for v in gt) + " |",
         "",
-        f"0 posebits as in the thesis (§6.4: the proposal is K code poses per class, and with no "
-        f"posebits there is one class): the {k_codes} k-medoids of the whole database, {e0:.0f} mm. "
-        f"Stronger baselines with more hypotheses: every database pose a candidate (uniform weights) "
-        f"{ew:.0f} mm; {n_mix * k_codes} uniformly drawn database poses (the hypothesis budget of ≥ 2 "
-        f"posebits) {eu:.0f} mm. Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12.",
+        f"0 posebits as in the thesis (one class, its {k_codes} k-medoids): {e0:.0f} mm; the same budget "
+        f"as the posebit arms ({budget} k-medoids of the whole database): {eb:.0f} mm; {budget} database "
+        f"poses drawn uniformly: {s['error_mm_uniform40']:.0f} mm; every database pose a candidate "
+        f"{ew:.0f} mm. Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12 (its "
+        "error is yaw-free).",
         "",
         "Where the error comes from (all test images):",
         "",
-        "| proposals | 3D error (mm) | estimated yaw > 90° off | error of the other frames (mm) | "
-        "best candidate at the true yaw (mm) |",
-        "|---|---:|---:|---:|---:|",
+        "| proposals | camera (mm) | yaw-free (mm) | Procrustes (mm) | estimated yaw > 90° off | camera "
+        "error of the other frames (mm) | best candidate at the true yaw (mm) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
         *diag,
         "",
         *_reading(s),
         "### Fig. 6.10/6.11: test accuracy (%) per posebit",
         "",
         "| rank | posebit | one-bit SVM, test | constant (training majority), test | one-bit SVM, "
-        "validation | 10-bit SSVM, test |",
+        "validation | 10-bit SSVM (thesis selection), test |",
         "|---:|---|---:|---:|---:|---:|",
         *acc_rows,
         f"| | **mean** | {100 * s['accuracy_mean']:.1f} | {100 * const_mean:.1f} | | "
         f"{100 * s['accuracy_selected10_ssvm_mean']:.1f} |",
         "",
-        "Ranks 1–15 are the selection's order, the rest pool order. 10 selected, SSVM, mean "
-        "accuracy per category: " + ", ".join(
+        f"Ranks 1–15 are the 3D-error selection's order, the rest pool order. By kind: {kinds}. 10 "
+        "selected, mean accuracy per category: " + ", ".join(
             f"{k} {100 * v:.1f} %" for k, v in s["accuracy_selected10_by_category"].items()) + ".",
         f"One-bit SVMs by view (angle between body heading and camera): {view}.",
         f"Mean test accuracy of the one-bit SVMs vs training images: {learn}.",
-        "Thesis: 70–90 % per posebit and dataset (Fig. 6.10, real images: HumanEva, HMODB, Fashion; "
-        "Parse lower); Fig. 6.11 shows the 30 accuracies on a 40–100 % axis, no numbers in the text.",
+        "Thesis: 70–90 % per posebit and dataset (Fig. 6.10, real images); Fig. 6.11 shows the 30 "
+        "accuracies on a 40–100 % axis, no numbers in the text.",
         "",
         "### Speed",
         "",
-        f"HOG + SSVM top-{n_mix} + proposals + 2D-joint fit ({n_sel} posebits, {n_mix} mixtures, "
-        f"{k_codes} code poses, {st['n_yaw']} yaws; decoded images and 2D joints given): "
-        f"**{s['fps']:.0f} frames/s** with 64 frames per call (steps alone: HOG {fs['hog']:.0f}, SSVM "
-        f"top-{n_mix} {fs['ssvm_top_k']:.0f}, proposals {fs['proposals']:.0f}, 2D-joint fit "
-        f"{fs['estimate']:.0f} frames/s), {s['fps_single_frame']:.0f} frames/s one frame per call "
-        f"({cpu}, {st['threads']} thread(s), shared machine). Thesis: 22 frames/s (Matlab).",
+        f"HOG + {n_sel} one-bit SVMs with Platt scaling + soft proposals over the whole database + "
+        f"2D-joint fit with the camera posebits ({budget} candidates, {st['n_yaw']} yaws; decoded images "
+        f"and 2D joints given): **{s['fps']:.0f} frames/s** with 64 frames per call (steps alone: HOG "
+        f"{fs['hog']:.0f}, classifiers {fs['classifiers']:.0f}, proposals {fs['proposals']:.0f}, "
+        f"2D-joint fit {fs['estimate']:.0f} frames/s), {s['fps_single_frame']:.0f} frames/s one frame "
+        f"per call ({cpu}, {st['threads']} thread(s), shared machine, measured under load). Thesis: "
+        "22 frames/s (Matlab).",
         "",
         "### Targets",
         "",
-        f"- mean posebit accuracy ≥ 85 % on unseen images: {100 * s['accuracy_mean']:.1f} % (30 one-bit "
-        f"SVMs), {100 * s['accuracy_selected10_ssvm_mean']:.1f} % (10-bit SSVM) — "
+        f"- mean posebit accuracy ≥ 85 % on unseen images: {100 * s['accuracy_mean']:.1f} % ({n_pool} "
+        f"one-bit SVMs), {100 * s['accuracy_selected10_mean']:.1f} % (the 10 selected) — "
         f"{_verdict(s['accuracy_mean'] >= 0.85)}; constant predictor {100 * const_mean:.1f} %.",
-        f"- 10 selected ≤ 0.65 × 0 posebits ({k_codes} code poses): {e10:.0f} / {e0:.0f} mm = "
-        f"{e10 / e0:.2f} (SSVM), {e10b / e0:.2f} (one-bit SVMs) — {_verdict(e10 <= 0.65 * e0)}; against "
-        f"the whole database as the proposal: {e10 / ew:.2f}.",
-        f"- 10 selected ≤ random-subset mean: {e10b:.0f} (one-bit SVMs; SSVM {e10:.0f}) vs {er:.0f} mm — "
-        f"{_verdict(e10b <= er)}.",
+        f"- 10 selected ≤ 0.65 × 0 posebits ({k_codes} code poses), camera frame: {e10:.0f} / {e0:.0f} mm "
+        f"= {e10 / e0:.2f} — {_verdict(e10 <= 0.65 * e0)}.",
+        f"- 10 selected below the random-subset mean: {e10:.0f} vs {er:.0f} mm — {_verdict(e10 < er)}.",
+        f"- 10 selected below the same-budget baseline: {e10:.0f} vs {eb:.0f} mm — {_verdict(e10 < eb)}.",
         f"- ≥ 200 frames/s: {s['fps']:.0f} — {_verdict(s['fps'] >= 200)}.",
         "",
         "Figures: `fig6_9.png`, `fig6_10.png`, `fig6_11.png`, `fig6_12.png`, numbers in "

@@ -117,9 +117,14 @@ def render_posebit_images(motions: Sequence[Motion], out: str | Path,
         mesh = BodyMesh(m.skeleton)
         chain = KinematicChain(m.skeleton, torch.float64)
         frames = rng.choice(len(m), size=min(per_motion, len(m)), replace=False)
-        bits = evaluate(list(posebits), chain.joint_positions(m.poses[frames]), m.skeleton)
+        J = chain.joint_positions(m.poses[frames])
+        bits = evaluate(list(posebits), J, m.skeleton)
+        cam = [i for i, p in enumerate(posebits) if p.kind == "camera"]
         for k, f in enumerate(frames):
             img, j2d, yaw = render_sample(mesh, chain, m.poses[int(f)], rng, out_size)
+            if cam:  # camera posebits: towards this image's camera, in the ground plane
+                toward = torch.tensor([math.cos(yaw), math.sin(yaw), 0.0], dtype=J.dtype)
+                bits[k, cam] = evaluate([posebits[i] for i in cam], J[k:k + 1], m.skeleton, toward)[0]
             name = f"images/{len(files):06d}.png"
             cv2.imwrite(str(out / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             files.append(name)

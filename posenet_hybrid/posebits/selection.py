@@ -1,4 +1,5 @@
-"""Greedy forward selection of posebits by mixed information gain (§6.3.4, §6.7.2, Eq. 6.7–6.11).
+"""Greedy forward selection of posebits by mixed information gain (§6.3.4, §6.7.2, Eq. 6.7–6.11),
+or by the pipeline's own 3D error (:func:`select_by_error`, issue 15).
 
 At level ``i`` the chosen posebits split the poses into posebyte classes and the
 next posebit maximises ``I_i = I_i^C + µ I_i^R`` (Eq. 6.7):
@@ -221,3 +222,43 @@ def select_posebits(bits: torch.Tensor, poses: torch.Tensor, reliability: torch.
     t64 = lambda v: torch.tensor(v, dtype=torch.float64)
     return SelectionResult(chosen, [names[i] for i in chosen] if names is not None else [],
                            t64(gains), t64(gc), t64(gr), t64(Hs), t64(Ds))
+
+
+@dataclass
+class ErrorSelection:
+    """Result of :func:`select_by_error`: ``order`` pool indices best first, ``error`` ``(n + 1,)``
+    the criterion after each step (``error[0]``: no posebit)."""
+
+    order: list[int]
+    error: torch.Tensor
+
+
+def select_by_error(error_of, n_pool: int, n_select: int = 10, progress: str | None = None
+                    ) -> ErrorSelection:
+    """Greedy forward selection that adds, at every step, the pool posebit whose addition gives
+    the lowest ``error_of(subset)`` (e.g. the pipeline's mean 3D error on held-out motions with
+    the classifiers' real predictions; ties: the lower pool index).
+
+    Args:
+        error_of: callable ``list[int] → float`` (pool indices in selection order).
+        n_pool: pool size ``M``.
+        n_select: number of steps (``≤ M``).
+        progress: tqdm label (``None``: no bar).
+    """
+    if not 1 <= n_select <= n_pool:
+        raise ShapeError(f"n_select must be in [1, {n_pool}], got {n_select}")
+    from tqdm import tqdm
+
+    chosen: list[int] = []
+    errs = [float(error_of([]))]
+    for _ in tqdm(range(n_select), desc=progress, disable=progress is None, unit="step"):
+        best = None
+        for c in range(n_pool):
+            if c in chosen:
+                continue
+            e = float(error_of(chosen + [c]))
+            if best is None or e < best[0]:
+                best = (e, c)
+        chosen.append(best[1])
+        errs.append(best[0])
+    return ErrorSelection(chosen, torch.tensor(errs, dtype=torch.float64))

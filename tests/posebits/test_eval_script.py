@@ -54,7 +54,12 @@ def _check_outputs(out: Path, summary: dict, n_curve: int = 16):
         assert k in on_disk, k
         vals = _numbers(on_disk[k])
         assert vals and all(isinstance(x, (int, float)) and math.isfinite(x) for x in vals), k
-    assert len(on_disk["accuracy_per_posebit"]) == 30
+    assert len(on_disk["accuracy_per_posebit"]) == 39  # the thesis' 30 + 9 camera posebits
+    for arm, m in on_disk["metrics"].items():  # three finite metrics for every arm
+        assert set(m) == {"camera", "yaw_free", "procrustes"}, arm
+        assert all(math.isfinite(v) and v >= 0 for v in m.values()), arm
+    assert len(on_disk["selected"]) == len(on_disk["selection_validation_error_mm"]) - 1
+    assert "error_mm_same_budget" in on_disk
     assert all(0.0 <= a <= 1.0 for a in on_disk["accuracy_per_posebit"].values())
     assert len(on_disk["error_mm_by_num_posebits"]) == n_curve
     assert on_disk["train_files"] and on_disk["test_files"]

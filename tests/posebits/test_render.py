@@ -34,3 +34,24 @@ def test_render_set(tmp_path):
     # deterministic from the seed
     out2 = render_posebit_images(motions, tmp_path / "set2", per_motion=4, seed=3)
     assert torch.equal(load_image_set(out2).read_images(), imgs)
+
+
+def test_camera_posebit_labels_follow_the_image_camera(tmp_path):
+    """The renderer labels camera posebits towards each image's camera: the same bits as the
+    estimator's frame (camera_frame_poses) gives for the pose."""
+    from posenet_hybrid.body.kinematics import KinematicChain
+    from posenet_hybrid.data.procedural import procedural_motion
+    from posenet_hybrid.posebits.definitions import CAMERA_POOL, FULL_POOL, evaluate
+    from posenet_hybrid.posebits.evaluation import camera_frame_poses
+    from posenet_hybrid.posebits.imageset import load_image_set
+    from posenet_hybrid.posebits.render import render_posebit_images
+
+    m = procedural_motion("turning", seconds=2.0, fps=10.0)
+    iset = load_image_set(render_posebit_images([m], tmp_path / "set", posebits=FULL_POOL,
+                                                per_motion=6, out_size=(64, 32), seed=3))
+    P = m.poses[iset.meta["frames"]]
+    yaw = torch.tensor(iset.meta["yaw"], dtype=torch.float64)
+    cam = camera_frame_poses(P, yaw, m.skeleton)
+    want = evaluate(list(CAMERA_POOL), KinematicChain(m.skeleton, torch.float64).joint_positions(cam),
+                    m.skeleton)
+    assert torch.equal(iset.labels[:, len(FULL_POOL) - len(CAMERA_POOL):], want)

@@ -129,3 +129,20 @@ def test_thesis_pool_ranking_on_real_mocap():
     assert set(names[:4]) <= set(res.names[:5])
     assert len(set(res.names) & set(names[:10])) >= 5
     assert (res.variance[1:] <= res.variance[:-1] + 1e-12).all()
+
+
+def test_select_by_error_matches_brute_force_on_an_additive_criterion():
+    """For an additive error the greedy choice is the exact best subset of every size."""
+    import itertools
+
+    from posenet_hybrid.posebits.selection import select_by_error
+
+    g = torch.Generator().manual_seed(0)
+    gain = torch.rand(7, generator=g, dtype=torch.float64)
+    err = lambda s: 10.0 - float(gain[list(s)].sum())
+    res = select_by_error(err, 7, 4)
+    for k in range(1, 5):
+        best = min(itertools.combinations(range(7), k), key=err)
+        assert sorted(res.order[:k]) == sorted(best)
+        assert float(res.error[k]) == pytest.approx(err(best), abs=1e-12)
+    assert float(res.error[0]) == 10.0
