@@ -7,19 +7,22 @@ No annotated real photos are at hand, so the photos are *rendered*
 painted face and hair, on a textured background, 480 × 360 pixels, the person filling 80 % of
 the height) from frames of held-out mocap files (``--mocap``: files the model was not trained
 on; their joint angles on the thesis31 template body, 1.75 m, whose head is large enough for a
-face: the retargeted CMU bodies have a 9 cm head), seen from a uniformly random yaw about the person (full circle) and a pitch in
-[−5°, 10°]. For each photo, :func:`~posenet_hybrid.posebits.photo.estimate_photo` runs
-MediaPipe Pose (BlazePose full), crops the person and estimates its 3D pose with the posebit
-model ``--model`` (from ``posenet-hybrid posebit-model``).
+face: the retargeted CMU bodies have a 9 cm head), seen from a uniformly random yaw about the
+person (full circle) and a pitch in [−5°, 10°]. For each photo,
+:func:`~posenet_hybrid.posebits.photo.estimate_photo` runs MediaPipe Pose (BlazePose full),
+crops the person and estimates its 3D pose with the posebit model ``--model`` (from
+``posenet-hybrid posebit-model``).
 
 Reported (``summary.json`` and ``summary.md`` in ``--out``), over the 12 limb joints (shoulders,
 elbows, wrists, hips, knees, ankles):
 
 * PCK at 0.2 torso diameters (2D left shoulder → right hip of the truth) of the detector's joints
-  and of the estimate's projection (the fitted orthographic camera), as labelled (a left/right
+  and of the estimate's projection (the fitted orthographic camera) — the estimate fitted to the
+  labelled detections (``estimate``'s default) and, on the same detections and crop, by the
+  thesis' unlabelled Eq. 6.14 (``--unlabelled``) — as labelled (a left/right
   swap counts as a miss), overall and by view (front: within 45° of the person's facing, back:
   within 45° of its back, side: the rest);
-* 3D error (mm) of the estimate and of MediaPipe's own world landmarks (the peer), both in the
+* 3D error (mm) of both estimates and of MediaPipe's own world landmarks (the peer), both in the
   true camera's axes (the estimate's frame: x towards the camera, y image right, z up; MediaPipe's:
   x image right, y down, z away), centred on the hip midpoint, and after a similarity
   Procrustes alignment; the share of frames whose facing direction is more than 90° off.
@@ -76,8 +79,9 @@ def main(argv=None) -> dict:
         torso_diameter,
     )
     from posenet_hybrid.posebits.detector import LIMB_JOINTS, NoPersonFound, PoseDetector
+    from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS
     from posenet_hybrid.posebits.model import PosebitModel
-    from posenet_hybrid.posebits.photo import estimate_photo, render_photo
+    from posenet_hybrid.posebits.photo import estimate_photo, project_estimate, render_photo
 
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -116,17 +120,22 @@ def main(argv=None) -> dict:
                 td = torso_diameter(gt_uv, names)
                 uv_det = np.where(det.inside[di, None], det.uv[di], np.nan)
                 row.update(found=True, others=len(det.others),
-                           pck_detected=pck(uv_det, gt_uv[li], td).tolist(),
-                           pck_projected=pck(res.projected[di], gt_uv[li], td).tolist())
-                # 3D, camera axes (OpenCV): the estimate (x to camera, y right, z up) → (y, −z, −x)
-                P = tchain.joint_positions(res.estimate.pose[:1].double())[0].numpy()
-                ours = np.stack([P[:, 1], -P[:, 2], -P[:, 0]], -1)
-                ours = ours[[tskel.joint_index(n) for n in LIMB_JOINTS]]
-                mpw = det.world[di]
+                           pck_detected=pck(uv_det, gt_uv[li], td).tolist())
+                # the unlabelled arm on the same detection and crop (thesis Eq. 6.14)
+                j15c = res.crop_map.to_crop(det.select(DETECTOR_JOINTS)[0])
+                est_u = model.estimate(torch.from_numpy(res.crop)[None], torch.from_numpy(j15c).float()[None])
+                proj_u = project_estimate(model, est_u, j15c, res.crop_map, det.joints)
                 gt = gt_cam[li]
                 hips = [LIMB_JOINTS.index("left_hip"), LIMB_JOINTS.index("right_hip")]
                 lh, rh = hips
-                for key, est in (("ours", ours), ("mediapipe", mpw)):
+                arms = {"mediapipe": det.world[di]}
+                for key, est, proj in (("ours", res.estimate, res.projected), ("unlabelled", est_u, proj_u)):
+                    row[f"pck_projected_{key}"] = pck(proj[di], gt_uv[li], td).tolist()
+                    # 3D, camera axes (OpenCV): the estimate (x to camera, y right, z up) → (y, −z, −x)
+                    P = tchain.joint_positions(est.pose[:1].double())[0].numpy()
+                    P = np.stack([P[:, 1], -P[:, 2], -P[:, 0]], -1)
+                    arms[key] = P[[tskel.joint_index(n) for n in LIMB_JOINTS]]
+                for key, est in arms.items():
                     row[f"mpjpe_{key}"] = float(centred_errors_mm(est, gt, hips).mean())
                     row[f"pa_mpjpe_{key}"] = float(procrustes_errors_mm(est, gt).mean())
                     row[f"facing_err_{key}"] = _facing_error_deg(gt[lh], gt[rh], est[lh], est[rh])
@@ -144,7 +153,8 @@ def main(argv=None) -> dict:
                     cv2.imwrite(str(args.out / f"photo_{len(rows):02d}.png"),
                                 cv2.cvtColor(out, cv2.COLOR_RGB2BGR))
                 print(f"{path.name} frame {int(f)} view {row['view_deg']:.0f}: PCK det "
-                      f"{np.mean(row['pck_detected']):.2f} proj {np.mean(row['pck_projected']):.2f}",
+                      f"{np.mean(row['pck_detected']):.2f} proj {np.mean(row['pck_projected_ours']):.2f} "
+                      f"unlabelled {np.mean(row['pck_projected_unlabelled']):.2f}",
                       file=sys.stderr)
     summary = summarise(rows, [str(p) for p in args.mocap], args, time.perf_counter() - t0)
     (args.out / "rows.json").write_text(json.dumps(rows, indent=1))
@@ -173,12 +183,12 @@ def summarise(rows, files, args, seconds) -> dict:
         if not rs:
             continue
         d = {"photos": len(rs)}
-        for k in ("pck_detected", "pck_projected"):
+        for k in ("pck_detected", "pck_projected_ours", "pck_projected_unlabelled"):
             d[k] = round(100 * float(np.mean([r[k] for r in rs])), 1)
-        for k in ("mpjpe_ours", "pa_mpjpe_ours", "mpjpe_mediapipe", "pa_mpjpe_mediapipe"):
-            d[k] = round(float(np.mean([r[k] for r in rs])), 1)
-        for k in ("ours", "mediapipe"):
-            d[f"facing_flips_{k}"] = round(100 * float(np.mean([r[f"facing_err_{k}"] > 90 for r in rs])), 1)
+        for a in ("ours", "unlabelled", "mediapipe"):
+            for k in (f"mpjpe_{a}", f"pa_mpjpe_{a}"):
+                d[k] = round(float(np.mean([r[k] for r in rs])), 1)
+            d[f"facing_flips_{a}"] = round(100 * float(np.mean([r[f"facing_err_{a}"] > 90 for r in rs])), 1)
         out[g] = d
     # PCK per limb joint (all views)
     from posenet_hybrid.posebits.detector import LIMB_JOINTS
@@ -186,7 +196,8 @@ def summarise(rows, files, args, seconds) -> dict:
     if found:
         share = lambda k, i: round(100 * float(np.mean([r[k][i] for r in found])), 1)
         out["pck_by_joint"] = {n: {"detected": share("pck_detected", i),
-                                   "projected": share("pck_projected", i)}
+                                   "projected": share("pck_projected_ours", i),
+                                   "projected_unlabelled": share("pck_projected_unlabelled", i)}
                                for i, n in enumerate(LIMB_JOINTS)}
     out["with_other_people"] = sum(r.get("others", 0) > 0 for r in found)
     return out
@@ -194,21 +205,29 @@ def summarise(rows, files, args, seconds) -> dict:
 
 def markdown(s: dict) -> str:
     lines = [f"Rendered photos (not real): {s['photos']} photos, person found in {s['found']}; "
-             f"a second person reported in {s.get('with_other_people', 0)} (there is none).", "",
-             "| views | photos | PCK@0.2 detector (%) | PCK@0.2 our projection (%) | MPJPE ours (mm) | "
-             "MPJPE MediaPipe world (mm) | PA-MPJPE ours (mm) | PA-MPJPE MediaPipe (mm) | "
-             "facing > 90° off, ours (%) | MediaPipe (%) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             f"a second person reported in {s.get('with_other_people', 0)} (there is none). "
+             "PCK: 12 limb joints within 0.2 torso diameters, as labelled. 3D: the 12 limb joints, "
+             "mm, hip-midpoint-centred in the camera's axes, and after similarity Procrustes. "
+             "ours = the posebit estimate fitted to the labelled detections, unlabelled = the same "
+             "proposals fitted by Eq. 6.14, MediaPipe = its own world landmarks.", "",
+             "| views | photos | PCK detector (%) | PCK projection, ours (%) | unlabelled (%) | "
+             "MPJPE ours | unlabelled | MediaPipe | PA-MPJPE ours | unlabelled | MediaPipe | "
+             "facing > 90° off: ours (%) | unlabelled (%) | MediaPipe (%) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in ("all", "front", "side", "back"):
         if g in s:
             d = s[g]
-            lines.append(f"| {g} | {d['photos']} | {d['pck_detected']} | {d['pck_projected']} | "
-                         f"{d['mpjpe_ours']} | {d['mpjpe_mediapipe']} | {d['pa_mpjpe_ours']} | "
-                         f"{d['pa_mpjpe_mediapipe']} | {d['facing_flips_ours']} | "
-                         f"{d['facing_flips_mediapipe']} |")
+            cells = [g, d["photos"], d["pck_detected"], d["pck_projected_ours"],
+                     d["pck_projected_unlabelled"]]
+            cells += [d[f"mpjpe_{a}"] for a in ("ours", "unlabelled", "mediapipe")]
+            cells += [d[f"pa_mpjpe_{a}"] for a in ("ours", "unlabelled", "mediapipe")]
+            cells += [d[f"facing_flips_{a}"] for a in ("ours", "unlabelled", "mediapipe")]
+            lines.append("| " + " | ".join(map(str, cells)) + " |")
     if "pck_by_joint" in s:
-        lines += ["", "| joint | PCK detector (%) | PCK projection (%) |", "|---|---|---|"]
-        lines += [f"| {n} | {v['detected']} | {v['projected']} |" for n, v in s["pck_by_joint"].items()]
+        lines += ["", "| joint | PCK detector (%) | PCK projection, ours (%) | unlabelled (%) |",
+                  "|---|---|---|---|"]
+        lines += [f"| {n} | {v['detected']} | {v['projected']} | {v['projected_unlabelled']} |"
+                  for n, v in s["pck_by_joint"].items()]
     return "\n".join(lines) + "\n"
 
 

@@ -25,6 +25,9 @@ def register(subparsers):
     p.add_argument("--joints", type=Path, default=None, metavar="JSON|NPY",
                    help="the 15 detector joints in pixels of the crop (posebits/files.py); without it "
                         "the built-in detector (mediapipe) finds them in the photo")
+    p.add_argument("--unlabelled", action="store_true",
+                   help="without --joints: fit the detected joints without their labels (the thesis' "
+                        "Eq. 6.14, each point against its nearest model joint) instead of joint by joint")
     p.add_argument("--out", type=Path, default=Path("runs/estimate"),
                    help="pose.json, pose.bvh, joints.json (and joints2d.json from the detector)")
     add_common(p)
@@ -83,7 +86,7 @@ def _from_photo(args, model):
     photo = read_person_image(args.image).numpy()
     with PoseDetector() as detector:
         try:
-            res = estimate_photo(model, photo, detector, path=args.image)
+            res = estimate_photo(model, photo, detector, path=args.image, labelled=not args.unlabelled)
         except ShapeError as e:
             raise FormatError(args.image, f"the detected joints cannot be fitted: {e}") from None
     det = res.detection

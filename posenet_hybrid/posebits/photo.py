@@ -6,8 +6,14 @@
 2. :func:`person_crop` cuts the person box (the 33 landmarks, grown to the head top and feet
    and widened to the model's aspect ratio; parts outside the photo are edge-replicated) and
    resizes it to the model's crop size (area averaging, as the training renderer);
-3. :meth:`~.model.PosebitModel.estimate` on the crop and the 15 detector joints in crop pixels
-   (BlazePose's positions of joints outside the photo are its extrapolations);
+3. the posebit proposals of the crop (:meth:`~.model.PosebitModel.top_k`,
+   :meth:`~.model.PosebitModel.proposals`) fitted to the 15 detector joints in crop pixels
+   (BlazePose's positions of joints outside the photo are its extrapolations). The detector
+   labels its joints, so by default the fit uses the labels (:func:`estimate_labelled`: Eq. 6.13
+   with ``e(m_i|x) = ‖m_i − Proj(F(x; j_i))‖``, joint ``i`` against the model's joint ``i``, the
+   same orthographic camera, yaws and weights): a pose and its turned mirror no longer fit
+   equally well. ``labelled=False`` runs :meth:`~.model.PosebitModel.estimate`, the thesis'
+   unlabelled Eq. 6.14 (each point against its nearest model joint);
 4. the estimated pose is projected by the fitted orthographic camera (:func:`fitted_projection`)
    and mapped back to photo pixels.
 
@@ -132,7 +138,42 @@ class PhotoEstimate:
     projected: np.ndarray
 
 
-def estimate_photo(model, image, detector, path=None) -> PhotoEstimate:
+def estimate_labelled(model, crop, joints2d):
+    """The posebit estimate of one person crop from *labelled* 2D joints (module docstring, step 3).
+
+    Args:
+        model: a :class:`~.model.PosebitModel`.
+        crop: ``(H, W, 3)`` uint8 RGB person crop of ``model.image_size``.
+        joints2d: ``(15, 2)`` pixels of the crop, the :data:`~.estimate.DETECTOR_JOINTS` in order.
+
+    Returns:
+        a :class:`~.model.PosebitEstimate` of one image (``B = 1``), as
+        :meth:`~.model.PosebitModel.estimate` returns.
+    """
+    from .estimate import project_hypotheses, rotate_yaw, yaw_angles
+    from .model import PosebitEstimate
+
+    j = torch.as_tensor(np.asarray(joints2d), dtype=torch.float32)
+    if j.shape != (len(DETECTOR_JOINTS), 2) or not bool(torch.isfinite(j).all()):
+        raise ShapeError(f"joints2d must be {len(DETECTOR_JOINTS)} finite (u, v) pairs, got {tuple(j.shape)}")
+    j = j[None]
+    lo, hi = j.amin(1), j.amax(1)
+    if float(hi[0, 1] - lo[0, 1]) <= 0:
+        raise ShapeError("joints2d must span a positive height (all joints on one image row)")
+    lab, sc = model.top_k(torch.as_tensor(np.asarray(crop))[None])
+    pr = model.proposals(lab, sc)
+    fit = [model.database.skeleton.joint_index(n) for n in DETECTOR_JOINTS]
+    yaws = yaw_angles(model.n_yaw)
+    uv, _ = project_hypotheses(pr.joints[:, :, fit].float(), yaws, hi[:, 1] - lo[:, 1], 0.5 * (lo + hi))
+    E = (uv - j[:, None, None]).square().sum((-1, -2))  # (1, K, Y): Σ_i ‖m_i − P_i‖²
+    score = -E + torch.log(pr.weights.float())[:, :, None]
+    best = int(score.reshape(-1).argmax())
+    k, y = best // model.n_yaw, best % model.n_yaw
+    pose = rotate_yaw(pr.poses[:, k].float(), yaws[y:y + 1])
+    return PosebitEstimate(pose, yaws[y:y + 1], lab[:, 0], lab, sc, pr.index[:, k])
+
+
+def estimate_photo(model, image, detector, path=None, labelled: bool = True) -> PhotoEstimate:
     """Detect, crop, estimate and project back (module docstring) for one ``(H, W, 3)`` uint8 photo.
 
     Args:
@@ -140,22 +181,33 @@ def estimate_photo(model, image, detector, path=None) -> PhotoEstimate:
         image: the photo, RGB.
         detector: a :class:`~.detector.PoseDetector`.
         path: named in error messages.
+        labelled: fit with the detector's joint labels (:func:`estimate_labelled`); ``False``:
+            the unlabelled Eq. 6.14 of :meth:`~.model.PosebitModel.estimate`.
     """
-    from ..body.kinematics import KinematicChain
-
     img = np.asarray(image)
     det = detector.detect(img, path)
     crop, cmap = person_crop(img, det, model.image_size)
     j15, _ = det.select(DETECTOR_JOINTS)
     j15c = cmap.to_crop(j15)
-    est = model.estimate(torch.from_numpy(crop)[None], torch.from_numpy(j15c).float()[None])
+    if labelled:
+        est = estimate_labelled(model, crop, j15c)
+    else:
+        est = model.estimate(torch.from_numpy(crop)[None], torch.from_numpy(j15c).float()[None])
+    return PhotoEstimate(det, crop, cmap, est, project_estimate(model, est, j15c, cmap, det.joints))
+
+
+def project_estimate(model, est, joints2d, crop_map: CropMap, names) -> np.ndarray:
+    """``(len(names), 2)`` photo pixels of the named joints of image 0 of ``est`` (a
+    :class:`~.model.PosebitEstimate` fitted to ``joints2d``, the ``(15, 2)`` detector joints in crop
+    pixels) under the fit's camera (:func:`fitted_projection`), mapped through ``crop_map``."""
+    from ..body.kinematics import KinematicChain
+
     skel = model.database.skeleton
     P = KinematicChain(skel, torch.float64).joint_positions(est.pose[:1].double())[0]
     fit = [skel.joint_index(j) for j in DETECTOR_JOINTS]
-    proj = fitted_projection(P, torch.from_numpy(j15c).float().double(), fit).numpy()
-    by_name = dict(zip(skel.joint_names, cmap.to_photo(proj), strict=True))
-    projected = np.stack([by_name[n] for n in det.joints])
-    return PhotoEstimate(det, crop, cmap, est, projected)
+    proj = fitted_projection(P, np.asarray(joints2d, dtype=np.float32).astype(np.float64), fit).numpy()
+    by_name = dict(zip(skel.joint_names, crop_map.to_photo(proj), strict=True))
+    return np.stack([by_name[n] for n in names])
 
 
 def joints2d_dict(det: JointDetection, projected=None) -> dict:

@@ -298,6 +298,31 @@ def tiny_model(tmp_path_factory):
     return model, root / "model"
 
 
+def _brute_force_labelled(model, crop, j15):
+    """Reference of the labelled fit: every (candidate, yaw) turned by rotate_yaw, its joints by
+    forward kinematics, projected by the estimator's camera, scored −Σ‖m_i − P_i‖² + log w."""
+    from posenet_hybrid.posebits.estimate import rotate_yaw, yaw_angles
+
+    lab, sc = model.top_k(torch.from_numpy(crop)[None])
+    pr = model.proposals(lab, sc)
+    skel = model.database.skeleton
+    chain = KinematicChain(skel, torch.float64)
+    fit = [skel.joint_index(j) for j in DETECTOR_JOINTS]
+    best, arg = -np.inf, None
+    yaws = yaw_angles(model.n_yaw, torch.float64)
+    for k in range(pr.poses.shape[1]):
+        if float(pr.weights[0, k]) == 0:
+            continue  # log 0: never chosen
+        poses = rotate_yaw(pr.poses[0, k].double().expand(len(yaws), -1), yaws)
+        joints = chain.joint_positions(poses)
+        for y in range(len(yaws)):
+            proj = fitted_projection(joints[y], j15, fit)[fit].numpy()
+            score = -((proj - j15) ** 2).sum() + math.log(float(pr.weights[0, k]))
+            if score > best:
+                best, arg = score, poses[y]
+    return arg
+
+
 @needs_mp
 def test_cli_estimate_from_a_photo(scene, tiny_model, tmp_path, capsys):
     from posenet_hybrid.cli import main
@@ -315,22 +340,60 @@ def test_cli_estimate_from_a_photo(scene, tiny_model, tmp_path, capsys):
     names = list(thesis31().joint_names)
     assert J["joints"] == names and J["image_size"] == [480, 360]
     assert len(J["detected"]) == len(J["visibility"]) == len(J["projected"]) == len(names)
-    # reference: the same detection, crop and posebyte proposals fitted by estimate_pose directly;
-    # its projection of the 15 fitted joints, mapped to photo pixels
     with PoseDetector() as d:
         det = d.detect(img)
     crop, cm = person_crop(img, det, model.image_size)
-    j15 = torch.from_numpy(cm.to_crop(det.select(DETECTOR_JOINTS)[0])).float()[None]
-    lab, sc = model.top_k(torch.from_numpy(crop)[None])
-    pr = model.proposals(lab, sc)
+    j15 = cm.to_crop(det.select(DETECTOR_JOINTS)[0]).astype(np.float32).astype(np.float64)
+    # the labelled fit: against a brute-force loop over candidates and yaws; its projection
+    ref = _brute_force_labelled(model, crop, j15)
+    np.testing.assert_allclose(pose, ref.numpy(), atol=1e-5)
+    P = KinematicChain(model.database.skeleton, torch.float64).joint_positions(ref[None])[0]
     fit = [model.database.skeleton.joint_index(j) for j in DETECTOR_JOINTS]
-    ref = estimate_pose(j15, pr.poses, pr.weights, n_yaw=model.n_yaw, candidate_joints=pr.joints[:, :, fit])
-    np.testing.assert_allclose(pose, ref.pose[0].double().numpy(), atol=1e-5)
-    got = np.array([J["projected"][names.index(n)] for n in DETECTOR_JOINTS])
-    np.testing.assert_allclose(got, cm.to_photo(ref.projection[0].double().numpy()), atol=0.05)
+    proj = cm.to_photo(fitted_projection(P, j15, fit).numpy())
+    np.testing.assert_allclose(J["projected"], proj[[model.database.skeleton.joint_index(n) for n in names]],
+                               atol=0.02)
     for n in LIMB_JOINTS:
         i = names.index(n)
         assert J["detected"][i] == pytest.approx(list(det.uv[i]), abs=0.01) and J["visibility"][i] > 0.5
+
+
+@needs_mp
+def test_unlabelled_photo_fit_is_the_models_estimate(scene, tiny_model, detector):
+    """``labelled=False`` (``--unlabelled``): PosebitModel.estimate on the same crop and joints; the
+    projection of the 15 fitted joints is estimate_pose's own, mapped to photo pixels."""
+    from posenet_hybrid.posebits.photo import estimate_photo
+
+    model, _ = tiny_model
+    img = scene["photos"][0][0]
+    res = estimate_photo(model, img, detector, labelled=False)
+    j15 = res.crop_map.to_crop(res.detection.select(DETECTOR_JOINTS)[0])
+    j15 = torch.from_numpy(j15).float()[None]
+    est = model.estimate(torch.from_numpy(res.crop)[None], j15)
+    torch.testing.assert_close(res.estimate.pose, est.pose)
+    lab, sc = model.top_k(torch.from_numpy(res.crop)[None])
+    pr = model.proposals(lab, sc)
+    fit = [model.database.skeleton.joint_index(j) for j in DETECTOR_JOINTS]
+    ref = estimate_pose(j15, pr.poses, pr.weights, n_yaw=model.n_yaw, candidate_joints=pr.joints[:, :, fit])
+    got = res.projected[[res.detection.joints.index(n) for n in DETECTOR_JOINTS]]
+    np.testing.assert_allclose(got, res.crop_map.to_photo(ref.projection[0].double().numpy()), atol=1e-3)
+
+
+@needs_mp
+@pytest.mark.slow
+def test_cli_unlabelled_flag(scene, tiny_model, tmp_path):
+    from posenet_hybrid.cli import main
+    from posenet_hybrid.posebits.detector import PoseDetector
+    from posenet_hybrid.posebits.photo import estimate_photo
+
+    model, mdir = tiny_model
+    path = tmp_path / "photo.png"
+    cv2.imwrite(str(path), cv2.cvtColor(scene["photos"][0][0], cv2.COLOR_RGB2BGR))
+    assert main(["estimate", "--model", str(mdir), "--image", str(path), "--out", str(tmp_path / "u"),
+                 "--unlabelled"]) == 0
+    with PoseDetector() as d:
+        ref = estimate_photo(model, scene["photos"][0][0], d, labelled=False)
+    pose = json.loads((tmp_path / "u" / "pose.json").read_text())["pose"]
+    np.testing.assert_allclose(pose, ref.estimate.pose[0].double().numpy(), atol=1e-5)
 
 
 @needs_mp
