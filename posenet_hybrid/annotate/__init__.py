@@ -37,7 +37,8 @@ def load_posebits(spec: str | Path) -> list:
     ``spec`` is one of:
 
     * ``"thesis"``: :data:`~posenet_hybrid.posebits.definitions.THESIS_POOL` (30 posebits);
-      ``"thesis:N"``: its first (best ranked) ``N``;
+      ``"thesis:N"``: its first (best ranked) ``N``; ``"camera"``: the 9 camera-relative
+      posebits (:data:`~posenet_hybrid.posebits.definitions.CAMERA_POOL`); ``"full"``: both (39);
     * ``"generated:N"`` or ``"generated:N:SEED"``: ``generate_pool(N, SEED)``;
     * a JSON file: a list (or ``{"posebits": [...]}``) whose entries are thesis posebit
       names or objects with the :class:`~posenet_hybrid.posebits.definitions.Posebit`
@@ -54,9 +55,11 @@ def load_posebits(spec: str | Path) -> list:
     """
     from ..body.presets import thesis31
     from ..errors import ShapeError
-    from ..posebits.definitions import THESIS_POOL, Posebit, generate_pool, make_posebit
+    from ..posebits.definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, Posebit, generate_pool, make_posebit
 
     text = str(spec)
+    if text in ("camera", "full") and not Path(text).is_file():
+        return list(CAMERA_POOL if text == "camera" else FULL_POOL)
     head, _, rest = text.partition(":")
     if head in ("thesis", "generated") and not Path(text).is_file():
         try:
@@ -85,14 +88,14 @@ def load_posebits(spec: str | Path) -> list:
         data = data.get("posebits")
     if not isinstance(data, list) or not data:
         raise FormatError(path, "expected a non-empty list of posebits (or {\"posebits\": [...]})")
-    pool = {p.name: p for p in THESIS_POOL}
+    pool = {p.name: p for p in FULL_POOL}
     joints = set(thesis31().joint_names)
     out: list[Posebit] = []
     for i, entry in enumerate(data):
         where = f"posebit {i}"
         if isinstance(entry, str):
             if entry not in pool:
-                raise FormatError(path, f"{where}: {entry!r} is not a thesis posebit name")
+                raise FormatError(path, f"{where}: {entry!r} is not a thesis or camera posebit name")
             out.append(pool[entry])
             continue
         if not isinstance(entry, dict):

@@ -18,7 +18,10 @@ Each picture shows the pose as a stick figure in two views, projected with
 faces the viewer, so the person's *left* is on the picture's right) and from the
 person's right side (facing right). The head carries a face (a nose pointing where the
 person faces, and eyes when they face the viewer), so the figure's front is visible in the
-side view. The person's left limbs are blue, the right limbs red, and the joints the
+side view. Camera posebits (:data:`~posenet_hybrid.posebits.definitions.CAMERA_POOL`) are
+about the view, so their examples are searched among the candidates turned by seeded random
+yaws, and their pictures show the camera's own view beside a side view with the camera to the
+right (depth order and facing read off directly). The person's left limbs are blue, the right limbs red, and the joints the
 question is about are marked orange (joined by a dashed line for distance posebits).
 
 :func:`mocap_examples` draws MoCap poses of a posebyte class the same way for the
@@ -46,11 +49,13 @@ import torch
 from .._paths import safe_join
 from ..errors import FormatError
 
-VERSION = 4
+VERSION = 5
 #: Margin by which a chosen pose's feature should clear the threshold: fraction of body
-#: height for distance and relative posebits, radians for angle posebits (on a side where
-#: no candidate clears it, the largest of :data:`MARGIN_STEPS` times it that one clears).
-MARGIN = {"distance": 0.15, "relative": 0.15, "angle": math.radians(40)}
+#: height for distance, relative and camera "nearer" posebits, radians for angle posebits
+#: (on a side where no candidate clears it, the largest of :data:`MARGIN_STEPS` times it that
+#: one clears); camera "facing" (a cosine) uses :data:`MARGIN_FACING`.
+MARGIN = {"distance": 0.15, "relative": 0.15, "angle": math.radians(40), "camera": 0.15}
+MARGIN_FACING = 0.6  # cosine: turned less than 53° from facing the camera or from facing away
 MARGIN_STEPS = (1.0, 0.75, 0.5, 0.25, 0.125, 0.0)
 PANEL = (200, 270)  # width, height of one view (pixels)
 _SCALE = 105.0  # pixels per metre
@@ -109,10 +114,11 @@ def find_examples(posebits: Sequence, joints: torch.Tensor, skeleton
     out = []
     for k, p in enumerate(posebits):
         gap = (feats[:, k] - p.threshold).abs()
+        margin = MARGIN_FACING if p.direction == "facing" else MARGIN[p.kind]
         sets = []
         for value in (True, False):
             for f in MARGIN_STEPS:
-                idx = torch.nonzero((bits[:, k] == value) & (gap >= f * MARGIN[p.kind])).flatten()
+                idx = torch.nonzero((bits[:, k] == value) & (gap >= f * margin)).flatten()
                 if idx.numel():
                     break
             sets.append(idx)
@@ -150,8 +156,14 @@ def _side_colour(name: str):
     return _LEFT if name.startswith("left_") else _RIGHT if name.startswith("right_") else _MID
 
 
-def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line: bool = False
-                ) -> np.ndarray:
+#: Panel titles of :func:`render_pose`: body posebits (the person faces the first camera) and
+#: camera posebits (the first camera is "the camera" of the question).
+TITLES = ("front (facing you)", "side (from the right)")
+CAMERA_TITLES = ("the camera's view", "side (camera to the right)")
+
+
+def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line: bool = False,
+                titles: Sequence[str] = TITLES) -> np.ndarray:
     """Stick figure of one pose in the front and side views, ``(H, 2W, 3)`` uint8 BGR.
 
     Args:
@@ -160,6 +172,7 @@ def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line
         skeleton: gives names and parents.
         marked: joint names drawn as orange dots.
         line: join the first two marked joints by a dashed line (distance posebits).
+        titles: the two panels' captions (:data:`TITLES`, :data:`CAMERA_TITLES`).
     """
     P = joints.detach().to(torch.float64).clone()
     P[:, :2] -= P[0, :2].clone()
@@ -167,8 +180,7 @@ def render_pose(joints: torch.Tensor, skeleton, marked: Sequence[str] = (), line
     w, h = PANEL
     panels = []
     names = skeleton.joint_names
-    for cam, title in zip(_cameras(), ("front (facing you)", "side (from the right)"),
-                          strict=True):
+    for cam, title in zip(_cameras(), titles, strict=True):
         img = np.full((h, w, 3), 255, np.uint8)
         uv, z = (t.numpy() for t in cam.project_with_depth(P))
         ground = cam.project(torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64))[0, 1].item()
@@ -288,8 +300,25 @@ def helper_pictures(posebits: Sequence, cache_dir: str | Path, seed: int = 0,
     skel = thesis31()
     x = candidate_poses(skel, n_random, seed)
     J = KinematicChain(skel, dtype=torch.float64).joint_positions(x)
-    pairs = find_examples(posebits, J, skel)
-    feats = features(list(posebits), J, skel)
+    cam = [k for k, p in enumerate(posebits) if p.kind == "camera"]
+    body = [k for k in range(len(posebits)) if k not in cam]
+    pairs: list = [None] * len(posebits)
+    feats = torch.zeros(J.shape[0], len(posebits), dtype=torch.float64)
+    Jc = J
+    if cam:  # camera posebits: the candidates turned by seeded yaws about the root's vertical
+        yaw = 2 * math.pi * torch.rand(J.shape[0], generator=torch.Generator().manual_seed(seed + 1),
+                                       dtype=torch.float64)
+        c, s_ = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+        d = J - J[:, :1]
+        Jc = J.clone()
+        Jc[..., 0] = J[:, :1, 0] + c * d[..., 0] - s_ * d[..., 1]
+        Jc[..., 1] = J[:, :1, 1] + s_ * d[..., 0] + c * d[..., 1]
+    for ks, JJ in ((body, J), (cam, Jc)):
+        if ks:
+            sub = [posebits[k] for k in ks]
+            for k, pair in zip(ks, find_examples(sub, JJ, skel), strict=True):
+                pairs[k] = pair
+            feats[:, ks] = features(sub, JJ, skel)
     folder.mkdir(parents=True, exist_ok=True)
     index = {}
     for k, (p, pair) in enumerate(zip(posebits, pairs, strict=True)):
@@ -298,7 +327,10 @@ def helper_pictures(posebits: Sequence, cache_dir: str | Path, seed: int = 0,
             entry[value], entry[f"{value}_feature"] = None, None
             if i is None:
                 continue
-            img = render_pose(J[i], skel, p.joints, line=p.kind == "distance")
+            cam_bit = p.kind == "camera"
+            marked = () if p.direction == "facing" else p.joints
+            img = render_pose((Jc if cam_bit else J)[i], skel, marked, line=p.kind == "distance",
+                              titles=CAMERA_TITLES if cam_bit else TITLES)
             name = f"{k}_{value}.png"
             tmp = folder / f".{name}.tmp.png"
             cv2.imwrite(str(tmp), img)

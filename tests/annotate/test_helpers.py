@@ -67,3 +67,20 @@ def test_side_view_shows_where_the_person_faces():
     (right0, left0), (right1, left1) = out
     assert right0 > left0 + 3          # facing right: the nose sticks out on the right
     assert left1 > right1 + 3          # turned around: on the left
+
+
+def test_camera_posebit_helpers_show_the_camera_view(tmp_path):
+    """Camera posebits get examples among turned candidates, far from the boundary, and the
+    pictures' first panel is the camera of the question (the estimator's +x camera)."""
+    from posenet_hybrid.annotate.helpers import MARGIN_FACING, helper_pictures
+    from posenet_hybrid.posebits.definitions import CAMERA_POOL
+
+    bits = list(CAMERA_POOL[:3])
+    folder, index = helper_pictures(bits, tmp_path, n_random=300)
+    for p in bits:
+        e = index[p.name]
+        margin = MARGIN_FACING if p.direction == "facing" else 0.0
+        assert e["yes"] and e["no"] and (folder / e["yes"]).is_file()
+        assert e["yes_feature"] > p.threshold + margin and e["no_feature"] < p.threshold - margin
+    facing = index["facing_camera"]
+    assert facing["yes_feature"] > MARGIN_FACING and facing["no_feature"] < -MARGIN_FACING

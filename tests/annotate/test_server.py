@@ -112,6 +112,12 @@ def test_scan_images_lists_unreadable(folder):
 def test_load_posebits(tmp_path):
     assert [p.name for p in load_posebits("thesis")] == [p.name for p in THESIS_POOL]
     assert len(load_posebits("thesis:5")) == 5
+    from posenet_hybrid.posebits.definitions import CAMERA_POOL, FULL_POOL
+
+    assert load_posebits("camera") == list(CAMERA_POOL) and load_posebits("full") == list(FULL_POOL)
+    names = tmp_path / "names.json"
+    names.write_text('["facing_camera", "right_wrist_above_hips"]')
+    assert [p.kind for p in load_posebits(names)] == ["camera", "relative"]
     assert len(load_posebits("generated:4:1")) == 4
     f = tmp_path / "set.json"
     f.write_text(json.dumps({"posebits": [
@@ -125,7 +131,7 @@ def test_load_posebits(tmp_path):
     assert bits[1].question == "Is the left wrist above the neck?"
     assert bits[2].question == "Are the hands together?" and not bits[2].greater
     for bad, match in [
-        ("[1]", "posebit 0"), ("{}", "non-empty list"), ("[\"nope\"]", "not a thesis posebit"),
+        ("[1]", "posebit 0"), ("{}", "non-empty list"), ("[\"nope\"]", "not a thesis or camera posebit"),
         ('[{"kind": "relative", "joints": ["left_wrist", "tail"], "direction": "above"}]', "tail"),
         ('[{"kind": "relative", "joints": ["left_wrist", "neck"]}]', "posebit 0"),
         ('[{"kind": "angle", "joints": ["neck"]}]', "posebit 0"),
