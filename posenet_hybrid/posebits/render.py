@@ -50,14 +50,59 @@ def _camera(centre: np.ndarray, yaw: float, pitch: float, distance: float, size:
     return PinholeCamera(intrinsics(0.9 * size * distance / 2.2, (size, size)), R, t, size, size)
 
 
+#: Bones whose front and back are told apart (front/back cues, issue 15).
+_FACE_BONES = ("head", "neck")
+_TORSO_BONES = ("pelvis", "abdomen", "chest")
+
+
+def front_back_colours(mesh: BodyMesh, palette: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``(F, 3)`` uint8 face colours with front/back cues, so that "facing the camera" can be
+    seen in an image: the head and neck show a skin-coloured face in front and dark hair
+    behind; the torso's front is its part colour lightened, its back darkened; a white band
+    on the left forearm makes the body's sides distinguishable (asymmetric clothing). Front
+    and back are told by the rest pose (the body faces +x): a face is in front when its
+    centroid lies ahead of its bone's mean vertex.
+
+    Args:
+        mesh: the body mesh (rest vertices, faces, ``face_bone``).
+        palette: ``(n_bones, 3)`` uint8 part colours.
+        rng: draws the skin and hair tones.
+    """
+    names = mesh.skeleton.bone_names
+    fb = mesh.face_bone.numpy()
+    cols = palette[fb].astype(np.float64)
+    V = mesh.vertices.detach().double().numpy()
+    cen = V[mesh.faces.numpy()].mean(1)  # (F, 3)
+    skin = np.array([rng.uniform(150, 235), rng.uniform(110, 180), rng.uniform(80, 150)])
+    hair = rng.uniform(15, 70) * np.ones(3)
+    for b, name in enumerate(names):
+        sel = fb == b
+        if not sel.any():
+            continue
+        x0 = cen[sel, 0].mean()
+        front = sel & (cen[:, 0] > x0)
+        if name in _FACE_BONES:
+            cols[front] = skin
+            cols[sel & ~front] = hair
+        elif name in _TORSO_BONES:
+            cols[front] = np.clip(cols[front] * 0.5 + 127, 0, 255)
+            cols[sel & ~front] = cols[sel & ~front] * 0.45
+        elif name == "left_forearm":
+            z = cen[sel, 2]
+            band = sel & (np.abs(cen[:, 2] - 0.5 * (z.min() + z.max())) < 0.25 * (z.max() - z.min()))
+            cols[band] = 245
+    return np.clip(cols, 0, 255).astype(np.uint8)
+
+
 def render_sample(mesh: BodyMesh, chain: KinematicChain, pose: torch.Tensor, rng: np.random.Generator,
-                  out_size=(128, 64), supersample: int = 2):
+                  out_size=(128, 64), supersample: int = 2, front_back: bool = True):
     """One image ``(H, W, 3)`` uint8, its 2D joints ``(J, 2)`` and the camera yaw (radians).
 
     The camera is aimed at the body; its intrinsics are then changed so that the
     projected person box (10 % margin, widened to the output aspect ratio)
     fills the image exactly, the image is rendered at ``supersample`` times the
-    output size and reduced by area averaging.
+    output size and reduced by area averaging. ``front_back``: colour the mesh with
+    :func:`front_back_colours` (a face, a lighter torso front, a band on the left forearm).
     """
     joints = chain.joint_positions(pose[None])[0]
     centre = joints.mean(0).numpy()
@@ -79,7 +124,7 @@ def render_sample(mesh: BodyMesh, chain: KinematicChain, pose: torch.Tensor, rng
     K = A @ cam.K.to(torch.float64)
     rig = CameraRig.from_cameras([PinholeCamera(K, cam.R, cam.t, s * W, s * H)])
     palette = rng.integers(30, 256, size=(mesh.skeleton.n_bones, 3)).astype(np.uint8)
-    colours = palette[mesh.face_bone.numpy()]
+    colours = front_back_colours(mesh, palette, rng) if front_back else palette[mesh.face_bone.numpy()]
     bg = make_background((s * W, s * H), seed=int(rng.integers(1 << 31)))[0]
     light = rng.normal(size=3) + np.array([0.0, 0.0, 1.5])
     img = render_colour(verts, mesh.faces, colours, rig, background=bg, light_dir=light,
@@ -95,7 +140,7 @@ def render_sample(mesh: BodyMesh, chain: KinematicChain, pose: torch.Tensor, rng
 
 def render_posebit_images(motions: Sequence[Motion], out: str | Path,
                           posebits: Sequence[Posebit] = THESIS_POOL, per_motion: int = 100,
-                          out_size=(128, 64), seed: int = 0) -> Path:
+                          out_size=(128, 64), seed: int = 0, front_back: bool = True) -> Path:
     """Render ``per_motion`` images of each motion into an :mod:`.imageset` directory.
 
     Args:
@@ -105,6 +150,7 @@ def render_posebit_images(motions: Sequence[Motion], out: str | Path,
         per_motion: images per motion, frames drawn uniformly without replacement.
         out_size: ``(height, width)`` of the saved images.
         seed: seeds frames, viewpoints, colours and backgrounds.
+        front_back: front/back cues in the colours (:func:`front_back_colours`).
     """
     if per_motion < 1:
         raise ConfigError(f"per_motion must be ≥ 1, got {per_motion}")
@@ -121,7 +167,8 @@ def render_posebit_images(motions: Sequence[Motion], out: str | Path,
         bits = evaluate(list(posebits), J, m.skeleton)
         cam = [i for i, p in enumerate(posebits) if p.kind == "camera"]
         for k, f in enumerate(frames):
-            img, j2d, yaw = render_sample(mesh, chain, m.poses[int(f)], rng, out_size)
+            img, j2d, yaw = render_sample(mesh, chain, m.poses[int(f)], rng, out_size,
+                                          front_back=front_back)
             if cam:  # camera posebits: towards this image's camera, in the ground plane
                 toward = torch.tensor([math.cos(yaw), math.sin(yaw), 0.0], dtype=J.dtype)
                 bits[k, cam] = evaluate([posebits[i] for i in cam], J[k:k + 1], m.skeleton, toward)[0]
@@ -138,6 +185,7 @@ def render_posebit_images(motions: Sequence[Motion], out: str | Path,
     meta = {"posebits": [p.name for p in posebits], "sources": sources, "frames": frame_ids,
             "yaw": yaws,
             "frames_per_motion": per_motion, "image_size": list(out_size), "seed": seed,
+            "front_back_cues": front_back,
             "joint_names": list(motions[0].skeleton.joint_names) if motions else []}
     save_image_set(out, files, [p.name for p in posebits], torch.stack(labels),
                    torch.stack(joints2d).float(), meta)

@@ -55,3 +55,27 @@ def test_camera_posebit_labels_follow_the_image_camera(tmp_path):
     want = evaluate(list(CAMERA_POOL), KinematicChain(m.skeleton, torch.float64).joint_positions(cam),
                     m.skeleton)
     assert torch.equal(iset.labels[:, len(FULL_POOL) - len(CAMERA_POOL):], want)
+
+
+def test_front_back_cues_colour_the_front_and_back_apart():
+    """The head's front is skin, its back hair; the torso's front is lighter than its back
+    (every face checked against its rest-pose centroid, the body facing +x)."""
+    from posenet_hybrid.body.mesh import BodyMesh
+    from posenet_hybrid.body.presets import thesis31
+    from posenet_hybrid.posebits.render import front_back_colours
+
+    mesh = BodyMesh(thesis31())
+    rng = np.random.default_rng(0)
+    palette = rng.integers(30, 256, size=(mesh.skeleton.n_bones, 3)).astype(np.uint8)
+    cols = front_back_colours(mesh, palette, np.random.default_rng(1)).astype(int)
+    fb = mesh.face_bone.numpy()
+    cen = mesh.vertices.double().numpy()[mesh.faces.numpy()].mean(1)
+    names = mesh.skeleton.bone_names
+    for bone in ("head", "chest"):
+        sel = fb == names.index(bone)
+        front = sel & (cen[:, 0] > cen[sel, 0].mean())
+        back = sel & ~front
+        assert front.any() and back.any()
+        assert cols[front].sum(1).min() > cols[back].sum(1).max()  # every front face is brighter
+    arm = fb == names.index("right_upper_arm")
+    assert (cols[arm] == palette[names.index("right_upper_arm")]).all()  # other parts unchanged
