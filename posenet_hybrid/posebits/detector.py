@@ -156,9 +156,9 @@ def _import_mediapipe():
     except ImportError as e:
         raise ConfigError(
             "the built-in 2D joint detector needs mediapipe 0.10.14 (not installed: "
-            f"{e}). Install it with `bash scripts/setup_env.sh dev`, or by hand: "
-            "`pip install --no-deps mediapipe==0.10.14 absl-py attrs flatbuffers 'protobuf>=4.25.3,<5' "
-            "matplotlib` (--no-deps keeps opencv-python-headless); or pass --joints") from None
+            f"{e}). Install it with `bash scripts/setup_env.sh dev`, or by hand: `pip install absl-py "
+            "attrs flatbuffers 'protobuf>=4.25.3,<5' matplotlib` then `pip install --no-deps "
+            "mediapipe==0.10.14` (--no-deps keeps opencv-python-headless); or pass --joints") from None
 
 
 def _as_rgb(image) -> np.ndarray:

@@ -37,7 +37,15 @@ from posenet_hybrid.posebits.detector import (
 from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, estimate_pose
 from posenet_hybrid.posebits.photo import CropMap, fitted_projection, joints2d_dict, person_crop, render_photo
 
-HAVE_MP = importlib.util.find_spec("mediapipe") is not None
+
+def _have_mediapipe() -> bool:
+    try:
+        return importlib.util.find_spec("mediapipe") is not None
+    except (ImportError, ValueError):  # ValueError: sys.modules["mediapipe"] is None (blocked)
+        return False
+
+
+HAVE_MP = _have_mediapipe()
 needs_mp = pytest.mark.skipif(not HAVE_MP, reason="mediapipe is not installed (bash scripts/setup_env.sh dev "
                                                    "installs mediapipe 0.10.14)")
 
