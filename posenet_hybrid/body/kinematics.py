@@ -9,6 +9,12 @@ are ``[I | −p̂_s]`` with respect to a twist increment ``δ`` composed on the 
 of the root motion, ``G_root ← se3.exp(δ) · G_root`` (:meth:`KinematicChain.retract`).
 An autograd route (``torch.func``) differentiating the same retraction gives the
 same Jacobians and is used to test the analytic one.
+
+Without autograd (inputs that do not require grad, no ``torch.func`` transform, CPU),
+the FK runs as one compiled C++ op (``posenet_hybrid/_native/kinematics.cpp``: the same
+formulas, one pass per particle instead of ~100 small torch ops); everywhere else, and
+where no compiler is there, the eager torch path below runs. It stays the reference:
+tests/body/test_kinematics_native.py checks both equal to float rounding.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from .. import _native
 from ..errors import ShapeError
 from ..geometry import se3, so3
 from .skeleton import Skeleton
@@ -166,6 +173,20 @@ class KinematicChain(nn.Module):
         # Particles-last layout (bone_frames_batch_last): each bone's anchor in level order.
         self.register_buffer("_bone_level_pos", torch.tensor(
             [order.index(pos_of[anchor[j]]) for j in skeleton.bone_joints], dtype=torch.long))
+        # Compiled path (posenet_hybrid/_native/kinematics.cpp): moving joints in level order
+        # (parents first), each with its parent's position and its DoFs in slot order.
+        self._order = order
+        topo = {k: t for t, k in enumerate(order)}
+        self.register_buffer("_nat_parent", torch.tensor(
+            [-1 if mparent[k] < 0 else topo[mparent[k]] for k in order], dtype=torch.long))
+        starts = [0]
+        for k in order:
+            starts.append(starts[-1] + len(per_joint[k]))
+        self.register_buffer("_nat_dof_start", torch.tensor(starts, dtype=torch.long))
+        self.register_buffer("_nat_dof_list", torch.tensor(
+            [i for k in order for i in per_joint[k]], dtype=torch.long))
+        self.register_buffer("_joint_level_pos", torch.tensor(
+            [topo[pos_of[a_]] for a_ in anchor], dtype=torch.long))
         self._set_float_constants(dtype, None)
 
     def _set_float_constants(self, dtype: torch.dtype, device) -> None:
@@ -182,7 +203,9 @@ class KinematicChain(nn.Module):
         anchor_offset = rest - rest[self._anchor]
         values = {"axes": axes, "K": K, "K2": K @ K, "rest": rest,
                   "offsets": rest[moving] - rest[mp0], "_anchor_offset": anchor_offset,
-                  "_bone_anchor_offset": anchor_offset[list(self.skeleton.bone_joints)]}
+                  "_bone_anchor_offset": anchor_offset[list(self.skeleton.bone_joints)],
+                  "_nat_offsets": (rest[moving] - rest[mp0])[self._order],
+                  "_bone_rest": rest[list(self.skeleton.bone_joints)]}
         for name, v in values.items():
             v = v.to(device=device, dtype=dtype)
             if name in self._buffers:
@@ -208,6 +231,32 @@ class KinematicChain(nn.Module):
                              "convert one of them (e.g. chain.double() or x.float())")
         return x.reshape(-1, self.pose_dim), tuple(x.shape[:-1])
 
+    def _native_ops(self, x: torch.Tensor):
+        """The compiled FK op namespace if it may serve ``x``, else ``None`` (eager path).
+
+        Compiled only for plain CPU float tensors that need no gradient: inputs that
+        require grad (or constants that do, e.g. a fitted shape), ``torch.func``
+        transforms and other devices take the eager torch path, which stays the reference.
+        """
+        if x.device.type != "cpu" or not _native.enabled():
+            return None
+        if torch.is_grad_enabled() and (x.requires_grad or self.rest.requires_grad
+                                        or self.K.requires_grad):
+            return None
+        if torch._C._functorch.is_functorch_wrapped_tensor(x):
+            return None
+        return _native.load("kinematics")
+
+    def _native_fk(self, ops, x: torch.Tensor, mode: int, bones: bool, want_axes: bool = False):
+        """Run the compiled FK (``mode`` 0: joints R, p; 1: bone transforms; 2: particles last)."""
+        if bones:
+            out = (self._bone_level_pos, self._bone_anchor_offset, self._bone_rest)
+        else:
+            out = (self._joint_level_pos, self._anchor_offset, self.rest)
+        return ops.fk(x, self._nat_parent, self._nat_offsets, self._nat_dof_start,
+                      self._nat_dof_list, self.K, self.K2, self.axes, self.rest[0], *out,
+                      mode, want_axes)
+
     def dof_rotations(self, theta: torch.Tensor) -> torch.Tensor:
         """``exp(θ_i ω̂_i)`` by Rodrigues with precomputed ``ω̂, ω̂²`` (Eq. 2.16): ``(B, n) -> (B, n, 3, 3)``."""
         s, c = torch.sin(theta)[..., None, None], torch.cos(theta)[..., None, None]
@@ -227,6 +276,11 @@ class KinematicChain(nn.Module):
             root: optional ``(B, 4, 4)`` root motion to use instead of ``se3.exp(x[:, :6])``.
             axes: also compute the transformed DoF axes ``ω'_i`` (needed by the Jacobians).
         """
+        if root is None:
+            ops = self._native_ops(x)
+            if ops is not None:
+                out = self._native_fk(ops, x, 0, False, axes)
+                return ChainState(out[0], out[1], out[2] if axes else None, self.rest)
         B = x.shape[0]
         G0 = se3.exp(x[:, :6]) if root is None else root
         R_root, t_root = G0[:, :3, :3], G0[:, :3, 3]
@@ -274,6 +328,9 @@ class KinematicChain(nn.Module):
         Each maps rest-pose world points of that bone to posed world points.
         """
         xf, lead = self._flat(x)
+        ops = self._native_ops(xf)
+        if ops is not None:
+            return self._native_fk(ops, xf, 1, True)[0].reshape(*lead, self.skeleton.n_bones, 4, 4)
         st = self.state(xf, axes=False)
         R = st.R.index_select(1, self.bone_joints)
         p = st.positions.index_select(1, self.bone_joints)
@@ -306,6 +363,10 @@ class KinematicChain(nn.Module):
         """
         if x.dim() != 2 or x.shape[1] != self.pose_dim:
             raise ShapeError(f"pose must have shape (B, {self.pose_dim}), got {tuple(x.shape)}")
+        ops = self._native_ops(x) if x.dtype == self.rest.dtype else None
+        if ops is not None:
+            R, p = self._native_fk(ops, x, 2, True)
+            return R, p
         B = x.shape[0]
         th = x[:, 6:].t().contiguous()
         eye = torch.eye(3, dtype=x.dtype, device=x.device)[None, :, :, None]

@@ -1,0 +1,213 @@
+// Forward kinematics of a KinematicChain in one pass per particle (thesis Eq. 2.50).
+//
+// The same formulas as the eager torch path (posenet_hybrid/body/kinematics.py,
+// KinematicChain.state): root motion se3.exp(x[:6]) by Rodrigues with the
+// small-angle series of so3.theta_coefficients, DoF rotations I + sin(θ) K + (1 − cos θ) K²,
+// per moving joint R_local = Π DoF rotations (slot order), R = R_parent · R_local,
+// p = R_parent_global · offset + p_parent; then every output joint from its anchor.
+// Only the batching differs: one loop over particles, all joints of a particle in
+// registers and a small stack, instead of ~100 batched torch ops.
+//
+// Op (namespace posenet_hybrid_kinematics):
+//   fk(x (B, D), parent (JA,) long, offsets (JA, 3), dof_start (JA + 1,) long,
+//      dof_list (m,) long, K (n, 3, 3), K2 (n, 3, 3), axes (n, 3), rest0 (3,),
+//      out_anchor (Jo,) long, out_offset (Jo, 3), out_rest (Jo, 3), mode, want_axes)
+//   The moving joints are in topological order (parent[k] < k, parent[0] = -1).
+//   mode 0: [R (B, Jo, 3, 3), p (B, Jo, 3)] (+ axes (B, n, 3) if want_axes)
+//   mode 1: [G (B, Jo, 4, 4)] with t = p − R · out_rest
+//   mode 2: [R (Jo, 3, 3, B), p (Jo, 3, B)] (particles last)
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <cmath>
+#include <vector>
+
+namespace {
+
+template <typename T>
+inline void mm3(const T* A, const T* B, T* C) {  // C = A B (row-major 3x3), C != A, B
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+}
+
+template <typename T>
+inline void mv3(const T* A, const T* v, T* out) {
+  for (int i = 0; i < 3; ++i) out[i] = A[3 * i] * v[0] + A[3 * i + 1] * v[1] + A[3 * i + 2] * v[2];
+}
+
+template <typename T>
+void fk_kernel(const at::Tensor& x, const at::Tensor& parent, const at::Tensor& offsets,
+               const at::Tensor& dof_start, const at::Tensor& dof_list, const at::Tensor& K,
+               const at::Tensor& K2, const at::Tensor& axes, const at::Tensor& rest0,
+               const at::Tensor& out_anchor, const at::Tensor& out_offset,
+               const at::Tensor& out_rest, int64_t mode, bool want_axes,
+               std::vector<at::Tensor>& outs) {
+  const int64_t B = x.size(0), D = x.size(1), JA = parent.size(0), n = K.size(0);
+  const int64_t Jo = out_anchor.size(0);
+  const T* X = x.data_ptr<T>();
+  const int64_t* par = parent.data_ptr<int64_t>();
+  const T* off = offsets.data_ptr<T>();
+  const int64_t* ds = dof_start.data_ptr<int64_t>();
+  const int64_t* dl = dof_list.data_ptr<int64_t>();
+  const T* Kp = K.data_ptr<T>();
+  const T* K2p = K2.data_ptr<T>();
+  const T* ax = axes.data_ptr<T>();
+  const T* q0 = rest0.data_ptr<T>();
+  const int64_t* oa = out_anchor.data_ptr<int64_t>();
+  const T* oo = out_offset.data_ptr<T>();
+  const T* orr = out_rest.data_ptr<T>();
+  const T small = sizeof(T) == 8 ? T(1e-6) : T(1e-3);  // so3.theta_coefficients' threshold
+  T* o0 = outs[0].data_ptr<T>();
+  T* o1 = outs.size() > 1 ? outs[1].data_ptr<T>() : nullptr;
+  T* oax = want_axes ? outs.back().data_ptr<T>() : nullptr;
+
+  at::parallel_for(0, B, 256, [&](int64_t b0, int64_t b1) {
+    std::vector<T> Rg(9 * JA), pg(3 * JA);
+    for (int64_t b = b0; b < b1; ++b) {
+      const T* xb = X + b * D;
+      // root motion se3.exp(v, w): R = I + A W + B W², t = v + B (w × v) + C (w × (w × v))
+      const T v0 = xb[0], v1 = xb[1], v2 = xb[2], w0 = xb[3], w1 = xb[4], w2 = xb[5];
+      const T th2 = w0 * w0 + w1 * w1 + w2 * w2;
+      T A, Bc, Cc;
+      if (th2 < small) {
+        A = T(1) - th2 / T(6) + th2 * th2 / T(120);
+        Bc = T(0.5) - th2 / T(24) + th2 * th2 / T(720);
+        Cc = T(1) / T(6) - th2 / T(120) + th2 * th2 / T(5040);
+      } else {
+        const T t = std::sqrt(th2), s = std::sin(t), c = std::cos(t);
+        A = s / t;
+        Bc = (T(1) - c) / th2;
+        Cc = (t - s) / (th2 * t);
+      }
+      const T W[9] = {0, -w2, w1, w2, 0, -w0, -w1, w0, 0};
+      const T w[3] = {w0, w1, w2};
+      T Rr[9];
+      for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+          const T W2 = w[i] * w[j] - (i == j ? th2 : T(0));
+          Rr[3 * i + j] = (i == j ? T(1) : T(0)) + A * W[3 * i + j] + Bc * W2;
+        }
+      const T wv[3] = {w1 * v2 - w2 * v1, w2 * v0 - w0 * v2, w0 * v1 - w1 * v0};
+      const T wwv[3] = {w1 * wv[2] - w2 * wv[1], w2 * wv[0] - w0 * wv[2], w0 * wv[1] - w1 * wv[0]};
+      const T tr[3] = {v0 + Bc * wv[0] + Cc * wwv[0], v1 + Bc * wv[1] + Cc * wwv[1],
+                       v2 + Bc * wv[2] + Cc * wwv[2]};
+      for (int64_t k = 0; k < JA; ++k) {
+        const T* Rp;
+        T pp[3];
+        if (par[k] < 0) {
+          Rp = Rr;
+          mv3(Rr, q0, pp);
+          for (int i = 0; i < 3; ++i) pp[i] += tr[i];
+        } else {
+          Rp = &Rg[9 * par[k]];
+          mv3(Rp, off + 3 * k, pp);
+          for (int i = 0; i < 3; ++i) pp[i] += pg[3 * par[k] + i];
+        }
+        // R_local = Π_slots exp(θ K); axes ω' = (R_parent · earlier slots) ω
+        T L[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, tmp[9], Rd[9];
+        bool first = true;
+        for (int64_t s = ds[k]; s < ds[k + 1]; ++s) {
+          const int64_t i = dl[s];
+          if (oax) {
+            T M[9], a[3];
+            if (first) {
+              for (int e = 0; e < 9; ++e) M[e] = Rp[e];
+            } else {
+              mm3(Rp, L, M);
+            }
+            mv3(M, ax + 3 * i, a);
+            T* dst = oax + (b * n + i) * 3;
+            dst[0] = a[0], dst[1] = a[1], dst[2] = a[2];
+          }
+          const T th = xb[6 + i], sn = std::sin(th), cm = T(1) - std::cos(th);
+          const T* Ki = Kp + 9 * i;
+          const T* K2i = K2p + 9 * i;
+          for (int e = 0; e < 9; ++e) Rd[e] = ((e % 4 == 0) ? T(1) : T(0)) + sn * Ki[e] + cm * K2i[e];
+          if (first) {
+            for (int e = 0; e < 9; ++e) L[e] = Rd[e];
+            first = false;
+          } else {
+            mm3(L, Rd, tmp);
+            for (int e = 0; e < 9; ++e) L[e] = tmp[e];
+          }
+        }
+        if (first) {
+          for (int e = 0; e < 9; ++e) Rg[9 * k + e] = Rp[e];
+        } else {
+          mm3(Rp, L, &Rg[9 * k]);
+        }
+        for (int i = 0; i < 3; ++i) pg[3 * k + i] = pp[i];
+      }
+      // output joints from their anchors: R = R_a, p = R_a · offset + p_a
+      for (int64_t j = 0; j < Jo; ++j) {
+        const T* Ra = &Rg[9 * oa[j]];
+        T p[3];
+        mv3(Ra, oo + 3 * j, p);
+        for (int i = 0; i < 3; ++i) p[i] += pg[3 * oa[j] + i];
+        if (mode == 0) {
+          T* R = o0 + (b * Jo + j) * 9;
+          for (int e = 0; e < 9; ++e) R[e] = Ra[e];
+          T* P = o1 + (b * Jo + j) * 3;
+          P[0] = p[0], P[1] = p[1], P[2] = p[2];
+        } else if (mode == 1) {
+          T* G = o0 + (b * Jo + j) * 16;
+          T Rq[3];
+          mv3(Ra, orr + 3 * j, Rq);
+          for (int i = 0; i < 3; ++i) {
+            for (int c = 0; c < 3; ++c) G[4 * i + c] = Ra[3 * i + c];
+            G[4 * i + 3] = p[i] - Rq[i];
+          }
+          G[12] = 0, G[13] = 0, G[14] = 0, G[15] = 1;
+        } else {
+          for (int e = 0; e < 9; ++e) o0[(j * 9 + e) * B + b] = Ra[e];
+          for (int i = 0; i < 3; ++i) o1[(j * 3 + i) * B + b] = p[i];
+        }
+      }
+    }
+  });
+}
+
+std::vector<at::Tensor> fk(const at::Tensor& x, const at::Tensor& parent, const at::Tensor& offsets,
+                           const at::Tensor& dof_start, const at::Tensor& dof_list,
+                           const at::Tensor& K, const at::Tensor& K2, const at::Tensor& axes,
+                           const at::Tensor& rest0, const at::Tensor& out_anchor,
+                           const at::Tensor& out_offset, const at::Tensor& out_rest, int64_t mode,
+                           bool want_axes) {
+  TORCH_CHECK(x.dim() == 2 && x.device().is_cpu(), "fk: x must be a (B, D) CPU tensor");
+  TORCH_CHECK(x.scalar_type() == at::kFloat || x.scalar_type() == at::kDouble,
+              "fk: x must be float32 or float64");
+  TORCH_CHECK(mode >= 0 && mode <= 2, "fk: mode must be 0, 1 or 2");
+  TORCH_CHECK(x.size(1) == 6 + K.size(0), "fk: x must have 6 + n columns");
+  auto xc = x.contiguous();
+  const int64_t B = x.size(0), Jo = out_anchor.size(0), n = K.size(0);
+  auto opt = x.options();
+  std::vector<at::Tensor> outs;
+  if (mode == 0) {
+    outs.push_back(at::empty({B, Jo, 3, 3}, opt));
+    outs.push_back(at::empty({B, Jo, 3}, opt));
+  } else if (mode == 1) {
+    outs.push_back(at::empty({B, Jo, 4, 4}, opt));
+  } else {
+    outs.push_back(at::empty({Jo, 3, 3, B}, opt));
+    outs.push_back(at::empty({Jo, 3, B}, opt));
+  }
+  if (want_axes) outs.push_back(at::empty({B, n, 3}, opt));
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "fk", [&] {
+    auto c = [&](const at::Tensor& t) { return t.to(x.scalar_type()).contiguous(); };
+    auto l = [](const at::Tensor& t) { return t.to(at::kLong).contiguous(); };
+    fk_kernel<scalar_t>(xc, l(parent), c(offsets), l(dof_start), l(dof_list), c(K), c(K2), c(axes),
+                        c(rest0), l(out_anchor), c(out_offset), c(out_rest), mode, want_axes, outs);
+  });
+  return outs;
+}
+
+}  // namespace
+
+TORCH_LIBRARY(posenet_hybrid_kinematics, m) {
+  m.def("fk(Tensor x, Tensor parent, Tensor offsets, Tensor dof_start, Tensor dof_list, "
+        "Tensor K, Tensor K2, Tensor axes, Tensor rest0, Tensor out_anchor, Tensor out_offset, "
+        "Tensor out_rest, int mode, bool want_axes) -> Tensor[]");
+  m.impl("fk", c10::DispatchKey::CPU, TORCH_FN(fk));
+}

@@ -1,0 +1,105 @@
+"""The compiled FK (posenet_hybrid/_native/kinematics.cpp) equals the eager torch reference.
+
+Every public FK entry point is run twice on the same poses: compiled, and inside
+``_native.disabled()`` (the eager path that the other kinematics tests check against
+pytorch_kinematics and an independent scipy loop). Gradients and ``torch.func``
+keep the eager path.
+"""
+
+import pytest
+import torch
+
+from posenet_hybrid import _native
+from posenet_hybrid.body.kinematics import KinematicChain
+from posenet_hybrid.body.presets import thesis31
+from posenet_hybrid.body.skeleton import Dof, Skeleton
+
+
+@pytest.fixture(scope="module", autouse=True)
+def ops():
+    ops = _native.load("kinematics")
+    if ops is None:
+        pytest.skip("no C++ compiler for the compiled FK (the eager path is tested elsewhere)")
+    return ops
+
+
+def generic_skeleton():
+    """Random axes, a DoF on the root, a rigid joint inside a chain, an end site."""
+    g = torch.Generator().manual_seed(8)
+    axes = torch.nn.functional.normalize(torch.randn(7, 3, generator=g, dtype=torch.float64), dim=-1)
+    dofs = [Dof(f"d{i}", j, tuple(axes[i].tolist())) for i, j in enumerate([0, 1, 1, 3, 4, 4, 4])]
+    return Skeleton(["r", "a", "b", "c", "d", "e"], [-1, 0, 1, 2, 0, 4],
+                    torch.randn(6, 3, generator=g, dtype=torch.float64), dofs)
+
+
+def poses(sk, B, dtype, seed=0):
+    x = torch.randn(B, sk.pose_dim, generator=torch.Generator().manual_seed(seed),
+                    dtype=torch.float64) * 0.8
+    x[0] = 0                                             # zero pose: small-angle root series
+    x[1, 3:6] = torch.tensor([2e-4, -1e-4, 3e-5])        # tiny root rotation (series branch)
+    x[2, 3:6] = torch.tensor([3.0, 0.5, -1.0])           # large root rotation
+    return x.to(dtype)
+
+
+def outputs(chain, x):
+    st = chain.state(x)
+    R, p = chain.bone_frames_batch_last(x)
+    return {"forward": chain(x), "R": st.R, "positions": st.positions, "axes": st.axes,
+            "state_no_axes": chain.state(x, axes=False).positions,
+            "joint_positions": chain.joint_positions(x), "bone_rotations": chain.bone_rotations(x),
+            "batch_last_R": R, "batch_last_p": p,
+            "batch_last_G": chain.bone_transforms_batch_last(x)}
+
+
+@pytest.mark.parametrize("skeleton", ["thesis31", "generic"])
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-13), (torch.float32, 5e-6)])
+def test_compiled_equals_eager(skeleton, dtype, tol):
+    sk = thesis31() if skeleton == "thesis31" else generic_skeleton()
+    chain = KinematicChain(sk, dtype)
+    x = poses(sk, 300, dtype)                            # > one parallel_for grain
+    fast = outputs(chain, x)
+    with _native.disabled():
+        ref = outputs(chain, x)
+    for name, r in ref.items():
+        assert fast[name].shape == r.shape and fast[name].dtype == r.dtype, name
+        torch.testing.assert_close(fast[name], r, atol=tol, rtol=0, msg=name)
+    assert fast["state_no_axes"] is not None and chain.state(x, axes=False).axes is None
+
+
+def test_compiled_path_is_the_one_taken(monkeypatch):
+    """Without grad the compiled op runs; a broken op would show (its result is used)."""
+    chain = KinematicChain(thesis31(), torch.float64)
+    x = poses(chain.skeleton, 5, torch.float64)
+    calls = []
+    real = chain._native_fk
+    monkeypatch.setattr(chain, "_native_fk", lambda *a, **k: calls.append(1) or real(*a, **k))
+    chain(x)
+    chain.state(x)
+    chain.bone_frames_batch_last(x)
+    assert len(calls) == 3
+    with _native.disabled():
+        chain(x)
+    x.requires_grad_(True)
+    chain(x)
+    assert len(calls) == 3                                # eager for disabled() and for autograd
+
+
+def test_gradients_and_torch_func_use_the_eager_path():
+    """requires_grad inputs get the eager graph; jacfwd/vmap (pose_jacobian_autograd) still work
+    and agree with the analytic Jacobian, which itself runs on the compiled state."""
+    sk = thesis31()
+    chain = KinematicChain(sk, torch.float64)
+    x = poses(sk, 4, torch.float64, seed=3).requires_grad_(True)
+    G = chain(x)
+    assert G.requires_grad
+    g, = torch.autograd.grad(G.sum(), x)
+    assert torch.isfinite(g).all() and g.abs().sum() > 0
+    pts = sk.rest_positions.to(torch.float64)
+    bone = torch.tensor(sk.joint_bone)
+    xd = x.detach()
+    J_auto = chain.pose_jacobian_autograd(xd, pts, bone, "jacfwd")
+    J = chain.pose_jacobian(xd, pts, bone)
+    torch.testing.assert_close(J, J_auto, atol=1e-10, rtol=1e-10)
+    with _native.disabled():
+        J_eager = chain.pose_jacobian(xd, pts, bone)
+    torch.testing.assert_close(J, J_eager, atol=1e-13, rtol=0)
