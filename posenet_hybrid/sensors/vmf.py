@@ -19,16 +19,25 @@ in float64 without cancellation; its per-sample arithmetic then runs in float64
 for float64 and in float32 for float32 samples, which is enough for those
 (the tests check the distribution at κ = 1e5 in float32). Randomness comes only
 from an explicit ``torch.Generator``.
+
+For one κ and one μ with p ≤ 4 on the CPU (the IMU-noise case), sampling and
+:func:`perturb_quaternions` run as compiled C++ ops (``posenet_hybrid/_native/vmf.cpp``:
+the same algorithm in float64, vectorised blocks, a counter-based stream seeded from
+the generator, so the draws differ from the eager path's but not their law); the eager
+torch path stays the reference and runs for everything else and where no compiler is
+there (tests/sensors/test_vmf.py runs the distribution tests on both).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from fractions import Fraction
 
 import torch
 
+from .. import _native
 from ..errors import ShapeError, check_last_dims
 from ..geometry import quaternion
 from ..geometry.vector import safe_norm
@@ -356,6 +365,24 @@ def _sample_w(kappa: torch.Tensor, n: int, p: int, dtype, generator, device) -> 
     raise RuntimeError("von Mises-Fisher rejection sampler did not converge")
 
 
+@functools.lru_cache(maxsize=64)
+def _wood_constants_float(kappa: float, p: int) -> tuple[float, ...]:
+    """:func:`_wood_constants` of one κ as Python floats (for the compiled sampler)."""
+    return tuple(float(c) for c in _wood_constants(torch.tensor([kappa], dtype=torch.float64), p))
+
+
+def _seed(generator, device) -> int:
+    """A 63-bit seed for the compiled sampler, drawn from ``generator`` (None: torch's default)."""
+    return int(torch.empty((), dtype=torch.int64, device=device).random_(generator=generator))
+
+
+def _native_sampler(device):
+    """The compiled vMF ops (posenet_hybrid/_native/vmf.cpp) for CPU samples, else ``None``."""
+    if device is not None and torch.device(device).type != "cpu":
+        return None
+    return _native.load("vmf")
+
+
 # --------------------------------------------------------------------------- distribution
 class VonMisesFisher:
     """A batch of von Mises-Fisher distributions on S^(p−1), Eq. (5.33).
@@ -442,6 +469,14 @@ class VonMisesFisher:
         kappa = self._kappa_single if self._kappa_single is not None else \
             self._kappa64.expand(full)
         p, work = self.p, self._work_dtype
+        if (self._kappa_single is not None and self.batch_shape.numel() == 1 and p <= 4
+                and n > 0):
+            ops = _native_sampler(self.device)
+            if ops is not None:   # the compiled sampler: same algorithm, one pass per sample
+                consts = _wood_constants_float(float(self._kappa_single), p)
+                x = ops.sample(n, p, *consts, _seed(generator, self.device),
+                               self._householder.reshape(p, p), self.dtype == torch.float32)
+                return x.reshape(*full, p).to(self.dtype)
         with torch.no_grad():
             omw = _sample_w(kappa.reshape(-1), n, p, work, generator, self.device)
             rows = torch.empty(p, n, dtype=work, device=self.device)   # about e1, components first
@@ -557,6 +592,14 @@ def perturb_quaternions(q: torch.Tensor, kappa: float, generator: torch.Generato
         ``(..., 4)`` perturbed unit quaternions (same dtype), w ≥ 0.
     """
     check_last_dims("q", q, (4,))
+    single = not isinstance(kappa, torch.Tensor) or kappa.numel() == 1
+    if single and q.dtype in (torch.float32, torch.float64) and q.numel() > 0:
+        ops = _native_sampler(q.device)
+        if ops is not None:   # the compiled sampler fused with the product and both sign flips
+            k64, _ = _as_kappa(kappa.reshape(()) if isinstance(kappa, torch.Tensor) else kappa)
+            consts = _wood_constants_float(float(k64), 4)
+            out = ops.perturb(q.reshape(-1, 4), *consts, _seed(generator, q.device))
+            return out.reshape(q.shape)
     noise = sample_rotation_noise(q[..., 0].numel(), kappa, generator, dtype=q.dtype,
                                   device=q.device).reshape(q.shape)
     out = quaternion.multiply(q, noise)

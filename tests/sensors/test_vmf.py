@@ -18,6 +18,7 @@ from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 from scipy.stats import vonmises_fisher  # needs scipy >= 1.11 (the project pins >= 1.12)
 
+from posenet_hybrid import _native
 from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.sensors import vmf
 from posenet_hybrid.sensors.vmf import VonMisesFisher
@@ -39,6 +40,19 @@ def _angle_to(x, mu):
 
 def _gen(seed):
     return torch.Generator().manual_seed(seed)
+
+
+@pytest.fixture(params=["compiled", "eager"])
+def sampler(request):
+    """Run a sampling test on the compiled sampler (posenet_hybrid/_native/vmf.cpp, used for
+    one κ and one μ with p ≤ 4) and on the eager torch reference (``_native.disabled()``)."""
+    if request.param == "eager":
+        with _native.disabled():
+            yield "eager"
+        return
+    if _native.load("vmf") is None:
+        pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
+    yield "compiled"
 
 
 # ----------------------------------------------------------------------------- densities
@@ -128,6 +142,7 @@ def test_log_prob_gradients_match_finite_differences():
 # ----------------------------------------------------------------------------- sampling
 @pytest.mark.parametrize("p", [3, 4])
 @pytest.mark.parametrize("kappa", [1e-3, 0.5, 10.0, 1000.0, 10000.0, 1e5])
+@pytest.mark.usefixtures("sampler")
 def test_sample_angle_distribution_matches_scipy(p, kappa):
     rng = np.random.default_rng(11 + p)
     mu = _unit(rng, p)
@@ -144,6 +159,7 @@ def test_sample_angle_distribution_matches_scipy(p, kappa):
 
 
 @pytest.mark.parametrize("p", [2, 5, 10])
+@pytest.mark.usefixtures("sampler")
 def test_sample_other_dimensions_match_scipy(p):
     rng = np.random.default_rng(p)
     mu = _unit(rng, p)
@@ -176,6 +192,49 @@ def test_per_sample_kappa_path_matches_scipy(p):
         assert stats.ks_2samp(a, ref).pvalue > 1e-3
 
 
+def _exact_cdf_of_one_minus_w(p, kappa, s):
+    """CDF of ``s = 1 − μᵀx`` under vMF_p(κ) at ``s`` (numpy): the density of ``w = μᵀx`` is
+    ∝ exp(κw)(1 − w²)^((p−3)/2) (Mardia & Jupp 9.3.9); in s, ∝ exp(−κs)(s(2 − s))^((p−3)/2),
+    integrated numerically on [0, min(2, 60/κ)] (the mass beyond is < e^−60)."""
+    top = min(2.0, 60.0 / kappa)
+    grid = np.linspace(0.0, top, 200001)
+    dens = np.exp(-kappa * grid) * (grid * (2 - grid)) ** ((p - 3) / 2)
+    from scipy.integrate import cumulative_trapezoid
+    cdf = cumulative_trapezoid(dens, grid, initial=0.0)
+    return np.interp(s, grid, cdf / cdf[-1])
+
+
+@pytest.mark.usefixtures("sampler")
+@pytest.mark.parametrize("p,kappa", [(3, 1000.0), (4, 1000.0), (4, 10.0), (4, 1e5)])
+def test_cosine_matches_the_exact_marginal(p, kappa):
+    """One-sample KS of 1 − μᵀx against the exact vMF marginal, not against another sampler."""
+    mu = np.zeros(p)
+    mu[1] = 1.0
+    x = VonMisesFisher(torch.from_numpy(mu), kappa).sample(20000, generator=_gen(30)).numpy()
+    s = 0.5 * np.sum((x - mu) ** 2, axis=1)                  # 1 − μᵀx, accurate near 0
+    assert stats.kstest(s, lambda v: _exact_cdf_of_one_minus_w(p, kappa, v)).pvalue > 1e-3
+
+
+def test_compiled_and_eager_samplers_agree():
+    """Both paths draw the same distribution: KS between them and the mean resultant length
+    within 5 standard errors of each other (the spread measured from the samples)."""
+    if _native.load("vmf") is None:
+        pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
+    mu = torch.tensor([0.5, -0.5, 0.5, 0.5], dtype=torch.float64)
+    fast = VonMisesFisher(mu, 1000.0).sample(40000, generator=_gen(31)).numpy()
+    with _native.disabled():
+        ref = VonMisesFisher(mu, 1000.0).sample(40000, generator=_gen(31)).numpy()
+    m = mu.numpy()
+    assert stats.ks_2samp(_angle_to(fast, m), _angle_to(ref, m)).pvalue > 1e-3
+    cf, cr = 1 - 0.5 * np.sum((fast - m) ** 2, 1), 1 - 0.5 * np.sum((ref - m) ** 2, 1)
+    se = math.hypot(cf.std(), cr.std()) / math.sqrt(len(cf))
+    assert abs(cf.mean() - cr.mean()) < 5 * se
+    # the tangent directions of both: the same uniform law on the sphere ⊥ μ
+    for k in range(4):
+        assert stats.ks_2samp(fast[:, k], ref[:, k]).pvalue > 1e-3
+
+
+@pytest.mark.usefixtures("sampler")
 def test_ks_check_has_power():
     """The KS comparison above does tell κ = 1000 from κ = 1150."""
     mu = np.array([1.0, 0.0, 0.0, 0.0])
@@ -184,6 +243,7 @@ def test_ks_check_has_power():
     assert stats.ks_2samp(_angle_to(ours, mu), _angle_to(theirs, mu)).pvalue < 1e-6
 
 
+@pytest.mark.usefixtures("sampler")
 def test_tangent_directions_are_uniform():
     """The direction of x − (μᵀx)μ is uniform on the sphere orthogonal to μ."""
     mu = np.array([0.0, 0.0, 1.0])
@@ -194,6 +254,7 @@ def test_tangent_directions_are_uniform():
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("p", [2, 3, 4, 6])
+@pytest.mark.usefixtures("sampler")
 def test_samples_are_unit_and_keep_dtype(dtype, p):
     mu = torch.from_numpy(_unit(np.random.default_rng(p), p)).to(dtype)
     for kappa in (1e-3, 1.0, 1e5):
@@ -203,6 +264,7 @@ def test_samples_are_unit_and_keep_dtype(dtype, p):
         assert torch.all((x.double().norm(dim=-1) - 1).abs() < tol)
 
 
+@pytest.mark.usefixtures("sampler")
 def test_float32_samples_match_scipy_at_high_kappa():
     mu = np.array([0.5, 0.5, 0.5, 0.5])
     ours = VonMisesFisher(torch.tensor(mu, dtype=torch.float32), 1e5).sample(
@@ -243,6 +305,7 @@ def test_batched_mu_and_kappa():
     assert VonMisesFisher(torch.from_numpy(mu), 5.0).sample(0).shape == (0, 2, 3, p)
 
 
+@pytest.mark.usefixtures("sampler")
 def test_mu_at_the_poles():
     """H = I for μ = e1 and a proper reflection for μ = −e1."""
     for sign in (1.0, -1.0):
@@ -252,6 +315,7 @@ def test_mu_at_the_poles():
         assert stats.ks_2samp(_angle_to(ours, mu), _angle_to(theirs, mu)).pvalue > 1e-3
 
 
+@pytest.mark.usefixtures("sampler")
 def test_seeded_generator_is_deterministic():
     d = VonMisesFisher(torch.tensor([0.0, 1.0, 0.0]), 50.0)
     a = d.sample(1000, generator=_gen(42))
@@ -320,6 +384,7 @@ def _mean_rotation_angle(kappa):
 
 
 @pytest.mark.parametrize("kappa,spec_deg", [(10000.0, 1.8), (1000.0, 5.8)])
+@pytest.mark.usefixtures("sampler")
 def test_rotation_noise_mean_angle_matches_benchmark_spec(kappa, spec_deg):
     """BENCHMARK.md: κ = 10,000 → mean IMU orientation error ≈ 1.8°, κ = 1,000 → ≈ 5.8°."""
     analytic = math.degrees(_mean_rotation_angle(kappa))
@@ -349,6 +414,7 @@ def test_angle_of_quaternion_noise_matches_scipy():
     assert torch.all(torch.isfinite(qt.grad))
 
 
+@pytest.mark.usefixtures("sampler")
 def test_perturb_quaternions_composes_on_the_right():
     """Eq. (5.34): q̃ = q ∘ q_w, so R(q̃) = R(q) R(q_w), with the noise of sample_rotation_noise."""
     rng = np.random.default_rng(13)
@@ -362,6 +428,7 @@ def test_perturb_quaternions_composes_on_the_right():
     assert np.all((expected.inv() * got).magnitude() < 1e-9)
 
 
+@pytest.mark.usefixtures("sampler")
 def test_perturbation_angle_distribution():
     rng = np.random.default_rng(14)
     q = torch.from_numpy(_unit(rng, 4, 20000))
