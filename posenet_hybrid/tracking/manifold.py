@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from .. import _native
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, ShapeError, check_last_dims
 from ..geometry import quaternion, so3
@@ -313,6 +314,51 @@ class ManifoldMap(nn.Module):
             self._const(f"_lo{k}", lo[dofs + 6].T, dtype)                           # (3, L)
             self._const(f"_hi{k}", hi[dofs + 6].T, dtype)
             self._const(f"_ctr{k}", ik._center(lo[dofs + 6].T, hi[dofs + 6].T), dtype)
+        self._native_plan(n, axes, lo, hi, active, dtype)
+
+    def _native_plan(self, n: int, axes: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor,
+                     active: list[int], dtype: torch.dtype) -> None:
+        """The compiled g⁻¹'s description of the branches (posenet_hybrid/_native/manifold.cpp):
+        one long ``plan`` (layout in the .cpp) and per-sensor float rows (ball-joint axes,
+        ⊥ vector, limits, their centre), the same constants as the eager path's buffers."""
+        entries = [s for ss in self._levels for s in ss]
+        plan = [n, self.n_sensors, len(entries), len(self._levels),
+                self._root_sensor if self.root_passive else -1, self._root_offset,
+                int(self._identity_offsets), len(active), *active]
+        starts = [0]
+        for ss in self._levels:
+            starts.append(starts[-1] + len(ss))
+        plan += starts
+        below = list(self.branches[self._root_sensor].below) if self.root_passive else []
+        plan += [len(below), *below]
+        rows = []
+        for s in entries:
+            b = self.branches[s]
+            plan += [s, *b.passive_dofs, len(b.above), *b.above, len(b.below), *b.below]
+            dofs = torch.tensor(b.passive_dofs, dtype=torch.long)
+            ax = ik._unit_t(axes[dofs])                                              # (3, 3)
+            lo_, hi_ = lo[dofs + 6], hi[dofs + 6]
+            rows.append(torch.cat([ax.reshape(-1), ik._perpendicular(ax), lo_, hi_,
+                                   ik._center(lo_, hi_)]))
+        self.register_buffer("_nat_plan", torch.tensor(plan, dtype=torch.long))
+        self._const("_nat_ent", torch.stack(rows) if rows else torch.zeros(0, 21,
+                                                                          dtype=torch.float64), dtype)
+        self._const("_nat_chain_axes", axes.reshape(-1, 3), dtype)
+
+    def _native_ops(self, *tensors: torch.Tensor | None):
+        """The compiled g⁻¹ op namespace if it may serve these inputs, else ``None`` (eager).
+
+        Plain CPU float tensors without autograd or ``torch.func`` wrappers only; the eager
+        torch path stays the reference (and the differentiable one).
+        """
+        ts = [t for t in tensors if t is not None]
+        if not _native.enabled() or any(t.device.type != "cpu" for t in ts):
+            return None
+        if torch.is_grad_enabled() and any(t.requires_grad for t in ts):
+            return None
+        if any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in ts):
+            return None
+        return _native.load("manifold")
 
     def _const(self, name: str, value64: torch.Tensor, dtype: torch.dtype) -> None:
         """Register a float buffer and keep its float64 master for :meth:`_apply`."""
@@ -417,7 +463,10 @@ class ManifoldMap(nn.Module):
         (Eq. 5.14–5.32), choosing per particle the branch inside the joint limits
         and closest to ``reference`` (:func:`~posenet_hybrid.tracking.ik.select`).
         The products are evaluated on quaternion components, all sensors of a
-        level in one batch (chains padded with identity rotations).
+        level in one batch (chains padded with identity rotations). Without autograd
+        on the CPU the same formulas run as one compiled C++ op, one pass per particle
+        (``posenet_hybrid/_native/manifold.cpp``); this eager path stays the reference
+        (tests/tracking/test_manifold_native.py) and the differentiable one.
 
         Args:
             x_a: ``(..., d)`` manifold coordinates (float32 or float64).
@@ -440,12 +489,23 @@ class ManifoldMap(nn.Module):
         xa = x_a.expand(*lead, self.active_dim).reshape(-1, self.active_dim)
         B = xa.shape[0]
         qc = q.expand(*lead, S, 4).reshape(B, S, 4).permute(2, 1, 0)     # (4, S, B) components
+        if reference is not None and reference.shape[-1:] != (D,):
+            raise ShapeError(f"reference must be (..., {D}), got {tuple(reference.shape)}")
+        tol = ik._default_tol(xa.dtype, None)
+        ops = self._native_ops(xa, q, reference) if xa.dtype in (torch.float32, torch.float64) \
+            else None
+        if ops is not None:       # the compiled kernel: same formulas, one pass per particle
+            ref = xa.new_zeros(0) if reference is None else \
+                reference.to(xa).expand(*lead, D).reshape(B, D)
+            x, valid = ops.g_inv(xa, q.expand(*lead, S, 4).reshape(B, S, 4), ref, bool(limits),
+                                 tol, self._nat_plan, self._buf("_nat_chain_axes", xa),
+                                 self._buf("_nat_ent", xa), self._buf("_qBS", xa),
+                                 self._buf("rest_root", xa))
+            x = x.reshape(*lead, D)
+            return (x, valid.reshape(*lead, S)) if return_valid else x
         refT = None
         if reference is not None:
-            if reference.shape[-1:] != (D,):
-                raise ShapeError(f"reference must be (..., {D}), got {tuple(reference.shape)}")
             refT = reference.to(xa).expand(*lead, D).reshape(B, D).T          # (D, B)
-        tol = ik._default_tol(xa.dtype, None)
         o = self._root_offset
         # angle table: one row per DoF (active rows filled now, passive rows per level), + a zero row
         table = xa.new_zeros(n + 1, B).index_copy(0, self._active_dofs, xa[:, o:].T)
