@@ -14,6 +14,7 @@ ikst:
   spread: 0.02            # initial particle spread around the first pose (rad / m)
   prediction_noise: 0.3   # scale of the AR(3) prediction std when moving particles to the next frame
   samples: 500            # surface samples per camera of the silhouette cost
+  cost_backend: auto      # silhouette cost: auto (compiled C++ op where it builds, else eager), eager, compiled
   sensor_weight: 0.5      # GS: mu2 of E = (1 - mu2) E_im + mu2 E2_sens
   sensor_knee_deg: 10.0   # GS: penalty slope 1 up to here, sensor_slope above
   sensor_slope: 5.0

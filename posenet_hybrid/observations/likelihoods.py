@@ -41,27 +41,43 @@ Forward kinematics use the same layout
 Under autograd the model → image term uses bilinear lookups in the plain
 distance map (differentiable w.r.t. ``x``); the image → model term is then
 only a value (zero gradient).
+
+Backends: without gradients, on CPU float32/float64, the default ``backend="auto"``
+runs a compiled C++ op (:mod:`.silhouette_compiled`, built on first use by
+:func:`posenet_hybrid._ext.load`) that does all of the above, kinematics included,
+per particle in one call, parallel over particles; ``"eager"`` is the torch path
+(the reference the compiled one is tested equal to). Poses that require
+gradients always take the eager path.
 """
 
 from __future__ import annotations
 
 import copy
+import logging
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .. import _ext
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh, SurfaceSamples
 from ..body.skeleton import Skeleton
-from ..errors import ShapeError
+from ..errors import ConfigError, PosenetWarning, ShapeError
 from ..geometry.camera import CameraRig
+from . import silhouette_compiled
 from .blocks import SampleBlocks, blocks_from_samples, make_sample_blocks, rigid_groups
 from .silhouettes import distance_transform, silhouette_samples
 
 __all__ = ["SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
-           "SilhouetteCost", "AppearanceCost"]
+           "SilhouetteCost", "AppearanceCost", "BACKENDS"]
+
+log = logging.getLogger(__name__)
+
+#: evaluation paths of :class:`SilhouetteCost` (``"auto"``: compiled where it builds and applies)
+BACKENDS = ("auto", "eager", "compiled")
 
 
 def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, levels: int,
@@ -156,8 +172,13 @@ class SilhouetteCost(nn.Module):
         n_observed: observed silhouette samples per camera
             (:func:`~.silhouettes.silhouette_samples`); ``None``: every foreground pixel.
         splat: samples per block splatted into the occupancy grid.
-        chunk_samples: projected samples per chunk (sets the particles per chunk).
+        chunk_samples: projected samples per chunk of the eager path (sets the particles
+            per chunk).
         seed: seeds the surface and silhouette sampling.
+        backend: ``"auto"`` (default: the compiled C++ op for CPU float32/float64 poses
+            without gradients, when it builds; else eager), ``"eager"`` (torch ops only) or
+            ``"compiled"`` (as auto, but a one-line warning when the compiled op cannot
+            run). Whichever path runs, results agree within float rounding.
 
     ``forward(x (B, D)) -> (B,)`` in ``[0, 1]``; :meth:`terms` gives both terms
     per camera. :meth:`set_masks` swaps in the next frame's silhouettes.
@@ -166,8 +187,14 @@ class SilhouetteCost(nn.Module):
     def __init__(self, body, rig: CameraRig, masks, n_samples: int = 500, *,
                  block_size: int | None = None, skinning: bool = True, tau: float = 16.0, cell: int = 8,
                  levels: int = 2, weights=(0.7, 0.3), n_observed: int | None = None,
-                 splat: int = 5, chunk_samples: int = 1 << 20, seed: int = 0):
+                 splat: int = 5, chunk_samples: int = 1 << 20, seed: int = 0,
+                 backend: str = "auto"):
         super().__init__()
+        if backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
+        self._tables: dict | None = None              # compiled-op tables (lazily built)
+        self._said: set[str] = set()                  # path messages already given
         if not isinstance(rig, CameraRig):
             raise ShapeError(f"rig must be a CameraRig, got {type(rig).__name__}")
         if not (tau > 0 and int(cell) >= 1 and int(levels) >= 1 and int(splat) >= 1):
@@ -245,6 +272,55 @@ class SilhouetteCost(nn.Module):
                 setattr(self, name, t)
             else:
                 self.register_buffer(name, t)
+        if self._tables is not None:
+            self._tables.update(self._frame_tables())
+
+    def _apply(self, fn, recurse=True):
+        super()._apply(fn, recurse)
+        self._tables = None                           # dtype/device changed: rebuild
+        return self
+
+    # ------------------------------------------------------------------ compiled path
+    def _say(self, key: str, msg: str, warn: bool) -> None:
+        """Say once per cost (per reason and kind) which path runs: a warning where the compiled
+        path was asked for, else an info log line."""
+        key = f"{key}:{warn}"
+        if key not in self._said:
+            self._said.add(key)
+            if warn:
+                warnings.warn(msg, PosenetWarning, stacklevel=4)
+            else:
+                log.info(msg)
+
+    def _compiled(self, x: torch.Tensor):
+        """The compiled op if it runs for poses ``x``, else ``None`` (eager), saying why once."""
+        if self.backend == "eager" or (torch.is_grad_enabled() and x.requires_grad):
+            return None
+        explicit = self.backend == "compiled"
+        if x.device.type != "cpu" or self.code.device.type != "cpu" or x.dtype not in (
+                torch.float32, torch.float64):
+            self._say("input", f"SilhouetteCost: no compiled path for {x.dtype} tensors on "
+                      f"{x.device}; running the eager torch path", explicit)
+            return None
+        op = _ext.load("silhouette_cost")            # warns once per process if it fails
+        if op is None:
+            self._say("build", "SilhouetteCost: running the eager torch path (compiled op "
+                      f"unavailable: {_ext.load_error('silhouette_cost')})", explicit)
+            return None
+        if self._tables is None:
+            blocks = silhouette_compiled.block_tables(self.blocks)
+            if blocks is None:
+                self._say("blocks", "SilhouetteCost: sample offsets are not homogeneous; "
+                          "running the eager torch path", explicit)
+                return None
+            self._tables = {**silhouette_compiled.kinematic_tables(self.fk), **blocks,
+                            **self._frame_tables()}
+        return op
+
+    def _frame_tables(self) -> dict:
+        """The compiled op's tables that change with the masks (ROI projections, maps)."""
+        return {"proj": self.proj.detach().cpu().double().contiguous(),
+                **silhouette_compiled.map_tables(self.code, self.obs, self.obs_w, self.grid_shape)}
 
     # ------------------------------------------------------------------ evaluation
     def _block_transforms(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -340,6 +416,10 @@ class SilhouetteCost(nn.Module):
             x: ``(B, D)`` poses (root twist, joint angles; Eq. 2.54), or ``(D,)``.
         """
         x = self._poses(x)
+        op = self._compiled(x)
+        if op is not None:
+            return silhouette_compiled.silhouette_terms(op, x, self._tables, self.splat,
+                                                        self.levels)
         B, C = x.shape[0], self.proj.shape[0]
         S = self.blocks.offsets.shape[0] * self.blocks.offsets.shape[1]
         P = max(1, self.chunk_samples // (C * S))

@@ -30,7 +30,7 @@ from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
 from ..geometry import quaternion
 from ..geometry.camera import CameraRig
-from ..observations.likelihoods import SilhouetteCost
+from ..observations.likelihoods import BACKENDS, SilhouetteCost
 from ..sensors import imu as imu_mod
 from ..settings import YAMLSettings
 from .annealing import AnnealingConfig, anneal
@@ -59,6 +59,9 @@ class IKSTConfig(YAMLSettings):
         spread: std of the initial particle spread around the first pose (rad / m).
         prediction_noise: scale of the AR(3) prediction variance when diffusing the particles.
         samples: surface samples per camera of the silhouette cost.
+        cost_backend: evaluation path of the silhouette cost (:data:`~posenet_hybrid.
+            observations.likelihoods.BACKENDS`): ``auto`` (the compiled CPU op where it
+            builds, else eager torch), ``eager`` or ``compiled``.
         sensor_weight: µ2 of GS (the image term gets µ1 = 1 − µ2).
         sensor_knee_deg, sensor_slope: GS's piecewise-linear penalty (10°, ×5 above).
         rejection_tol_deg: RS accepts a particle when every tracking sensor is within this angle.
@@ -82,6 +85,7 @@ class IKSTConfig(YAMLSettings):
     spread: float = 0.02
     prediction_noise: float = 0.3
     samples: int = 500
+    cost_backend: str = "auto"
     sensor_weight: float = 0.5
     sensor_knee_deg: float = 10.0
     sensor_slope: float = 5.0
@@ -94,6 +98,9 @@ class IKSTConfig(YAMLSettings):
             raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.noise not in ("vmf", "gaussian", "none"):
             raise ConfigError(f"noise must be 'vmf', 'gaussian' or 'none', got {self.noise!r}")
+        if self.cost_backend not in BACKENDS:
+            raise ConfigError(f"cost_backend must be one of {', '.join(BACKENDS)}, "
+                              f"got {self.cost_backend!r}")
         if not 0 <= self.sensor_weight <= 1:
             raise ConfigError(f"sensor_weight must be in [0, 1], got {self.sensor_weight}")
         if not (self.rejection_tol_deg > 0 and self.rejection_budget_s > 0):
@@ -180,7 +187,7 @@ class IKSamplingTracker:
             self.offset_frame = [0 if bool(n) else None for n in new]
         self.strategy.prepare(self)
         self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
-                                   seed=cfg.seed)
+                                   seed=cfg.seed, backend=cfg.cost_backend)
         N, D = cfg.n_particles, self.skeleton.pose_dim
         self.particles = x[None] + cfg.spread * torch.randn(N, D, generator=self.gen, dtype=torch.float64)
         self.history = [x]
