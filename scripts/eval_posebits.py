@@ -95,9 +95,10 @@ N_THESIS = len(THESIS_POOL)
 SIGMAS = (0.02, 0.03, 0.05)  # 2D noise σ (fraction of the person's height) tried on validation
 CELLS = (8, 16, 32)
 DEFAULTS = dict(train_per_file=150, test_per_file=60, render_fps=60.0, db_fps=15.0, random_subsets=20,
-                selection_frames=300)
+                selection_frames=120, whole_database_every=5)
 QUICK = dict(train_per_file=12, test_per_file=6, render_fps=15.0, db_fps=7.5, random_subsets=4,
-             selection_frames=48)
+             selection_frames=24, whole_database_every=2)
+SHORTLIST = 12  # candidates re-scored per step of the 3D-error selection after the first
 
 
 # ----------------------------------------------------------------------------- data
@@ -354,6 +355,34 @@ def time_pipeline(images, svms, platt, cols, ev: Evaluator, batch: int) -> dict[
     return {"total": len(imgs) / total, **{k: len(imgs) / v for k, v in parts.items()}}
 
 
+def time_thesis_pipeline(images, svm10, cols, ev: Evaluator, batch: int) -> float:
+    """Frames/s of the thesis pipeline, the peer of :func:`time_pipeline`: HOG + 10-bit SSVM top-N
+    + gated proposals (N × K k-medoids) + 2D-joint fit (median of 3 runs after a warm-up)."""
+    from posenet_hybrid.posebits.estimate import estimate_pose
+
+    bits = [POOL[c] for c in cols]
+    med = ev.db.class_medoids(bits, K=K_CODES, max_points=ev.max_points)
+    hog = SpatialPyramidHOG(cells=CELLS)
+    imgs, j2d = images
+
+    def run():
+        for s in range(0, len(imgs), batch):
+            F = posebit_features(hog, imgs[s:s + batch], batch)
+            lab, sc = svm10.top_k(F, N_MIX)
+            pr = proposals(lab, sc, ev.db, bits, N=N_MIX, K=K_CODES, tau=TAU, medoids=med)
+            estimate_pose(j2d[s:s + batch], pr.poses, pr.weights, n_yaw=N_YAW,
+                          candidate_joints=pr.joints[:, :, ev.det])
+
+    with torch.no_grad():
+        run()
+        t = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            run()
+            t.append(time.perf_counter() - t0)
+    return len(imgs) / sorted(t)[1]
+
+
 def by_group(values: torch.Tensor, groups: list[str]) -> dict[str, float]:
     out = {g: float(values[[i for i, x in enumerate(groups) if x == g]].double().mean())
            for g in sorted(set(groups))}
@@ -388,7 +417,9 @@ def main(argv=None) -> dict:
                     "folder (MoCapDatabase.from_mocap_dir) into the database, except the test files "
                     "(and, for the selection, the validation files)")
     ap.add_argument("--selection-frames", type=int, help="validation frames of the 3D-error "
-                    "selection (default 300; --quick 48)")
+                    "selection (default 120; --quick 24)")
+    ap.add_argument("--whole-database-every", type=int, help="the whole-database arms (every pose "
+                    "a candidate: slow) on every k-th test frame (default 5; --quick 2)")
     args = ap.parse_args(argv)
     for k, v in (QUICK if args.quick else DEFAULTS).items():
         if getattr(args, k) is None:
@@ -512,7 +543,8 @@ def main(argv=None) -> dict:
     prob_v = platt_prob(m_val[vsel], platt)
     ev_val = Evaluator(db_fit, j2d_v, gt_v, yaw_v, det, sigma=0.03, seed=args.seed)
     selection = select_by_error(lambda c: float(ev_val.soft(c, prob_v[:, c])["camera"].mean()),
-                                len(POOL), n_rank, progress="selection by 3D error (validation)")
+                                len(POOL), n_rank, progress="selection by 3D error (validation)",
+                                shortlist=SHORTLIST)
     order = selection.order
     sel10 = order[:N_SEL]
     sigma_val = {}
@@ -571,7 +603,11 @@ def main(argv=None) -> dict:
     ortho = ev.orthographic()  # the same frames with ideal 2D joints (estimator's camera and body)
     ortho.soft(sel10, prob_te[:, sel10], name="ideal orthographic 2D joints: 10 selected")
     ortho.soft(sel10, yb[:, sel10], name="ideal orthographic 2D joints: true posebits of the 10 selected")
-    ortho.whole_database(name="ideal orthographic 2D joints: no posebits, whole database")
+    every = slice(None, None, max(1, args.whole_database_every))
+    oe = ortho.subset(every)
+    oe.whole_database(name=f"ideal orthographic 2D joints: no posebits, whole database (every {every.step}th "
+                      "frame)")
+    ortho.diagnostics.update(oe.diagnostics)
     g = torch.Generator().manual_seed(args.seed + 7)
     subsets = [sorted(torch.randperm(len(names), generator=g)[:N_SEL].tolist())
                for _ in range(args.random_subsets)]
@@ -583,7 +619,9 @@ def main(argv=None) -> dict:
                                     "(same budget)")
     err["uniform40"] = ev.soft([], prob_te[:, []], name=f"no posebits, {BUDGET} database poses drawn "
                                "uniformly")
-    err["whole_database"] = ev.whole_database(name="no posebits, whole database")
+    ev_every = ev.subset(every)
+    whole = ev_every.whole_database(name=f"no posebits, whole database (every {every.step}th frame)")
+    ev.diagnostics.update(ev_every.diagnostics)
     curve, curve_gt = [err["no_posebits"]], [err["no_posebits"]]
     for k in tqdm(range(1, n_rank + 1), desc="error vs number of posebits"):
         curve.append(ev.soft(order[:k], prob_te[:, order[:k]]))
@@ -591,7 +629,12 @@ def main(argv=None) -> dict:
     ev.diagnostics.update(ortho.diagnostics)
     tm["pose_estimation"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fps = time_pipeline((te_images, j2d), svms, platt, sel10, ev, batch=64)
+    runs, peer = [], []
+    for _ in range(2):  # interleaved with the thesis pipeline (the shared machine's load varies)
+        runs.append(time_pipeline((te_images, j2d), svms, platt, sel10, ev, batch=64))
+        peer.append(time_thesis_pipeline((te_images, j2d), svm10, sel_thesis, ev, batch=64))
+    fps = max(runs, key=lambda r: r["total"])
+    fps_peer = max(peer)
     fps1 = time_pipeline((te_images[:32], j2d[:32]), svms, platt, sel10, ev, batch=1)["total"]
     tm["timing"] = time.perf_counter() - t0
     tm["total"] = time.perf_counter() - t_all
@@ -642,11 +685,14 @@ def main(argv=None) -> dict:
         "error_mm_gt10": cam_mean(err["gt10"]),
         "error_mm_no_posebits": cam_mean(curve[0]),
         "error_mm_same_budget": cam_mean(err["same_budget"]),
-        "error_mm_whole_database": cam_mean(err["whole_database"]),
+        "error_mm_whole_database": cam_mean(whole),
+        "error_mm_whole_database_frames": int(whole["camera"].numel()),
+        "metrics_whole_database": {m: float(v.mean()) for m, v in whole.items()},
         "error_mm_uniform40": cam_mean(err["uniform40"]),
         "metrics": {k: {m: float(v.mean()) for m, v in e.items()} for k, e in err.items()},
         "error_mm_by_category": {k: by_group(v["camera"], cats_te) for k, v in err.items()},
         "fps": fps["total"], "fps_single_frame": fps1, "fps_by_step": fps,
+        "fps_thesis_pipeline": fps_peer, "fps_runs": [r["total"] for r in runs], "fps_thesis_runs": peer,
         "diagnostics": ev.diagnostics,
         "accuracy_learning_curve": learning,
         "train_files": train_files, "test_files": test_files, "validation_files": val_files,

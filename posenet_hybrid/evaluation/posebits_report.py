@@ -31,7 +31,8 @@ def plots(summary: dict, out: Path) -> None:
                "tab:green"),
               ("gt10", "true posebits of the 10 selected", "tab:blue"),
               ("no_posebits", f"no posebits ({summary['settings']['k_codes']} code poses)", "0.75"),
-              ("whole_database", "no posebits (whole database)", "0.45")]
+              ("same_budget", "no posebits (same budget of k-medoids)", "0.45")]
+    series = [x for x in series if x[0] in cat]
     fig, ax = plt.subplots(figsize=(1.5 + 1.2 * len(groups), 4.0))
     w = 0.8 / len(series)
     for k, (key, label, colour) in enumerate(series):
@@ -97,7 +98,10 @@ def _verdict(ok: bool) -> str:
 
 def _reading(s: dict) -> list[str]:
     """A paragraph that reads the diagnostics table (empty if a row is missing)."""
-    d = s["diagnostics"]
+    d = dict(s["diagnostics"])
+    whole = [k for k in d if k.startswith("no posebits, whole database")]
+    if whole:
+        d["no posebits, whole database"] = d[whole[0]]
     keys = ("10 selected by 3D error: soft prior + camera posebits",
             "true posebits of the 10 selected (soft prior, p = 0/1)", "no posebits, whole database",
             f"no posebits, {s['settings']['k_codes']} code poses of the whole database",
@@ -130,12 +134,12 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     cat = s["error_mm_by_category"]
     f0 = lambda v: f"{v:.0f}"
     cols = ("selected10", "selected10_gated", "selected10_thesis", "selected10_thesis_soft",
-            "random10_mean", "gt10", "no_posebits", "same_budget", "whole_database")
+            "random10_mean", "gt10", "no_posebits", "same_budget")
     head = ("10 selected by 3D error (default: soft prior + camera posebits)",
             "10 selected by 3D error, gated K-medoids", "thesis: Eq. 6.7 selection, SSVM, gated",
             "Eq. 6.7 selection, soft prior", f"random 10 of the pool (mean of {n_rand})",
             "true posebits of the 10 selected", f"no posebits ({k_codes} code poses)",
-            f"no posebits ({budget} k-medoids, same budget)", "no posebits (whole database)")
+            f"no posebits ({budget} k-medoids, same budget)")
     rows = [f"| {'**average**' if g == 'average' else g} | "
             f"{s['images_by_category'].get(g, c['test_images'])} | "
             + " | ".join(f0(cat[k][g]) for k in cols) + " |" for g in cat["selected10"]]
@@ -233,7 +237,8 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"0 posebits as in the thesis (one class, its {k_codes} k-medoids): {e0:.0f} mm; the same budget "
         f"as the posebit arms ({budget} k-medoids of the whole database): {eb:.0f} mm; {budget} database "
         f"poses drawn uniformly: {s['error_mm_uniform40']:.0f} mm; every database pose a candidate "
-        f"{ew:.0f} mm. Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12 (its "
+        f"{ew:.0f} mm (on {s.get('error_mm_whole_database_frames', c['test_images'])} of the test "
+        "frames: slow). Thesis (Fig. 6.12): about 110 mm with 0 posebits, almost 70 mm with 12 (its "
         "error is yaw-free).",
         "",
         "Where the error comes from (all test images):",
@@ -269,7 +274,10 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"{fs['hog']:.0f}, classifiers {fs['classifiers']:.0f}, proposals {fs['proposals']:.0f}, "
         f"2D-joint fit {fs['estimate']:.0f} frames/s), {s['fps_single_frame']:.0f} frames/s one frame "
         f"per call ({cpu}, {st['threads']} thread(s), shared machine, measured under load). Thesis: "
-        "22 frames/s (Matlab).",
+        "22 frames/s (Matlab)." + (
+            f" Peer in the same run, interleaved: the thesis pipeline (HOG + 10-bit SSVM top-{n_mix} + "
+            f"gated proposals + 2D-joint fit) {s['fps_thesis_pipeline']:.0f} frames/s; ratio default / "
+            f"thesis = {s['fps'] / s['fps_thesis_pipeline']:.2f}." if s.get("fps_thesis_pipeline") else ""),
         "",
         "### Targets",
         "",

@@ -233,8 +233,8 @@ class ErrorSelection:
     error: torch.Tensor
 
 
-def select_by_error(error_of, n_pool: int, n_select: int = 10, progress: str | None = None
-                    ) -> ErrorSelection:
+def select_by_error(error_of, n_pool: int, n_select: int = 10, progress: str | None = None,
+                    shortlist: int | None = None) -> ErrorSelection:
     """Greedy forward selection that adds, at every step, the pool posebit whose addition gives
     the lowest ``error_of(subset)`` (e.g. the pipeline's mean 3D error on held-out motions with
     the classifiers' real predictions; ties: the lower pool index).
@@ -244,6 +244,9 @@ def select_by_error(error_of, n_pool: int, n_select: int = 10, progress: str | N
         n_pool: pool size ``M``.
         n_select: number of steps (``≤ M``).
         progress: tqdm label (``None``: no bar).
+        shortlist: after the first step (which scores the whole pool) only the ``shortlist``
+            candidates with the lowest error when last scored are scored again (``None``: all;
+            exact for a criterion whose gains keep their order, an approximation otherwise).
     """
     if not 1 <= n_select <= n_pool:
         raise ShapeError(f"n_select must be in [1, {n_pool}], got {n_select}")
@@ -251,14 +254,14 @@ def select_by_error(error_of, n_pool: int, n_select: int = 10, progress: str | N
 
     chosen: list[int] = []
     errs = [float(error_of([]))]
-    for _ in tqdm(range(n_select), desc=progress, disable=progress is None, unit="step"):
-        best = None
-        for c in range(n_pool):
-            if c in chosen:
-                continue
-            e = float(error_of(chosen + [c]))
-            if best is None or e < best[0]:
-                best = (e, c)
-        chosen.append(best[1])
-        errs.append(best[0])
+    last = {c: 0.0 for c in range(n_pool)}  # each candidate's error when it was last scored
+    for step in tqdm(range(n_select), desc=progress, disable=progress is None, unit="step"):
+        free = sorted((e, c) for c, e in last.items() if c not in chosen)
+        if step and shortlist is not None:
+            free = free[:max(1, int(shortlist))]
+        scored = sorted((float(error_of(chosen + [c])), c) for _, c in free)
+        last.update({c: e for e, c in scored})
+        e, c = scored[0]
+        chosen.append(c)
+        errs.append(e)
     return ErrorSelection(chosen, torch.tensor(errs, dtype=torch.float64))

@@ -71,7 +71,7 @@ def test_markdown_tables_and_verdicts():
     # one row per category and the average, one column per proposal kind
     starts = ("| walking |", "| boxing |", "| **average** |")
     rows = [line for line in md.splitlines() if line.startswith(starts)]
-    assert len(rows) == 3 and rows[0] == "| walking | 20 | 100 | 101 | 102 | 103 | 104 | 105 | 106 | 107 | 108 |"
+    assert len(rows) == 3 and rows[0] == "| walking | 20 | 100 | 101 | 102 | 103 | 104 | 105 | 106 | 107 |"
     assert rows[2].startswith("| **average** | 40 |")  # images of the average: all test images
     assert "| inferred (one-bit SVMs, Platt) | 200 | 150 | 120 | 110 |" in md
     # three metrics for every arm

@@ -141,6 +141,8 @@ def test_select_by_error_matches_brute_force_on_an_additive_criterion():
     gain = torch.rand(7, generator=g, dtype=torch.float64)
     err = lambda s: 10.0 - float(gain[list(s)].sum())
     res = select_by_error(err, 7, 4)
+    short = select_by_error(err, 7, 6, shortlist=2)  # the gains keep their order: still exact
+    assert short.order[:4] == res.order
     for k in range(1, 5):
         best = min(itertools.combinations(range(7), k), key=err)
         assert sorted(res.order[:k]) == sorted(best)
