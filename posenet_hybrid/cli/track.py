@@ -3,8 +3,10 @@
 
 ``--config FILE`` is the tracker's settings YAML (section ``lht:`` or ``ikst:``,
 ``configs/lht.yaml``, ``configs/ikst.yaml``) and ``--set key=value`` overrides single fields
-of the chosen tracker's settings (``LHTConfig`` for lht/video-local, ``IKSTConfig`` for the
-others): :func:`posenet_hybrid.settings.resolve`, defaults < file < ``--set``.
+of the chosen tracker's settings (``LHTConfig`` for lht/video-local, ``HybridConfig`` for
+hybrid — ``configs/hybrid.yaml`` with sections ``hybrid:``, ``lht:``, ``ikst:``, and
+``--set lht.KEY=V`` for the trackers inside —, ``IKSTConfig`` for the others):
+:func:`posenet_hybrid.settings.resolve`, defaults < file < ``--set``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ def register(subparsers):
                               "CPU processes by lightning.Trainer.predict (same results as one process).")
     p.add_argument("--tracker", choices=TRACKERS, default="lht",
                    help="lht (LS), video-local (L), ikst (P), video-global (G), "
-                        "global-sensor-cost (GS), rejection (RS); settings: --config configs/*.yaml")
+                        "global-sensor-cost (GS), rejection (RS), hybrid (LS+P: lht with IK-sampling "
+                        "recovery when it loses the body); settings: --config configs/*.yaml")
     p.add_argument("--sequence", nargs="+", required=True, type=Path, metavar="DIR",
                    help="sequence folders, or folders whose sub-folders are sequences")
     p.add_argument("--out", type=Path, required=True)
@@ -51,9 +54,11 @@ def register(subparsers):
                    help="the pose of frame 0: as given, refined on frame 0, searched (around the given "
                         "one, or everywhere without one), or auto (default): given when exact "
                         "(\"exact\": true in start_pose.json; benchmark v1), else searched")
-    add_set(p, "the chosen tracker's settings (LHTConfig or IKSTConfig), e.g. --set seed=1")
+    add_set(p, "the chosen tracker's settings (LHTConfig or IKSTConfig; HybridConfig for hybrid, "
+               "with lht.KEY=V / ikst.KEY=V for the trackers inside), e.g. --set seed=1")
     add_common(p, config_help="the tracker's settings YAML (section lht: or ikst:, e.g. "
-                              "configs/lht.yaml); it overrides the defaults, --set overrides it")
+                              "configs/lht.yaml; hybrid: configs/hybrid.yaml with sections hybrid:, "
+                              "lht:, ikst:); it overrides the defaults, --set overrides it")
     return p
 
 
@@ -61,9 +66,12 @@ def tracker_settings(tracker: str, config=None, overrides=()) -> dict:
     """The settings of ``tracker`` (a registry name) from the defaults, the YAML file
     ``config`` and ``key=value`` ``overrides``, as the dict ``make_tracker`` reads."""
     from ..settings import resolve
+    from ..tracking.hybrid import hybrid_settings
     from ..tracking.local import LHTConfig
     from ..tracking.sampling import METHODS, IKSTConfig
 
+    if tracker == "hybrid":
+        return hybrid_settings(config, overrides)
     cls = IKSTConfig if tracker in METHODS else LHTConfig
     return resolve(cls, config, overrides).to_dict()
 

@@ -117,6 +117,7 @@ class LocalHybridTracker:
         self.R_BS: torch.Tensor | None = None
         self.offset_known: torch.Tensor | None = None
         self.offset_frame: list[int | None] = []
+        self.last = None
 
     # ----------------------------------------------------------------- energies
     def _video_terms(self, x, sample, n, m, valid):
@@ -143,19 +144,29 @@ class LocalHybridTracker:
             ws = self.cfg.lambda_sensor * sensor_ok.double() / (8.0 * S_ok)  # (S,)
         return wv, ws
 
-    def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
-        """``E = E_video + λ E_sens`` (Eq. 4.6–4.7, both in [0, 1]) at poses ``(B, D)``."""
+    def energy_terms(self, x, corr, R_meas, sensor_ok) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(E_video, E_sens)``, each ``(B,)`` in [0, 1] (Eq. 4.7, 4.10) at poses ``x (B, D)``;
+        ``E_sens`` is 0 without sensors (``sensor_ok`` None)."""
         sample, n, m, valid = corr
         e = self._video_terms(x, sample, n, m, valid)
         d2 = e.square().sum(-1)
         s2 = self.cfg.kernel_scale_m ** 2
         nv = valid.sum(-1).clamp_min(1)
-        E = (valid * d2 / (d2 + s2)).sum(-1) / nv
-        if sensor_ok is not None:
-            r = self._sensor_terms(x, R_meas)
-            E = E + self.cfg.lambda_sensor * (r.square().sum(-1) * sensor_ok).sum(-1) / (
-                8.0 * sensor_ok.sum().clamp_min(1))
-        return E
+        E_video = (valid * d2 / (d2 + s2)).sum(-1) / nv
+        if sensor_ok is None:
+            return E_video, torch.zeros_like(E_video)
+        return E_video, self.sensor_energy(x, R_meas, sensor_ok)
+
+    def sensor_energy(self, x, R_meas, sensor_ok) -> torch.Tensor:
+        """``E_sens (B,)`` in [0, 1]: the mean over the sensors ``sensor_ok (S,)`` of
+        ``‖R̂_TS(x) − R_TS‖²_F / 8`` (Eq. 4.10) for measured rotations ``R_meas (S, 3, 3)``."""
+        r = self._sensor_terms(x, R_meas)
+        return (r.square().sum(-1) * sensor_ok).sum(-1) / (8.0 * sensor_ok.sum().clamp_min(1))
+
+    def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
+        """``E = E_video + λ E_sens`` (Eq. 4.6–4.7, both in [0, 1]) at poses ``(B, D)``."""
+        E_video, E_sens = self.energy_terms(x, corr, R_meas, sensor_ok)
+        return E_video + self.cfg.lambda_sensor * E_sens if sensor_ok is not None else E_video
 
     def _residuals_of_step(self, dx, x, corr, R_meas, use_sensors):
         """Stacked residual vector at ``retract(x, dx)`` for one hypothesis (for autograd)."""
@@ -224,17 +235,26 @@ class LocalHybridTracker:
         m = m.view(C, B, K, 3).transpose(0, 1).reshape(B, M, 3)
         return n, m
 
+    def measured_rotations(self, sensor_quats: torch.Tensor | None):
+        """``(R_meas (S, 3, 3), ok (S,))`` of one frame's tracking-sensor quaternions ``(S, 4)``
+        (w, x, y, z; NaN = lost, its rotation set to the identity and ``ok`` False), or
+        ``(None, None)`` when the sensor term is off (video only, no offsets, every sensor lost)."""
+        if not (self.cfg.use_sensors and sensor_quats is not None and self.R_BS is not None):
+            return None, None
+        ok = ~torch.isnan(sensor_quats).any(-1)
+        if not bool(ok.any()):
+            return None, None
+        q = torch.where(ok[:, None], sensor_quats, quaternion.identity(len(ok), dtype=sensor_quats.dtype))
+        return quaternion.to_matrix(q.to(torch.float64)), ok
+
     def track_frame(self, x: torch.Tensor, masks: torch.Tensor, sensor_quats: torch.Tensor | None):
-        """Refine poses ``x (B, D)`` for one frame; returns ``(x, energy, iterations, converged)``."""
+        """Refine poses ``x (B, D)`` for one frame; returns ``(x, energy, iterations, converged)``.
+
+        ``self.last`` keeps ``(corr, R_meas, ok)`` of the last correspondence round (the loss
+        detector of :mod:`.hybrid` reads its matched fraction and energy terms)."""
         self.matcher.set_masks(masks)
-        use_s = self.cfg.use_sensors and sensor_quats is not None and self.R_BS is not None
-        R_meas, ok = None, None
-        if use_s:
-            ok = ~torch.isnan(sensor_quats).any(-1)
-            q = torch.where(ok[:, None], sensor_quats, quaternion.identity(len(ok), dtype=x.dtype))
-            R_meas = quaternion.to_matrix(q.to(x.dtype))
-            if not bool(ok.any()):
-                use_s = False
+        R_meas, ok = self.measured_rotations(sensor_quats)
+        use_s = ok is not None
         iters = torch.zeros(x.shape[0], dtype=torch.long)
         conv = torch.zeros(x.shape[0], dtype=torch.bool)
         E = None
@@ -252,6 +272,7 @@ class LocalHybridTracker:
             conv = step < self.cfg.pose_tol
             if bool(conv.all()):
                 break
+        self.last = (corr, R_meas, ok)
         return x, E, iters, conv
 
     # ------------------------------------------------------------------ driver API

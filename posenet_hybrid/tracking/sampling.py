@@ -148,6 +148,7 @@ class IKSamplingTracker:
         self.offset_known: torch.Tensor | None = None
         self.offset_frame: list[int | None] = []
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
+        self.last_result = None
 
     @property
     def name(self) -> str:
@@ -223,6 +224,7 @@ class IKSamplingTracker:
             q_t = self._fill_dropouts(q_t, pred.mean)
         start, diffusion = self.strategy.start(self, propose, self.particles, q_t, stats)
         res = anneal(self.strategy.energy(self, q_t), start, cfg.annealing(), self.gen, diffusion=diffusion)
+        self.last_result = res  # the last layer's particles (refined by the hybrid tracker)
         est = res.estimate
         if not bool(torch.isfinite(est).all()):  # never emit NaN/inf: keep the prediction
             self.history.append(pred.mean)
