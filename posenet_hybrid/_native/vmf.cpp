@@ -30,6 +30,9 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -71,6 +74,7 @@ void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, d
   alignas(64) int32_t w[3 * kMaxCand + 8];
   alignas(64) double cand[kMaxCand];
   alignas(64) int32_t acc[kMaxCand];
+  alignas(64) double keep[kBlock + kMaxCand];
   BlockRng rng{seed + (uint64_t(blk) << 32) * kGamma};
   const int nu = wd.p == 4 ? 3 : 2;  // uniforms per candidate
   const double two_b = wd.two_b, b = wd.b, nk = wd.neg_kappa, k0 = wd.k0, c1 = wd.c1;
@@ -108,14 +112,23 @@ void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, d
         acc[j] = uni(U[j]) <= std::exp(k0 + nk * o) * q;
       }
     }
-    int got = 0;
-    for (int j = 0; j < K && have < m; ++j) {  // keep the accepted ones, in order
-      r0[have] = cand[j];
-      have += acc[j];
-      got += acc[j];
+    const int before = have;  // keep the accepted ones, in order (stream compaction)
+    int j = 0;
+#if defined(__AVX512F__) && defined(__AVX512VL__)
+    for (; j + 4 <= K; j += 4) {
+      const __mmask8 k = _mm_cmpneq_epi32_mask(_mm_load_si128(reinterpret_cast<const __m128i*>(acc + j)),
+                                               _mm_setzero_si128());
+      _mm256_mask_compressstoreu_pd(keep + have, k, _mm256_load_pd(cand + j));
+      have += __builtin_popcount(unsigned(k));
     }
-    rate = std::max(0.25, double(std::max(got, 1)) / K);
+#endif
+    for (; j < K; ++j) {
+      keep[have] = cand[j];
+      have += acc[j];
+    }
+    rate = std::max(0.25, double(std::max(have - before, 1)) / K);
   }
+  for (int j = 0; j < m; ++j) r0[j] = keep[j];
   // tangent part: √(1 − w²) · v, v uniform on S^(p−2); r0 holds 1 − w until here
   rng.fill(m, w);
   const int32_t* A = w;

@@ -365,6 +365,12 @@ def _sample_w(kappa: torch.Tensor, n: int, p: int, dtype, generator, device) -> 
     raise RuntimeError("von Mises-Fisher rejection sampler did not converge")
 
 
+@functools.lru_cache(maxsize=16)
+def _eye64(p: int, device) -> torch.Tensor:
+    """``torch.eye(p)`` in float64 on ``device``, made once (never written to)."""
+    return torch.eye(p, dtype=torch.float64, device=device)
+
+
 @functools.lru_cache(maxsize=64)
 def _wood_constants_float(kappa: float, p: int) -> tuple[float, ...]:
     """:func:`_wood_constants` of one κ as Python floats (for the compiled sampler)."""
@@ -431,18 +437,29 @@ class VonMisesFisher:
         self._kappa_single = k64.to(mu.device).reshape(1) if k64.numel() == 1 else None
         self.mu = self._mu64.to(dtype)
         self.kappa = self._kappa64.to(dtype)
-        self._lcs64 = _log_normalizer_scaled(self.p, self._kappa64)   # log C_p(κ) + κ
+        self._lcs64_cache = None   # log C_p(κ) + κ, formed on first use (see _lcs64)
         # Householder reflection H = I − v vᵀ/h, v = e1 − μ, h = ‖v‖²/2: H e1 = μ (H = I at μ = e1)
         v = -self._mu64.detach().clone()
         v[..., 0] += 1
         h = 0.5 * (v * v).sum(-1)
         self._reflect_v, self._reflect_h = v, torch.where(h > 0, h, torch.ones_like(h))
-        eye = torch.eye(self.p, dtype=torch.float64, device=mu.device)
+        eye = _eye64(self.p, mu.device)
         self._householder = eye - (v.unsqueeze(-1) * v.unsqueeze(-2)) / self._reflect_h[..., None,
                                                                                      None]
         # float32 arithmetic is enough for float32 samples: the constants that need
         # care are formed in float64 (see _wood_constants) and 1 − w is kept apart
         self._work_dtype = torch.float64 if dtype == torch.float64 else torch.float32
+
+    @property
+    def _lcs64(self) -> torch.Tensor:
+        """``log C_p(κ) + κ`` (float64), kept after the first use unless κ needs a gradient
+        (then formed on each use, so that it follows the grad mode of the caller)."""
+        if self._lcs64_cache is not None:
+            return self._lcs64_cache
+        lcs = _log_normalizer_scaled(self.p, self._kappa64)
+        if not self._kappa64.requires_grad:
+            self._lcs64_cache = lcs
+        return lcs
 
     def __repr__(self) -> str:
         return (f"VonMisesFisher(p={self.p}, batch_shape={tuple(self.batch_shape)}, "
