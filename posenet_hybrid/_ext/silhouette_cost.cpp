@@ -315,11 +315,16 @@ void chunk_terms(const Tables& T, const scalar_t* __restrict code, const double*
       double cov[4] = {0, 0, 0, 0};
       for (int64_t l = 0; l < T.levels; ++l) {
         if (l > 0) {            // dilate by one cell: along the rows, then across them
-          for (int64_t w = 0; w < nwords; ++w) {
-            const int64_t col = w % NW;
-            const uint64_t lo = col > 0 ? cur[w - 1] >> 63 : 0;
-            const uint64_t hi = col + 1 < NW ? cur[w + 1] << 63 : 0;
-            tmp[w] = cur[w] | (cur[w] << 1) | (cur[w] >> 1) | lo | hi;
+          if (NW == 1) {
+            for (int64_t w = 0; w < nwords; ++w) tmp[w] = cur[w] | (cur[w] << 1) | (cur[w] >> 1);
+          } else {
+            for (int64_t y = 0; y < T.Hg; ++y)
+              for (int64_t col = 0; col < NW; ++col) {
+                const int64_t w = y * NW + col;
+                const uint64_t lo = col > 0 ? cur[w - 1] >> 63 : 0;
+                const uint64_t hi = col + 1 < NW ? cur[w + 1] << 63 : 0;
+                tmp[w] = cur[w] | (cur[w] << 1) | (cur[w] >> 1) | lo | hi;
+              }
           }
           for (int64_t w = 0; w < nwords; ++w)
             cur[w] = tmp[w] | (w >= NW ? tmp[w - NW] : 0) | (w + NW < nwords ? tmp[w + NW] : 0);
