@@ -76,7 +76,12 @@ def run(args) -> dict:
         seq = make_sequence(read_mocap(path), suite=args.suite, seed=args.seed + i, frames=args.frames)
         seq.name = Path(path).stem
         seqs.append(seq)
-    exp = run_experiment(seqs, trackers, out=args.out)
+    configs = {}
+    if args.set:
+        from posenet_hybrid.tracking.hybrid import hybrid_settings
+
+        configs["hybrid"] = hybrid_settings(None, args.set)
+    exp = run_experiment(seqs, trackers, out=args.out, configs=configs)
     exp.plot_curves(args.out, curves="curves_{sequence}.png", histogram="histogram.png",
                     title="{sequence}: " + ", ".join(LABELS[t] for t in trackers)
                     + " (ticks: events, e.g. the hybrid's losses)")
@@ -107,6 +112,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--trackers", nargs="+", choices=sorted({t for v in TRACKERS.values() for t in v}),
                     help="run only these (default: all of the suite's)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="override the hybrid tracker's settings (e.g. mode=global, lht.per_camera=60)")
     ap.add_argument("--collect", nargs="+", type=Path, metavar="DIR",
                     help="merge the summary.json of earlier runs (one suite) into one table")
     ap.add_argument("--write", type=Path, help="update the section in this markdown file")
@@ -131,7 +138,8 @@ def main(argv=None):
         summary["command"] = (f"python scripts/eval_hybrid.py --suite {args.suite} --mocap "
                               + " ".join(map(str, args.mocap)) + f" --out {args.out} --frames {args.frames}"
                               + (f" --threads {args.threads}" if args.threads != 1 else "")
-                              + (" --trackers " + " ".join(args.trackers) if args.trackers else ""))
+                              + (" --trackers " + " ".join(args.trackers) if args.trackers else "")
+                              + (" --set " + " ".join(args.set) if args.set else ""))
         summary["commands"] = [summary["command"]]
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     suite = summary["suite"]

@@ -75,6 +75,10 @@ def evaluate_result(sequence, result: TrackResult) -> dict:
     m["sequence"] = sequence.name
     m["flagged_frames"] = [int(t) for t in result.flagged.nonzero().flatten().tolist()]
     m["events"] = {str(k): v for k, v in result.events.items()}
+    # the hybrid tracker's losses and recoveries (tracking.hybrid): counts print, frames listed
+    m["loss_frames"] = sorted(int(k) for k, e in result.events.items() if "loss" in e)
+    m["losses"] = len(m["loss_frames"])
+    m["recoveries"] = sum(e.get("recovery") == "particles" for e in result.events.values())
     return m
 
 

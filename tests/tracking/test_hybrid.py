@@ -141,6 +141,11 @@ def test_every_frame_lost_recovers_or_flags(indoor):
     assert n["losses"] == indoor.n_frames - 1 == n["recovered"] + n["kept_local"]
     kept = [int(t) for t, e in ev.items() if e["recovery"] == "kept local"]
     assert sorted(kept) == res.flagged.nonzero().flatten().tolist()
+    from posenet_hybrid.evaluation.runner import evaluate_result
+
+    m = evaluate_result(indoor, res)  # the evaluation report lists them
+    assert m["loss_frames"] == list(range(1, indoor.n_frames)) and m["losses"] == n["losses"]
+    assert m["recoveries"] == n["recovered"] and m["flagged_frames"] == sorted(kept)
     assert bool(torch.isfinite(res.poses).all())
     from posenet_hybrid.body.kinematics import KinematicChain
 
