@@ -25,6 +25,8 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <memory>
+#include <thread>
 #include <vector>
 
 #ifdef __AVX2__
@@ -165,7 +167,7 @@ void block_transforms(const Tables& T, const double* x, double* Rd, double* Rj, 
   }
 }
 
-constexpr int64_t kChunk = 16;  // particles per chunk (the lanes of the per-block set-up)
+constexpr int64_t kChunk = 8;   // particles per chunk (the lanes of the per-block set-up)
 
 // Sum over samples s < kp (a multiple of 4) of w[s] * frac(map[idx[s]]): the model -> image
 // distances (the code map stores cell id + distance / 2).
@@ -437,17 +439,25 @@ std::tuple<Tensor, Tensor> silhouette_terms(
     for (int64_t i = 0; i < T.nblk * 3 * kp; ++i) offs[i] = static_cast<scalar_t>(T.block_offsets[i]);
     for (int64_t i = 0; i < T.nblk * kp; ++i) wts[i] = static_cast<scalar_t>(T.sample_w[i]);
     const int64_t n_chunks = (B + chunk - 1) / chunk;
-    const int64_t n_workers = std::min<int64_t>(at::get_num_threads(), n_chunks);
-    std::atomic<int64_t> next{0};
-    // one task per thread; each pulls chunks of particles, so a descheduled thread on a busy
-    // machine leaves its share to the others instead of holding up the whole call
-    at::parallel_for(0, n_workers, 1, [&](int64_t, int64_t) {
+    const int64_t n_helpers = std::min<int64_t>(at::get_num_threads(), n_chunks) - 1;
+    // Chunks of particles are pulled from a shared counter by this thread and by
+    // n_helpers tasks on torch's inter-op pool. This thread waits only for chunks a helper
+    // has claimed, never for a helper to start: on a busy machine a descheduled helper simply
+    // gets no work (an OpenMP region would wait for it at its closing barrier). A helper that
+    // starts after the call returned finds no chunk left and touches nothing but `state`.
+    struct State {
+      std::atomic<int64_t> next{0}, done{0};
+    };
+    auto state = std::make_shared<State>();
+    auto work = [&, state, n_chunks]() {
+      int64_t ch = state->next.fetch_add(1);
+      if (ch >= n_chunks) return;
       std::vector<double> xd(T.D), Rd(9 * std::max<int64_t>(T.n_dofs, 1)), Rj(9 * T.n_joints),
           pj(3 * T.n_joints), G(12 * T.n_bones), Gp(12 * T.nblk), Gb(chunk * 12 * T.nblk, 0.0),
           coef(8 * chunk), m2(chunk);
       std::vector<uint64_t> bits(chunk * T.Hg * T.NW), tmp(T.Hg * T.NW);
       std::vector<int32_t> idx(kp);
-      for (int64_t ch = next.fetch_add(1); ch < n_chunks; ch = next.fetch_add(1)) {
+      for (; ch < n_chunks; ch = state->next.fetch_add(1)) {
         const int64_t p0 = ch * chunk, n = std::min(B, p0 + chunk) - p0;
         for (int64_t p = 0; p < n; ++p) {
           for (int64_t d = 0; d < T.D; ++d) xd[d] = static_cast<double>(xp[(p0 + p) * T.D + d]);
@@ -457,8 +467,12 @@ std::tuple<Tensor, Tensor> silhouette_terms(
         chunk_terms<scalar_t>(T, cp, Gb.data(), n, offs.data(), wts.data(), bits.data(),
                               tmp.data(), coef.data(), m2.data(), idx.data(), mp + p0 * T.C,
                               ip + p0 * T.C);
+        state->done.fetch_add(1, std::memory_order_release);
       }
-    });
+    };
+    for (int64_t h = 0; h < n_helpers; ++h) at::launch(work);
+    work();
+    while (state->done.load(std::memory_order_acquire) < n_chunks) std::this_thread::yield();
   });
   return {m2i, i2m};
 }
