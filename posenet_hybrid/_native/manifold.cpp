@@ -177,12 +177,14 @@ void g_inv_kernel(const at::Tensor& xa_t, const at::Tensor& q_t, const at::Tenso
 
   at::parallel_for(0, B, 64, [&](int64_t b0, int64_t b1) {
     std::vector<T> table(n + 1), fresh(3 * E);
+    std::vector<Q<T>> qcache(n + 1);      // exp(θ_i ω̂_i) of each DoF, formed once per particle
+    std::vector<char> cached(n + 1);
     for (int64_t b = b0; b < b1; ++b) {
       const T* xa = XA + b * d;
       const T* qb = QS + b * S * 4;
       bool* valid = VALID + b * S;
       for (int64_t s = 0; s < S; ++s) valid[s] = true;
-      for (int64_t i = 0; i <= n; ++i) table[i] = T(0);
+      for (int64_t i = 0; i <= n; ++i) table[i] = T(0), cached[i] = 0;
       for (int64_t k = 0; k < na; ++k) table[active[k]] = xa[root_offset + k];
       auto target = [&](int64_t s) {  // q_TS ∘ q_BSᶜ (Eq. 5.11)
         const Q<T> qs = qnormalize(Q<T>{qb[4 * s], qb[4 * s + 1], qb[4 * s + 2], qb[4 * s + 3]});
@@ -194,7 +196,9 @@ void g_inv_kernel(const at::Tensor& xa_t, const at::Tensor& q_t, const at::Tenso
         Q<T> out = start;
         any = has_start;
         for (int64_t k = 0; k < len; ++k) {
-          const Q<T> f = qaxis(table[list[k]], chain_axis(list[k]));
+          const int64_t i = list[k];
+          if (!cached[i]) qcache[i] = qaxis(table[i], chain_axis(i)), cached[i] = 1;
+          const Q<T>& f = qcache[i];
           out = any ? qmul(out, f) : f;
           any = true;
         }
@@ -295,7 +299,7 @@ void g_inv_kernel(const at::Tensor& xa_t, const at::Tensor& q_t, const at::Tenso
         }
         for (int64_t e = level_start[lv]; e < level_start[lv + 1]; ++e) {
           const int64_t* dofs = plan.data() + ent[e] + 1;
-          for (int m = 0; m < 3; ++m) table[dofs[m]] = fresh[3 * e + m];
+          for (int m = 0; m < 3; ++m) table[dofs[m]] = fresh[3 * e + m], cached[dofs[m]] = 0;
         }
       }
       // root twist (v, ω) with the root joint at the active position p: t = p − R q0, v = V⁻¹ t

@@ -53,6 +53,14 @@ inline uint64_t mix(uint64_t z) {
 // as vmf._uniform does for float64
 inline double uni(int32_t h) { return double(h) * kS32 + (0.5 + 0.5 * kS32); }
 
+// cos 2πa from s = sin 2πa: √(1 − s²), negative for a in (1/4, 3/4). One vector sin per
+// direction instead of two (GCC has no vector sincos); the absolute error of the cosine
+// stays below ~3e-8 even where it is near 0 (there 1 − s² cancels).
+inline double cos_from_sin(double s, double a) {
+  const double c = std::sqrt(std::max(0.0, 1.0 - s * s));
+  return (a > 0.25 && a < 0.75) ? -c : c;
+}
+
 struct Wood {
   double two_b, b, neg_kappa, k0, c1;
   int p;
@@ -143,16 +151,18 @@ void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, d
     for (int j = 0; j < m; ++j) {
       const double o = r0[j], sc = std::sqrt(o * (2.0 - o)), ang = kTwoPi * uni(A[j]);
       r0[j] = 1.0 - o;
-      r1[j] = std::sin(ang + 0.5 * kPi) * sc;  // cos, as sin: GCC has no vector sincos
-      r2[j] = std::sin(ang) * sc;
+      const double sn = std::sin(ang), cs = cos_from_sin(sn, uni(A[j]));
+      r1[j] = cs * sc;
+      r2[j] = sn * sc;
     }
   } else {
     for (int j = 0; j < m; ++j) {
       const double o = r0[j], sc = std::sqrt(o * (2.0 - o)), ang = kTwoPi * uni(A[j]);
       const double c = 2.0 * uni(C[j]) - 1.0, s = std::sqrt(1.0 - c * c) * sc;
       r0[j] = 1.0 - o;
-      r1[j] = std::sin(ang + 0.5 * kPi) * s;  // cos, as sin: GCC has no vector sincos
-      r2[j] = std::sin(ang) * s;
+      const double sn = std::sin(ang), cs = cos_from_sin(sn, uni(A[j]));
+      r1[j] = cs * s;
+      r2[j] = sn * s;
       r3[j] = c * sc;
     }
   }
