@@ -23,14 +23,17 @@ import sys
 
 import torch
 
+from posenet_hybrid import _native
 from posenet_hybrid.evaluation.benchmarks import command_line, median_times, update_benchmarks_section
 from posenet_hybrid.evaluation.rejection import ik_particles, ik_setup
 from posenet_hybrid.tracking.manifold import perturb_sensors
 
 TITLE = "IK manifold sampling"
 THESIS_PARTICLES, THESIS_SECONDS = 200, 0.016
-HEADER = ("| particles B | batched (ours) | samples/s | CPU time | samples/CPU-s | per-particle loop "
-          "| samples/s | speed-up | command |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+HEADER = ("| particles B | batched (ours) | samples/s | CPU time | samples/CPU-s "
+          "| batched, eager torch path | ours vs eager | per-particle loop "
+          "| samples/s | speed-up | command |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,12 +70,18 @@ def main(argv: list[str] | None = None) -> int:
                 qt = perturb_sensors(q, 1, "vmf", args.kappa, gen)
                 mm.g_inv(x_a[i:i + 1], qt)
 
+        def eager(x_a=x_a):
+            with _native.disabled():
+                return mm.sample_manifold(x_a, q, "vmf", args.kappa, generator=gen)
+
         t_b, c_b = median_times(batched, args.repeats)
+        t_e, _ = median_times(eager, args.repeats)
         t_l, _ = median_times(loop, max(1, min(args.repeats, 3)))
         rate_b, rate_l = B / t_b, n_loop / t_l
         loop_cell = f"{t_l * 1e3:.1f} ms" + ("" if n_loop == B else f" (first {n_loop:,})")
         rows.append(f"| {B:,} | {t_b * 1e3:.2f} ms | {rate_b:,.0f} | {c_b * 1e3:.2f} ms "
-                    f"| {B / c_b:,.0f} | {loop_cell} | {rate_l:,.0f} | {rate_b / rate_l:.0f}× "
+                    f"| {B / c_b:,.0f} | {t_e * 1e3:.2f} ms | {t_e / t_b:.1f}× "
+                    f"| {loop_cell} | {rate_l:,.0f} | {rate_b / rate_l:.0f}× "
                     f"| `{command}` |")
     thesis_rate = THESIS_PARTICLES / THESIS_SECONDS
     table = HEADER + "\n" + "\n".join(rows)
@@ -80,9 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nthesis (Fig. 5.15 b): {THESIS_PARTICLES} particles in {THESIS_SECONDS} s = "
           f"{thesis_rate:,.0f} samples/s; 1-min load average {load:.1f}")
     if args.write:
+        compiled = _native.load("manifold") is not None and _native.load("vmf") is not None
         note = (f"One sample = vMF noise (κ = {args.kappa:g}) on the 5 sensor quaternions of "
                 "the outdoor rig + closed-form g⁻¹ on `thesis31` (root rotation and 4 ball "
-                "joints, both Paden-Kahan branches, selection inside the joint limits). "
+                "joints, both Paden-Kahan branches, selection inside the joint limits). Ours: "
+                + ("the compiled C++ ops (posenet_hybrid/_native/vmf.cpp perturb, "
+                   "manifold.cpp g_inv: one pass per particle)" if compiled else
+                   "the eager torch path (no compiler)") +
+                "; the eager torch path (the reference they are tested equal to) beside it. "
                 f"{args.dtype}, torch on {args.threads} thread(s), median of {args.repeats} runs "
                 f"(loop: of {max(1, min(args.repeats, 3))}); the loop runs the same code one "
                 "particle per call. The thesis reports "

@@ -11,13 +11,16 @@ Jacobian (Eq. 2.58) of the 30 joint positions vs the autograd routes
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import torch
 
+from posenet_hybrid import _native
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.body.presets import thesis31
-from posenet_hybrid.evaluation.benchmarks import repeat_times, update_benchmarks_section
+from posenet_hybrid.evaluation.benchmarks import (interleaved_medians, repeat_times,
+                                                  update_benchmarks_section)
 
 
 def timeit(fn, min_time: float = 0.3, max_reps: int = 200) -> float:
@@ -39,8 +42,10 @@ def main(argv=None) -> str:
 
     skel = thesis31()
     sizes = [1, 200] if args.quick else [1, 200, 1000, 10000]
-    rows = ["| B | dtype | ours FK (ms) | pytorch_kinematics FK (ms) | ours / pk |",
-            "|---:|---|---:|---:|---:|"]
+    compiled = _native.load("kinematics") is not None
+    rows = ["| B | dtype | ours FK (ms) | ours, eager torch path (ms) | pytorch_kinematics FK (ms) "
+            "| ours / pk | speed-up vs pk |",
+            "|---:|---|---:|---:|---:|---:|---:|"]
     for dtype in (torch.float32, torch.float64):
         chain = KinematicChain(skel, dtype=dtype)
         pchain = pk.build_chain_from_urdf(skel.to_urdf().encode()).to(dtype=dtype)
@@ -50,11 +55,19 @@ def main(argv=None) -> str:
             x = torch.randn(B, skel.pose_dim, generator=gen, dtype=dtype) * 0.5
             x[:, :6] = 0
             th = x[:, 6:][:, perm].contiguous()
-            with torch.no_grad():
-                t_ours = timeit(lambda c=chain, x=x: c(x))
-                t_pk = timeit(lambda c=pchain, th=th: c.forward_kinematics(th))
-            rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t_ours:.3f} | "
-                        f"{1e3 * t_pk:.3f} | {t_ours / t_pk:.2f} |")
+
+            def eager(c=chain, x=x):
+                with _native.disabled():
+                    return c(x)
+
+            reps = 20 if B >= 10000 else 60
+            with torch.no_grad():   # the three alternate call by call: load hits all alike
+                t = interleaved_medians({"ours": lambda c=chain, x=x: c(x), "eager": eager,
+                                         "pk": lambda c=pchain, th=th: c.forward_kinematics(th)},
+                                        reps, warmup=2)
+            rows.append(f"| {B} | {str(dtype).split('.')[-1]} | {1e3 * t['ours']:.3f} | "
+                        f"{1e3 * t['eager']:.3f} | {1e3 * t['pk']:.3f} | {t['ours'] / t['pk']:.3f} "
+                        f"| {t['pk'] / t['ours']:.1f}× |")
     fk_table = "\n".join(rows)
 
     rows = ["| B | dtype | analytic (ms) | jacfwd (ms) | jacrev (ms) | best autograd / analytic |",
@@ -76,9 +89,16 @@ def main(argv=None) -> str:
 
     cmd = "python scripts/bench_kinematics.py" + (" --quick" if args.quick else "") + (
         f" --threads {args.threads}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    path = ("the compiled C++ op (posenet_hybrid/_native/kinematics.cpp)" if compiled else
+            "the eager torch path (no compiler: the compiled op is unavailable)")
     md = (f"Command: `{cmd}`\n\n"
           "Forward kinematics (all 25 bone transforms of thesis31), ratio < 1 means faster than "
-          "pytorch_kinematics (goal at B ≥ 200: ≤ 0.33):\n\n" + fk_table +
+          f"pytorch_kinematics (goal at B ≥ 200: ≤ 0.33). Ours is {path}; the eager torch path "
+          "(the reference it is tested equal to) beside it. Medians of interleaved calls "
+          f"(ours, eager, pk in turn), measured under load (1-min load average {load:.1f} at the "
+          "end on the shared 2-core machine: absolute times are inflated, the ratios are "
+          "from the same run):\n\n" + fk_table +
           "\n\nPose Jacobian of the 30 joint positions, 31 DoF (goal at B = 200: analytic ≥ 10× "
           "faster than the best autograd route):\n\n" + jac_table + "\n")
     print(md)

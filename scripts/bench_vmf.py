@@ -14,23 +14,29 @@ of ``--repeats`` runs each and the speed ratio as a markdown table row.
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import sys
+import time
 
 import numpy as np
 import torch
 from scipy.stats import vonmises_fisher
 
-from posenet_hybrid.evaluation.benchmarks import command_line, interleaved_medians, update_benchmarks_section
+from posenet_hybrid import _native
+from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
 from posenet_hybrid.sensors.vmf import VonMisesFisher
 
 TITLE = "von Mises-Fisher sampling"
-HEADER = ("| samples | ours: dtype | ours | scipy.stats.vonmises_fisher (float64) | speed-up "
-          "| command |\n| --- | --- | --- | --- | --- | --- |")
+HEADER = ("| samples | ours: dtype | ours | ours, eager torch path | scipy.stats.vonmises_fisher "
+          "(float64) | speed-up vs scipy | CPU time: ours / scipy | CPU-time speed-up | command |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
 def bench(p: int, kappa: float, n: int, repeats: int, dtype: torch.dtype = torch.float64,
-          seed: int = 0) -> tuple[float, float]:
-    """Median seconds of ours and of scipy for ``n`` samples, runs interleaved."""
+          seed: int = 0) -> tuple[dict[str, float], dict[str, float]]:
+    """Median wall-clock and median process-CPU seconds of ours, of our eager torch path and
+    of scipy for ``n`` samples (keys ``ours``, ``eager``, ``theirs``), runs interleaved."""
     mu = np.zeros(p)
     mu[0] = 1.0
     mu_t = torch.from_numpy(mu).to(dtype)
@@ -40,11 +46,25 @@ def bench(p: int, kappa: float, n: int, repeats: int, dtype: torch.dtype = torch
     def ours():
         return VonMisesFisher(mu_t, kappa).sample((n,), generator=gen)
 
+    def eager():
+        with _native.disabled():
+            return VonMisesFisher(mu_t, kappa).sample((n,), generator=gen)
+
     def theirs():
         return vonmises_fisher(mu, kappa).rvs(n, random_state=rng)
 
-    t = interleaved_medians({"ours": ours, "theirs": theirs}, repeats, warmup=1)
-    return t["ours"], t["theirs"]
+    fns = {"ours": ours, "eager": eager, "theirs": theirs}
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for r in range(1 + repeats):          # one warm-up round, then each in turn
+        for name, fn in fns.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            if r:
+                wall[name].append(time.perf_counter() - t0)
+                cpu[name].append(time.process_time() - c0)
+    return ({k: statistics.median(v) for k, v in wall.items()},
+            {k: statistics.median(v) for k, v in cpu.items()})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,17 +85,30 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for p in args.p:
         for name in args.dtype:
-            t_ours, t_theirs = bench(p, args.kappa, args.n, args.repeats, getattr(torch, name))
+            w, c = bench(p, args.kappa, args.n, args.repeats, getattr(torch, name))
             rows.append(f"| {args.n:,} on S^{p - 1} (p = {p}), κ = {args.kappa:g} | {name} "
-                        f"| {t_ours * 1e3:.2f} ms | {t_theirs * 1e3:.2f} ms "
-                        f"| {t_theirs / t_ours:.1f}× | `{command}` |")
+                        f"| {w['ours'] * 1e3:.2f} ms | {w['eager'] * 1e3:.2f} ms "
+                        f"| {w['theirs'] * 1e3:.2f} ms | {w['theirs'] / w['ours']:.1f}× "
+                        f"| {c['ours'] * 1e3:.2f} / {c['theirs'] * 1e3:.2f} ms "
+                        f"| {c['theirs'] / c['ours']:.1f}× | `{command}` |")
     table = HEADER + "\n" + "\n".join(rows)
     print(table)
     if args.write:
-        note = (f"Median of {args.repeats} interleaved runs, torch on {args.threads} thread(s); "
-                "ours is Wood's (1994) rejection sampler, fully vectorised (per-sample "
-                "arithmetic in the samples' dtype, constants in float64), timed including "
-                "the construction of the distribution, as scipy's.")
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+        compiled = _native.load("vmf") is not None
+        note = (f"Median of {args.repeats} interleaved runs (ours, eager, scipy in turn; wall "
+                "clock, and the process CPU time of the same calls, which preemption by the "
+                "other jobs on the machine inflates less), torch "
+                f"on {args.threads} thread(s), measured under load (1-min load average "
+                f"{load:.1f} at the end on the shared 2-core machine: absolute times are "
+                "inflated, the ratios are from the same run). Both of ours are Wood's (1994) "
+                "rejection sampler, timed including the construction of the distribution, as "
+                "scipy's. Ours: " + ("the compiled C++ op (posenet_hybrid/_native/vmf.cpp: "
+                "blocks of 256 samples, branch-free loops vectorised with glibc's libmvec, "
+                "arithmetic in float64, a counter-based splitmix64 stream seeded from the "
+                "torch.Generator)" if compiled else "the eager torch path (no compiler)") +
+                "; eager: the vectorised torch reference (per-sample arithmetic in the "
+                "samples' dtype, constants in float64).")
         update_benchmarks_section(args.write, TITLE, table + "\n\n" + note)
         print(f"updated section '{TITLE}' of {args.write}")
     return 0

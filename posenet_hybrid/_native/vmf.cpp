@@ -30,7 +30,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
-#if defined(__AVX512F__) && defined(__AVX512VL__)
+#if defined(__AVX2__)
 #include <immintrin.h>
 #endif
 
@@ -168,6 +168,43 @@ void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, d
   }
 }
 
+// rows r[0..3][j] → interleaved (w, x, y, z) per sample; returns how many samples it wrote
+// (a multiple of 4; the caller writes the rest). 4×4 transposes in AVX registers.
+inline int interleave4(const double (*r)[kBlock], int m, double* out) {
+  int j = 0;
+#if defined(__AVX2__)
+  for (; j + 4 <= m; j += 4) {
+    const __m256d a = _mm256_load_pd(r[0] + j), b = _mm256_load_pd(r[1] + j);
+    const __m256d c = _mm256_load_pd(r[2] + j), d = _mm256_load_pd(r[3] + j);
+    const __m256d ab_lo = _mm256_unpacklo_pd(a, b), ab_hi = _mm256_unpackhi_pd(a, b);
+    const __m256d cd_lo = _mm256_unpacklo_pd(c, d), cd_hi = _mm256_unpackhi_pd(c, d);
+    double* o = out + 4 * j;
+    _mm256_storeu_pd(o, _mm256_permute2f128_pd(ab_lo, cd_lo, 0x20));
+    _mm256_storeu_pd(o + 4, _mm256_permute2f128_pd(ab_hi, cd_hi, 0x20));
+    _mm256_storeu_pd(o + 8, _mm256_permute2f128_pd(ab_lo, cd_lo, 0x31));
+    _mm256_storeu_pd(o + 12, _mm256_permute2f128_pd(ab_hi, cd_hi, 0x31));
+  }
+#endif
+  return j;
+}
+
+inline int interleave4(const double (*r)[kBlock], int m, float* out) {
+  int j = 0;
+#if defined(__AVX2__)
+  for (; j + 4 <= m; j += 4) {
+    __m128 a = _mm256_cvtpd_ps(_mm256_load_pd(r[0] + j)), b = _mm256_cvtpd_ps(_mm256_load_pd(r[1] + j));
+    __m128 c = _mm256_cvtpd_ps(_mm256_load_pd(r[2] + j)), d = _mm256_cvtpd_ps(_mm256_load_pd(r[3] + j));
+    _MM_TRANSPOSE4_PS(a, b, c, d);
+    float* o = out + 4 * j;
+    _mm_storeu_ps(o, a);
+    _mm_storeu_ps(o + 4, b);
+    _mm_storeu_ps(o + 8, c);
+    _mm_storeu_ps(o + 12, d);
+  }
+#endif
+  return j;
+}
+
 at::Tensor sample(int64_t n, int64_t p, double two_b, double b, double neg_kappa, double k0,
                   double c1, int64_t seed, const at::Tensor& H, bool out_float32) {
   TORCH_CHECK(p >= 2 && p <= 4, "vmf.sample: p must be 2, 3 or 4");
@@ -192,7 +229,9 @@ at::Tensor sample(int64_t n, int64_t p, double two_b, double b, double neg_kappa
         draw_block(wood, uint64_t(seed), k, m, r[0], r[1], r[2], r[3]);
         scalar_t* ob = o + k * kBlock * p;
         if (identity) {
-          for (int j = 0; j < m; ++j)
+          int j = 0;
+          if (p == 4) j = interleave4(r, m, ob);
+          for (; j < m; ++j)
             for (int64_t c = 0; c < p; ++c) ob[j * p + c] = scalar_t(r[c][j]);
         } else {
           for (int j = 0; j < m; ++j) {

@@ -234,6 +234,16 @@ def test_compiled_and_eager_samplers_agree():
         assert stats.ks_2samp(fast[:, k], ref[:, k]).pvalue > 1e-3
 
 
+def test_compiled_sampler_keeps_subnormals():
+    """The sampler is built with -ffast-math at compile time only: loading it must not switch on
+    flush-to-zero / denormals-are-zero for the process (crtfastmath)."""
+    if _native.load("vmf") is None:
+        pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
+    VonMisesFisher(torch.tensor([1.0, 0.0, 0.0, 0.0]), 10.0).sample(10, generator=_gen(0))
+    assert (torch.tensor([1e-310], dtype=torch.float64) * 1.0).item() > 0
+    assert float(np.float64(1e-310) * np.float64(1.0)) > 0
+
+
 @pytest.mark.usefixtures("sampler")
 def test_ks_check_has_power():
     """The KS comparison above does tell κ = 1000 from κ = 1150."""
