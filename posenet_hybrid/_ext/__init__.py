@@ -129,6 +129,9 @@ def _build(name: str) -> Callable:
         if not cpp_extension.is_ninja_available():
             raise RuntimeError("ninja not found (pip install ninja)")
         t0 = time.perf_counter()
+        if not any(build.glob("*.so")):
+            print(f"posenet_hybrid: building the compiled {name} op (first use, about a minute; "
+                  f"cached in {build})", file=sys.stderr, flush=True)
         cpp_extension.load(f"posenet_hybrid_{name}_{tag}", [str(source)], extra_cflags=CFLAGS,
                            build_directory=str(build), is_python_module=False, verbose=False)
     log.info("posenet_hybrid._ext: %s ready in %.1f s (%s)", name, time.perf_counter() - t0, build)
