@@ -178,15 +178,17 @@ class KinematicChain(nn.Module):
         self._order = order
         topo = {k: t for t, k in enumerate(order)}
         self.register_buffer("_nat_parent", torch.tensor(
-            [-1 if mparent[k] < 0 else topo[mparent[k]] for k in order], dtype=torch.long))
+            [-1 if mparent[k] < 0 else topo[mparent[k]] for k in order], dtype=torch.long),
+            persistent=False)
         starts = [0]
         for k in order:
             starts.append(starts[-1] + len(per_joint[k]))
-        self.register_buffer("_nat_dof_start", torch.tensor(starts, dtype=torch.long))
+        self.register_buffer("_nat_dof_start", torch.tensor(starts, dtype=torch.long),
+                             persistent=False)
         self.register_buffer("_nat_dof_list", torch.tensor(
-            [i for k in order for i in per_joint[k]], dtype=torch.long))
+            [i for k in order for i in per_joint[k]], dtype=torch.long), persistent=False)
         self.register_buffer("_joint_level_pos", torch.tensor(
-            [topo[pos_of[a_]] for a_ in anchor], dtype=torch.long))
+            [topo[pos_of[a_]] for a_ in anchor], dtype=torch.long), persistent=False)
         self._set_float_constants(dtype, None)
 
     def _set_float_constants(self, dtype: torch.dtype, device) -> None:
@@ -210,8 +212,8 @@ class KinematicChain(nn.Module):
             v = v.to(device=device, dtype=dtype)
             if name in self._buffers:
                 setattr(self, name, v)
-            else:
-                self.register_buffer(name, v)
+            else:   # the compiled path's derived tables stay out of state_dict
+                self.register_buffer(name, v, persistent=name not in ("_nat_offsets", "_bone_rest"))
 
     def _apply(self, fn, recurse=True):
         super()._apply(fn, recurse)

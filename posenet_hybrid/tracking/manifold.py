@@ -340,10 +340,11 @@ class ManifoldMap(nn.Module):
             lo_, hi_ = lo[dofs + 6], hi[dofs + 6]
             rows.append(torch.cat([ax.reshape(-1), ik._perpendicular(ax), lo_, hi_,
                                    ik._center(lo_, hi_)]))
-        self.register_buffer("_nat_plan", torch.tensor(plan, dtype=torch.long))
-        self._const("_nat_ent", torch.stack(rows) if rows else torch.zeros(0, 21,
-                                                                          dtype=torch.float64), dtype)
-        self._const("_nat_chain_axes", axes.reshape(-1, 3), dtype)
+        # derived tables: kept out of state_dict
+        self.register_buffer("_nat_plan", torch.tensor(plan, dtype=torch.long), persistent=False)
+        self._const("_nat_ent", torch.stack(rows) if rows else torch.zeros(0, 21, dtype=torch.float64),
+                    dtype, persistent=False)
+        self._const("_nat_chain_axes", axes.reshape(-1, 3), dtype, persistent=False)
 
     def _native_ops(self, *tensors: torch.Tensor | None):
         """The compiled g⁻¹ op namespace if it may serve these inputs, else ``None`` (eager).
@@ -360,10 +361,11 @@ class ManifoldMap(nn.Module):
             return None
         return _native.load("manifold")
 
-    def _const(self, name: str, value64: torch.Tensor, dtype: torch.dtype) -> None:
+    def _const(self, name: str, value64: torch.Tensor, dtype: torch.dtype,
+               persistent: bool = True) -> None:
         """Register a float buffer and keep its float64 master for :meth:`_apply`."""
         self._masters[name] = value64.clone()
-        self.register_buffer(name, value64.to(dtype).contiguous())
+        self.register_buffer(name, value64.to(dtype).contiguous(), persistent=persistent)
 
     def _buf(self, name: str, like: torch.Tensor) -> torch.Tensor:
         """Float buffer ``name`` in ``like``'s dtype/device (from the float64 master if they differ)."""

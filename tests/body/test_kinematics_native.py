@@ -103,3 +103,16 @@ def test_gradients_and_torch_func_use_the_eager_path():
     with _native.disabled():
         J_eager = chain.pose_jacobian(xd, pts, bone)
     torch.testing.assert_close(J, J_eager, atol=1e-13, rtol=0)
+
+
+def test_environment_switch_turns_the_compiled_path_off(monkeypatch):
+    """POSENET_NATIVE=0: load() answers None and every caller runs the eager path."""
+    chain = KinematicChain(thesis31(), torch.float64)
+    x = poses(chain.skeleton, 3, torch.float64)
+    fast = chain(x)
+    monkeypatch.setenv("POSENET_NATIVE", "0")
+    assert not _native.enabled() and _native.load("kinematics") is None
+    calls = []
+    monkeypatch.setattr(chain, "_native_fk", lambda *a, **k: calls.append(1))
+    torch.testing.assert_close(chain(x), fast, atol=1e-13, rtol=0)
+    assert calls == []
