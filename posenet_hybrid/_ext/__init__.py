@@ -29,6 +29,7 @@ import os
 import platform
 import shutil
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -66,6 +67,7 @@ _STALE_LOCK_S = 900.0            # a build lock older than this was left by a ki
 
 _loaded: dict[str, Callable | None] = {}
 _errors: dict[str, str] = {}
+_lock = threading.Lock()                # one build per op and process, whichever thread asks
 
 
 def cache_dir() -> Path:
@@ -150,10 +152,16 @@ def load(name: str) -> Callable | None:
         raise KeyError(f"unknown compiled op {name!r}; known: {', '.join(OPS)}")
     if name in _loaded:
         return _loaded[name]
+    with _lock:
+        if name not in _loaded:
+            _loaded[name] = _load_once(name)
+    return _loaded[name]
+
+
+def _load_once(name: str) -> Callable | None:
     if os.environ.get("POSENET_HYBRID_EXT", "1").strip().lower() in ("0", "off", "false", "no"):
         _errors[name] = "disabled by POSENET_HYBRID_EXT"
         log.info("posenet_hybrid._ext: %s disabled by POSENET_HYBRID_EXT; eager torch path", name)
-        _loaded[name] = None
         return None
     try:
         op = _build(name)
@@ -162,9 +170,8 @@ def load(name: str) -> Callable | None:
         reason = f"{type(e).__name__}: {lines[0] if lines else ''}"[:300]
         _errors[name] = reason
         warnings.warn(f"posenet_hybrid: compiled {name} unavailable ({reason}); "
-                      "running the eager torch path", PosenetWarning, stacklevel=2)
+                      "running the eager torch path", PosenetWarning, stacklevel=3)
         op = None
-    _loaded[name] = op
     return op
 
 
