@@ -7,34 +7,43 @@
    Test motions are ``--test-mocap``, else the last file (by name) of every motion category
    with at least two files (category = the file's folder name); they stay out of the MoCap
    database and of the training images.
-2. Labelled person images (:func:`render_posebit_images`, 128×64, random view, colours and
-   background; labels of all 30 posebits of ``THESIS_POOL``) of the training and test motions;
-   the MoCap database (§6.5) from the training motions at ``--db-fps``.
+2. Labelled person images (:func:`render_posebit_images`, 128×64, random view, colours with
+   front/back cues, background) with the labels of the 39 posebits of ``FULL_POOL`` (the thesis'
+   30 + 9 camera-relative ones, labelled towards each image's camera); the MoCap database (§6.5)
+   from the training motions at ``--db-fps``, min-distance subsampled (``--db-min-distance``),
+   with mirrored copies (``--no-mirrors``), optionally with every other shared motion
+   (``--db-mocap-dir``).
 3. Spatial-pyramid HOG (8, 16, 32 px cells) plus a constant feature (the SSVM has no bias).
 4. One one-bit structural SVM per pool posebit (§6.7.2) on the training images without the
-   validation motions (the last training file of each category with ≥ 3); their confusion
-   matrices on the validation images are the reliabilities of the greedy selection
-   ``I = I^C + µ I^R`` (§6.3.4) over the database poses. Then the one-bit SVMs are retrained
-   on all training images, and the pairwise SSVM (Eq. 6.3, co-occurrence prior from the MoCap
-   posebits) is trained on the 10 selected posebits.
-5. 3D pose from the unlabelled 2D joints of the image (15 HumanEva-like joints, §6.7.3) and the
-   proposals of the top N = 4 posebytes (K = 10 code poses, τ = 0.5, 32 yaws). 3D error: mean
-   error of those 15 joints (mm), template body, root-centred, after the estimated yaw,
-   against the true pose seen under the true yaw.
+   validation motions (the last training file of each category with ≥ 3); on the validation
+   images their margins are Platt-scaled into probabilities, the thesis' criterion ranks the 30
+   thesis posebits (``I = I^C + µ I^R``, §6.3.4), and the default selection adds greedily the
+   posebit that lowers the pipeline's own camera-frame 3D error on ``--selection-frames``
+   validation frames most (database without the validation motions; after the first step a
+   shortlist of 12 is re-scored); the likelihood's σ is chosen there too. Then the one-bit SVMs
+   are retrained on all training images; the pairwise SSVM (Eq. 6.3) is trained on the thesis
+   criterion's 10 (the thesis arm).
+5. 3D pose from the unlabelled 2D joints of the image (15 HumanEva-like joints, §6.7.3), 40
+   candidates per image and 32 yaws in every arm. Default: the soft prior Q(x|r) ∝ Π p(a_i(x)|r)
+   of the body posebits over the whole database (40 poses drawn from Q), the camera posebits
+   weighing every (candidate, yaw) hypothesis; thesis arms: the top N = 4 posebytes × K = 10
+   k-medoids (τ = 0.5). Three errors (mm, those 15 joints, template body): camera-frame
+   root-centred (estimated yaw vs true yaw: the headline), yaw-free (the thesis' code pose x*),
+   Procrustes-aligned.
 
-Reported (``summary.md``, ``summary.json``, ``fig6_9.png`` … ``fig6_12.png`` in ``--out``):
-Fig. 6.9 error per category for the 10 selected posebits (pairwise SSVM, and the one-bit SVMs),
-the mean of ``--random-subsets`` random subsets of 10 (one-bit SVMs: the SSVM without
-co-occurrence term splits into them, so every subset is ranked without retraining), and the
-true posebits (one mixture component at the image's true posebyte); Fig. 6.10/6.11 test
-accuracy per posebit (beside a constant predictor); Fig. 6.12 error vs number of selected
-posebits 0…15 (0: the whole database, uniform weights); frames/s of HOG + SSVM top-4 +
-proposals + 2D-joint fit. To tell where the error comes from: the share of frames whose
-estimated yaw is > 90° off, the error of the best candidate at the true yaw, the accuracy by
-view and vs the number of training images.
+Reported (``summary.md``, ``summary.json``, ``fig6_9.png`` … ``fig6_12.png`` in ``--out``): the three
+metrics of every arm; Fig. 6.9 error per category for the 10 selected (soft prior; gated option;
+the thesis' selection, SSVM and soft), the mean of ``--random-subsets`` random subsets of 10 of
+the pool, their true posebits, 0 posebits (the 10 k-medoids of the thesis, the 40 k-medoids of
+the same budget); Fig. 6.10/6.11 test accuracy per posebit (beside a constant predictor), per
+kind; Fig. 6.12 error vs number of selected posebits 0…15; frames/s of the default pipeline and,
+interleaved, of the thesis pipeline. To tell where the error comes from: the share of frames
+whose estimated yaw is > 90° off, the error of the best candidate at the true yaw, the whole
+database as the proposal (every ``--whole-database-every``-th frame), ideal orthographic 2D
+joints, the accuracy by view and vs the number of training images.
 
 Default: 7 categories' files give about 3,500 training and 420 test images (150 / 60 per
-file at 60 fps), about 10 minutes on one core; ``--quick``: 12 / 6 per file at 15 fps, 4 random
+file at 60 fps), about 35 minutes on one loaded core (most of it rendering); ``--quick``: 12 / 6 per file at 15 fps, 4 random
 subsets, about a minute. ``--procedural`` replaces the mocap by built-in procedural motions
 (smoke test only: its test motions repeat the training ones at another frame rate).
 """
