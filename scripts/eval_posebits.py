@@ -43,8 +43,9 @@ database as the proposal (every ``--whole-database-every``-th frame), ideal orth
 joints, the accuracy by view and vs the number of training images.
 
 Default: 7 categories' files give about 3,500 training and 420 test images (150 / 60 per
-file at 60 fps), about 35 minutes on one loaded core (most of it rendering); ``--quick``: 12 / 6 per file at 15 fps, 4 random
-subsets, about a minute. ``--procedural`` replaces the mocap by built-in procedural motions
+file at 60 fps), about 35 minutes on one loaded core (most of it rendering); ``--quick``
+(the reduced run for development): 12 / 6 per file at 15 fps, 4 random subsets, about a minute.
+``--procedural`` replaces the mocap by built-in procedural motions
 (smoke test only: its test motions repeat the training ones at another frame rate).
 """
 
@@ -60,25 +61,32 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.errors import ConfigError
 from posenet_hybrid.evaluation.benchmarks import cpu_model, update_benchmarks_section
 from posenet_hybrid.evaluation.posebits_report import markdown, plots
 from posenet_hybrid.geometry import so3
 from posenet_hybrid.posebits.database import MoCapDatabase, remove_yaw
-from posenet_hybrid.posebits.database import normalise_poses
-from posenet_hybrid.posebits.definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, camera_vectors
-from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, project_hypotheses
+from posenet_hybrid.posebits.definitions import THESIS_POOL
+from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS
+from posenet_hybrid.posebits.eval_arms import (
+    BUDGET,
+    CELLS,
+    K_CODES,
+    N_MIX,
+    N_SEL,
+    N_THESIS,
+    N_YAW,
+    POOL,
+    TAU,
+    Evaluator,
+    time_pipeline,
+    time_thesis_pipeline,
+)
 from posenet_hybrid.posebits.evaluation import (
     camera_frame_poses,
-    estimate_in_chunks,
-    independent_top_k,
-    joint_errors_mm,
-    oracle_errors_mm,
     platt_fit,
     platt_prob,
-    procrustes_errors_mm,
     stacked_margins,
     view_angle,
     wrap_angle,
@@ -92,17 +100,11 @@ from posenet_hybrid.posebits.model import (
     rank_posebits,
     validation_split,
 )
-from posenet_hybrid.posebits.proposals import proposals, soft_proposals
 from posenet_hybrid.posebits.render import render_posebit_images
 from posenet_hybrid.posebits.selection import select_by_error
 
 SECTION = "Posebits (Fig. 6.9–6.12)"
-N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10
-BUDGET = N_MIX * K_CODES  # candidates per image of every arm (the thesis' N·K)
-POOL = FULL_POOL  # the thesis' 30 posebits + the 9 camera-relative ones
-N_THESIS = len(THESIS_POOL)
 SIGMAS = (0.02, 0.03, 0.05)  # 2D noise σ (fraction of the person's height) tried on validation
-CELLS = (8, 16, 32)
 DEFAULTS = dict(train_per_file=150, test_per_file=60, render_fps=60.0, db_fps=15.0, random_subsets=20,
                 selection_frames=120, whole_database_every=5)
 QUICK = dict(train_per_file=12, test_per_file=6, render_fps=15.0, db_fps=7.5, random_subsets=4,
@@ -170,228 +172,6 @@ def procedural_motions(fps: float, kinds):
 
 
 # ----------------------------------------------------------------------------- evaluation
-class Evaluator:
-    """3D errors of proposals + 2D-joint fit on a set of frames, for any posebit subset.
-
-    Every arm returns three ``(B,)`` errors (mm, the 15 detector joints, template body):
-    ``camera`` — root-centred in the camera frame (estimated yaw against the true one: a yaw flip
-    counts; the headline), ``yaw_free`` — the chosen yaw-free code pose ``x*`` against the true
-    pose with its yaw removed (the thesis' error, blind to flips), ``procrustes`` — after a
-    similarity alignment of the estimate onto the truth (PA-MPJPE; a flip of the whole body is
-    aligned away, a left–right mirror is not).
-
-    ``diagnostics[name]`` (named arms): the three means, share of frames whose estimated yaw is
-    more than 90° off, the error of the other frames, the error of the best candidate at the true
-    yaw (what the proposals allow).
-
-    Args:
-        db: MoCap database of the candidates.
-        j2d: ``(B, 15, 2)`` unlabelled 2D joints.
-        gt: ``(B, D)`` true poses in the estimator's camera frame (:func:`camera_frame_poses`).
-        gt_yaw: ``(B,)`` their yaw (rad) in that frame.
-        det: template joint indices of the 15 detector joints.
-        sigma: 2D noise as a fraction of the person's height: ``β = 1 / (2 (σ h)²)`` per frame.
-    """
-
-    def __init__(self, db: MoCapDatabase, j2d, gt, gt_yaw, det: list[int], sigma: float = 0.03,
-                 max_points: int = 1000, seed: int = 0):
-        self.db, self.j2d, self.gt, self.gt_yaw, self.det = db, j2d, gt, gt_yaw, det
-        self.chain = KinematicChain(db.skeleton, torch.float64)
-        J = self.chain.joint_positions(gt)
-        self.gt_joints = (J - J[:, :1])[:, det]
-        self.gt_free = normalise_poses(gt.double(), db.skeleton)
-        self.max_points, self.seed = max_points, seed
-        self.sigma = sigma
-        self.db_cam = camera_vectors(list(CAMERA_POOL), db.joints.double(), db.skeleton).float()
-        self.db_bits = db.posebits([p for p in POOL if p.kind != "camera"])  # (N, 30)
-        self.diagnostics: dict[str, dict] = {}
-
-    @property
-    def beta(self) -> torch.Tensor:
-        h = self.j2d[:, :, 1].amax(1) - self.j2d[:, :, 1].amin(1)
-        return 1.0 / (2 * (self.sigma * h.double()).clamp_min(1e-6) ** 2)
-
-    def subset(self, rows) -> Evaluator:
-        """The same evaluator on the frames ``rows``."""
-        ev = Evaluator.__new__(Evaluator)
-        ev.__dict__.update(self.__dict__)
-        ev.j2d, ev.gt, ev.gt_yaw = self.j2d[rows], self.gt[rows], self.gt_yaw[rows]
-        ev.gt_joints, ev.gt_free = self.gt_joints[rows], self.gt_free[rows]
-        ev.diagnostics = {}
-        return ev
-
-    def _finish(self, name, est, cand_poses, cand_joints, valid) -> dict[str, torch.Tensor]:
-        pose, yaw, k = est
-        ar = torch.arange(len(k))
-        Pe = self.chain.joint_positions(pose.double())
-        Pe = (Pe - Pe[:, :1])[:, self.det]
-        err = {"camera": 1000.0 * (Pe - self.gt_joints).norm(dim=-1).mean(-1),
-               "yaw_free": joint_errors_mm(self.chain, cand_poses[ar, k].double(), self.gt_free, self.det),
-               "procrustes": procrustes_errors_mm(Pe, self.gt_joints)}
-        if name is not None:
-            flip = wrap_angle(yaw.double() - self.gt_yaw).abs() > math.pi / 2
-            e = err["camera"]
-            self.diagnostics[name] = {
-                "error_mm": float(e.mean()), "error_mm_yaw_free": float(err["yaw_free"].mean()),
-                "error_mm_procrustes": float(err["procrustes"].mean()),
-                "yaw_flip_rate": float(flip.double().mean()),
-                "error_mm_without_flips": float(e[~flip].mean()) if (~flip).any() else float("nan"),
-                "oracle_error_mm": float(oracle_errors_mm(cand_joints, valid, self.gt_yaw,
-                                                          self.gt_joints).mean())}
-        return err
-
-    def run(self, index, weights, cam_prob=None, cam_cols=(), name=None) -> dict[str, torch.Tensor]:
-        """Candidates ``index`` ``(B, K)`` into the database with ``weights`` ``(B, K)``; camera
-        posebits ``cam_cols`` (indices into CAMERA_POOL) with probabilities ``cam_prob`` ``(B, m_c)``."""
-        cp = self.db.poses[index]
-        cj = self.db.joints[index][:, :, self.det]
-        extra = {}
-        if len(cam_cols):
-            cols = list(cam_cols)
-            extra = dict(camera_posebits=[CAMERA_POOL[c] for c in cols],
-                         camera_vectors=self.db_cam[index][:, :, cols], camera_prob=cam_prob)
-        est = estimate_in_chunks(self.j2d, cp, weights, cj, N_YAW, beta=self.beta, **extra)
-        return self._finish(name, est, cp, cj, weights > 0)
-
-    # ------------------------------------------------------------------ arms
-    def soft(self, cols, prob, name=None, M: int = BUDGET) -> dict[str, torch.Tensor]:
-        """The default pipeline: pool posebits ``cols`` with probabilities ``prob`` ``(B, len(cols))``;
-        body posebits weigh the whole database (soft prior, ``M`` candidates), camera posebits the
-        (candidate, yaw) hypotheses."""
-        cols = list(cols)
-        body = [i for i, c in enumerate(cols) if c < N_THESIS]
-        cam = [i for i, c in enumerate(cols) if c >= N_THESIS]
-        bits = [POOL[cols[i]] for i in body]
-        pr = soft_proposals(prob[:, body], self.db, bits, M=M, seed=self.seed,
-                            bits=self.db_bits[:, [cols[i] for i in body]])
-        return self.run(pr.index, pr.weights, prob[:, cam], [cols[i] - N_THESIS for i in cam], name)
-
-    def gated(self, cols, labelings, scores, n_mix, cam_prob=None, cam_cols=(), name=None):
-        """The thesis' gated proposals (Eq. 6.4–6.6: top ``n_mix`` posebytes × K k-medoids) of the
-        body posebits ``cols``, optionally with camera posebits in the estimator."""
-        bits = [POOL[c] for c in cols]
-        med = self.db.class_medoids(bits, K=K_CODES, max_points=self.max_points)
-        pr = proposals(labelings, scores, self.db, bits, N=n_mix, K=K_CODES, tau=TAU, medoids=med)
-        return self.run(pr.index, pr.weights, cam_prob, cam_cols, name)
-
-    def gated_independent(self, cols, margins, prob=None, name=None):
-        """Gated proposals from one-bit SVM margins ``(B, 39)``; camera posebits of ``cols`` (if any)
-        weigh the hypotheses with ``prob`` ``(B, 39)``."""
-        body = [c for c in cols if c < N_THESIS]
-        cam = [c - N_THESIS for c in cols if c >= N_THESIS]
-        n = min(N_MIX, 2 ** len(body))
-        lab, sc = independent_top_k(margins[:, body], n)
-        cp = prob[:, [c + N_THESIS for c in cam]] if cam else None
-        return self.gated(body, lab, sc, n, cp, cam, name)
-
-    def medoids(self, n: int, name=None) -> dict[str, torch.Tensor]:
-        """No posebits: the ``n`` k-medoids of the whole database, equal weights (``n = K``: the
-        thesis' 0 posebits; ``n = BUDGET``: the same-budget baseline)."""
-        B = self.j2d.shape[0]
-        med = self.db.class_medoids([], K=n, max_points=self.max_points)
-        idx = med.medoids[0][: int(med.counts[0])][None].expand(B, -1)
-        return self.run(idx, torch.full(idx.shape, 1.0 / idx.shape[1]), name=name)
-
-    def orthographic(self) -> Evaluator:
-        """The same frames with ideal 2D joints: the true pose on the template body, projected
-        orthographically (the estimator's camera) at the rendered person's height and centre."""
-        lo, hi = self.j2d.amin(1), self.j2d.amax(1)
-        uv, _ = project_hypotheses(self.gt_joints[:, None].float(), torch.zeros(1), hi[:, 1] - lo[:, 1],
-                                   0.5 * (lo + hi))
-        ev = self.subset(slice(None))
-        ev.j2d = uv[:, 0, 0]
-        return ev
-
-    def whole_database(self, name=None) -> dict[str, torch.Tensor]:
-        B, N = self.j2d.shape[0], len(self.db)
-        cand = self.db.poses[None].expand(B, -1, -1)
-        cj = self.db.joints[:, self.det][None].expand(B, -1, -1, -1)
-        w = torch.full((B, N), 1.0 / N).expand(B, N)
-        est = estimate_in_chunks(self.j2d, cand, w, cj, N_YAW, chunk=8, block=64,
-                                 progress="0 posebits (whole database)")
-        return self._finish(name, est, cand, cj, torch.ones(1, 1, dtype=torch.bool).expand(B, N))
-
-
-def time_pipeline(images, svms, platt, cols, ev: Evaluator, batch: int) -> dict[str, float]:
-    """Frames/s of the default pipeline and of each step (median of 3 runs, ``batch`` frames per
-    call, 2D joints from the image set; images already decoded): HOG, the one-bit SVMs of the
-    selected posebits + Platt scaling, the soft proposals over the whole database, the 2D-joint
-    fit with the camera posebits."""
-    from posenet_hybrid.posebits.estimate import estimate_pose
-
-    hog = SpatialPyramidHOG(cells=CELLS)
-    imgs, j2d = images
-    cols = list(cols)
-    body = [c for c in cols if c < N_THESIS]
-    cam = [c - N_THESIS for c in cols if c >= N_THESIS]
-    bits = [POOL[c] for c in body]
-    sel_svms = [svms[c] for c in cols]
-    ab = platt[cols]
-    db_bits = ev.db_bits[:, body]
-    steps = {k: 0.0 for k in ("hog", "classifiers", "proposals", "estimate")}
-    det = ev.det
-
-    def run():
-        for s in range(0, len(imgs), batch):
-            t = [time.perf_counter()]
-            F = posebit_features(hog, imgs[s:s + batch], batch)
-            t.append(time.perf_counter())
-            prob = platt_prob(stacked_margins(sel_svms, F), ab)
-            t.append(time.perf_counter())
-            pr = soft_proposals(prob[:, [cols.index(c) for c in body]],
-                                ev.db, bits, M=BUDGET, bits=db_bits)
-            t.append(time.perf_counter())
-            h = j2d[s:s + batch, :, 1].amax(1) - j2d[s:s + batch, :, 1].amin(1)
-            estimate_pose(j2d[s:s + batch], pr.poses, pr.weights, n_yaw=N_YAW,
-                          candidate_joints=pr.joints[:, :, det], beta=1.0 / (2 * (ev.sigma * h) ** 2),
-                          camera_posebits=[CAMERA_POOL[c] for c in cam],
-                          camera_vectors=ev.db_cam[pr.index][:, :, cam],
-                          camera_prob=prob[:, [cols.index(c + N_THESIS) for c in cam]])
-            t.append(time.perf_counter())
-            for k, a, b in zip(steps, t[:-1], t[1:], strict=True):
-                steps[k] += b - a
-
-    totals = []
-    with torch.no_grad():
-        run()
-        for _ in range(3):
-            for k in steps:
-                steps[k] = 0.0
-            t0 = time.perf_counter()
-            run()
-            totals.append((time.perf_counter() - t0, dict(steps)))
-    total, parts = sorted(totals, key=lambda x: x[0])[1]
-    return {"total": len(imgs) / total, **{k: len(imgs) / v for k, v in parts.items()}}
-
-
-def time_thesis_pipeline(images, svm10, cols, ev: Evaluator, batch: int) -> float:
-    """Frames/s of the thesis pipeline, the peer of :func:`time_pipeline`: HOG + 10-bit SSVM top-N
-    + gated proposals (N × K k-medoids) + 2D-joint fit (median of 3 runs after a warm-up)."""
-    from posenet_hybrid.posebits.estimate import estimate_pose
-
-    bits = [POOL[c] for c in cols]
-    med = ev.db.class_medoids(bits, K=K_CODES, max_points=ev.max_points)
-    hog = SpatialPyramidHOG(cells=CELLS)
-    imgs, j2d = images
-
-    def run():
-        for s in range(0, len(imgs), batch):
-            F = posebit_features(hog, imgs[s:s + batch], batch)
-            lab, sc = svm10.top_k(F, N_MIX)
-            pr = proposals(lab, sc, ev.db, bits, N=N_MIX, K=K_CODES, tau=TAU, medoids=med)
-            estimate_pose(j2d[s:s + batch], pr.poses, pr.weights, n_yaw=N_YAW,
-                          candidate_joints=pr.joints[:, :, ev.det])
-
-    with torch.no_grad():
-        run()
-        t = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            run()
-            t.append(time.perf_counter() - t0)
-    return len(imgs) / sorted(t)[1]
-
-
 def by_group(values: torch.Tensor, groups: list[str]) -> dict[str, float]:
     out = {g: float(values[[i for i, x in enumerate(groups) if x == g]].double().mean())
            for g in sorted(set(groups))}
@@ -482,8 +262,7 @@ def main(argv=None) -> dict:
                 d = MoCapDatabase(torch.cat([d.poses, e.poses]), torch.cat([d.joints, e.joints]),
                                   torch.cat([d.source, e.source + len(d.sources)]),
                                   torch.cat([d.frame, e.frame]),
-                                  torch.cat([d.category, torch.tensor(
-                                      [len(d.categories) + i for i in e.category.tolist()], dtype=torch.long)]),
+                                  torch.cat([d.category, e.category + len(d.categories)]),
                                   d.sources + e.sources, d.categories + e.categories, template)
         if args.db_min_distance > 0:
             d = d.subsample(args.db_min_distance)
@@ -601,8 +380,8 @@ def main(argv=None) -> dict:
                                                  name="10 selected by 3D error: gated K-medoids (option)"),
         "selected10_thesis": ev.gated(sel_thesis, lab10, sc10, N_MIX,
                                       name="thesis: 10 selected by Eq. 6.7, SSVM, gated K-medoids"),
-        "selected10_one_bit": ev.gated_independent(sel_thesis, margins,
-                                                   name="thesis: 10 selected by Eq. 6.7, one-bit SVMs, gated"),
+        "selected10_one_bit": ev.gated_independent(
+            sel_thesis, margins, name="thesis: 10 selected by Eq. 6.7, one-bit SVMs, gated"),
         "selected10_thesis_soft": ev.soft(sel_thesis, prob_te[:, sel_thesis],
                                           name="10 selected by Eq. 6.7: soft prior"),
         "gt10": ev.soft(sel10, yb[:, sel10], name="true posebits of the 10 selected (soft prior, p = 0/1)"),

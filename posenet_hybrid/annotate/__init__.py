@@ -55,7 +55,14 @@ def load_posebits(spec: str | Path) -> list:
     """
     from ..body.presets import thesis31
     from ..errors import ShapeError
-    from ..posebits.definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, Posebit, generate_pool, make_posebit
+    from ..posebits.definitions import (
+        CAMERA_POOL,
+        FULL_POOL,
+        THESIS_POOL,
+        Posebit,
+        generate_pool,
+        make_posebit,
+    )
 
     text = str(spec)
     if text in ("camera", "full") and not Path(text).is_file():

@@ -21,7 +21,8 @@ person faces, and eyes when they face the viewer), so the figure's front is visi
 side view. Camera posebits (:data:`~posenet_hybrid.posebits.definitions.CAMERA_POOL`) are
 about the view, so their examples are searched among the candidates turned by seeded random
 yaws, and their pictures show the camera's own view beside a side view with the camera to the
-right (depth order and facing read off directly). The person's left limbs are blue, the right limbs red, and the joints the
+right (depth order and facing read off directly). The person's left limbs are blue, the right
+limbs red, and the joints the
 question is about are marked orange (joined by a dashed line for distance posebits).
 
 :func:`mocap_examples` draws MoCap poses of a posebyte class the same way for the

@@ -147,7 +147,6 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     metric_rows = [f"| {k} | {f0(v['camera'])} | {f0(v['yaw_free'])} | {f0(v['procrustes'])} |"
                    for k, v in mt.items()]
     curve, gt = s["error_mm_by_num_posebits"], s["error_mm_gt_by_num_posebits"]
-    sel = s["selected"][:n_sel]
     acc_rows = [f"| {i + 1} | {b} | {100 * s['accuracy_per_posebit'][b]:.1f} | "
                 f"{100 * s['accuracy_constant_baseline'][b]:.1f} | "
                 f"{100 * s['accuracy_validation_per_posebit'][b]:.1f} | "

@@ -499,7 +499,8 @@ def generate_pool(n: int = 30, seed: int = 0, joints: torch.Tensor | None = None
     """Draw ``n`` distinct random posebit candidates (§6.3.1: "we automatically generate a
     random set of 30 posebits").
 
-    Each candidate picks one of the three body kinds (:data:`BODY_KINDS`) uniformly, then joints (from :data:`POOL_JOINTS` /
+    Each candidate picks one of the three body kinds (:data:`BODY_KINDS`) uniformly, then joints
+    (from :data:`POOL_JOINTS` /
     :data:`POOL_ANGLES`) and, for relative posebits, a direction. With a MoCap
     database (``joints``) distance and angle thresholds are the median feature over the
     database, so those bits are balanced; relative posebits keep the thesis' sign test
