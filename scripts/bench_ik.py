@@ -23,7 +23,7 @@ import sys
 
 import torch
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.evaluation.benchmarks import command_line, median_times, update_benchmarks_section
 from posenet_hybrid.evaluation.rejection import ik_particles, ik_setup
 from posenet_hybrid.tracking.manifold import perturb_sensors
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
                 mm.g_inv(x_a[i:i + 1], qt)
 
         def eager(x_a=x_a):
-            with _native.disabled():
+            with _ext.disabled():
                 return mm.sample_manifold(x_a, q, "vmf", args.kappa, generator=gen)
 
         t_b, c_b = median_times(batched, args.repeats)
@@ -89,11 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nthesis (Fig. 5.15 b): {THESIS_PARTICLES} particles in {THESIS_SECONDS} s = "
           f"{thesis_rate:,.0f} samples/s; 1-min load average {load:.1f}")
     if args.write:
-        compiled = _native.load("manifold") is not None and _native.load("vmf") is not None
+        compiled = _ext.load("manifold") is not None and _ext.load("vmf") is not None
         note = (f"One sample = vMF noise (κ = {args.kappa:g}) on the 5 sensor quaternions of "
                 "the outdoor rig + closed-form g⁻¹ on `thesis31` (root rotation and 4 ball "
                 "joints, both Paden-Kahan branches, selection inside the joint limits). Ours: "
-                + ("the compiled C++ ops (posenet_hybrid/_native/vmf.cpp perturb, "
+                + ("the compiled C++ ops (posenet_hybrid/_ext/vmf.cpp perturb, "
                    "manifold.cpp g_inv: one pass per particle)" if compiled else
                    "the eager torch path (no compiler)") +
                 "; the eager torch path (the reference they are tested equal to) beside it. "

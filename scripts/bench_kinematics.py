@@ -16,11 +16,10 @@ from pathlib import Path
 
 import torch
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.body.presets import thesis31
-from posenet_hybrid.evaluation.benchmarks import (interleaved_medians, repeat_times,
-                                                  update_benchmarks_section)
+from posenet_hybrid.evaluation.benchmarks import interleaved_medians, repeat_times, update_benchmarks_section
 
 
 def timeit(fn, min_time: float = 0.3, max_reps: int = 200) -> float:
@@ -42,7 +41,7 @@ def main(argv=None) -> str:
 
     skel = thesis31()
     sizes = [1, 200] if args.quick else [1, 200, 1000, 10000]
-    compiled = _native.load("kinematics") is not None
+    compiled = _ext.load("kinematics") is not None
     rows = ["| B | dtype | ours FK (ms) | ours, eager torch path (ms) | pytorch_kinematics FK (ms) "
             "| ours / pk | speed-up vs pk |",
             "|---:|---|---:|---:|---:|---:|---:|"]
@@ -57,7 +56,7 @@ def main(argv=None) -> str:
             th = x[:, 6:][:, perm].contiguous()
 
             def eager(c=chain, x=x):
-                with _native.disabled():
+                with _ext.disabled():
                     return c(x)
 
             reps = 20 if B >= 10000 else 60
@@ -90,7 +89,7 @@ def main(argv=None) -> str:
     cmd = "python scripts/bench_kinematics.py" + (" --quick" if args.quick else "") + (
         f" --threads {args.threads}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    path = ("the compiled C++ op (posenet_hybrid/_native/kinematics.cpp)" if compiled else
+    path = ("the compiled C++ op (posenet_hybrid/_ext/kinematics.cpp)" if compiled else
             "the eager torch path (no compiler: the compiled op is unavailable)")
     md = (f"Command: `{cmd}`\n\n"
           "Forward kinematics (all 25 bone transforms of thesis31), ratio < 1 means faster than "

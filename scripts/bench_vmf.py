@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from scipy.stats import vonmises_fisher
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
 from posenet_hybrid.sensors.vmf import VonMisesFisher
 
@@ -47,7 +47,7 @@ def bench(p: int, kappa: float, n: int, repeats: int, dtype: torch.dtype = torch
         return VonMisesFisher(mu_t, kappa).sample((n,), generator=gen)
 
     def eager():
-        with _native.disabled():
+        with _ext.disabled():
             return VonMisesFisher(mu_t, kappa).sample((n,), generator=gen)
 
     def theirs():
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     if args.write:
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-        compiled = _native.load("vmf") is not None
+        compiled = _ext.load("vmf") is not None
         note = (f"Median of {args.repeats} interleaved runs (ours, eager, scipy in turn; wall "
                 "clock, and the process CPU time of the same calls, which preemption by the "
                 "other jobs on the machine inflates less), torch "
@@ -103,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"{load:.1f} at the end on the shared 2-core machine: absolute times are "
                 "inflated, the ratios are from the same run). Both of ours are Wood's (1994) "
                 "rejection sampler, timed including the construction of the distribution, as "
-                "scipy's. Ours: " + ("the compiled C++ op (posenet_hybrid/_native/vmf.cpp: "
+                "scipy's. Ours: " + ("the compiled C++ op (posenet_hybrid/_ext/vmf.cpp: "
                 "blocks of 256 samples, branch-free loops vectorised with glibc's libmvec, "
                 "arithmetic in float64, a counter-based splitmix64 stream seeded from the "
                 "torch.Generator)" if compiled else "the eager torch path (no compiler)") +

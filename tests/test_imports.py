@@ -9,8 +9,8 @@ Layers, top to bottom (DESIGN.md "a module imports only from layers above it"; a
 import from its own layer and from any layer above it, never from one below):
 
 0. base utilities, importable by every module: the package root ``posenet_hybrid``
-   (``__version__``), ``errors``, ``settings``, ``_npz``, ``_paths``, ``_native`` and ``_ext``
-   (loaders of the compiled CPU kernels); they import only each other;
+   (``__version__``), ``errors``, ``settings``, ``_npz``, ``_paths`` and ``_ext``
+   (the loader of the compiled CPU kernels); they import only each other;
 1. ``geometry``;  2. ``body``;  3. ``sensors``;  4. ``observations``;  5. ``tracking``;
 6. ``data`` (sequences, synthetic scenes and their rendering, datasets);
 7. ``posebits`` (below ``data``: its training images are rendered with ``data.render`` and
@@ -30,7 +30,7 @@ from pathlib import Path
 
 PACKAGE = "posenet_hybrid"
 ROOT = Path(__file__).resolve().parents[1] / PACKAGE
-BASE = ("errors", "settings", "_npz", "_paths", "_native", "_ext")
+BASE = ("errors", "settings", "_npz", "_paths", "_ext")
 LAYERS = ("geometry", "body", "sensors", "observations", "tracking", "data", "posebits",
           "evaluation", "demo", "annotate", "cli")
 

@@ -13,8 +13,8 @@
 // Geometry runs in double whatever the input dtype; the map values are read in the input's
 // dtype (float32 or float64), as the eager path reads them.
 //
-// Registered as torch.ops.posenet_hybrid.silhouette_terms (CPU). Built on first use by
-// posenet_hybrid._ext.load("silhouette_cost").
+// Registered as torch.ops.posenet_hybrid_silhouette_cost.silhouette_terms (CPU). Built on
+// first use by posenet_hybrid._ext.load("silhouette_cost").
 
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
@@ -479,7 +479,7 @@ std::tuple<Tensor, Tensor> silhouette_terms(
 
 }  // namespace
 
-TORCH_LIBRARY_FRAGMENT(posenet_hybrid, m) {
+TORCH_LIBRARY(posenet_hybrid_silhouette_cost, m) {
   m.def(
       "silhouette_terms(Tensor x, Tensor dof_K, Tensor dof_K2, Tensor joint_dofs, "
       "Tensor joint_parent, Tensor joint_offset, Tensor bone_anchor, Tensor bone_offset, "
@@ -489,4 +489,4 @@ TORCH_LIBRARY_FRAGMENT(posenet_hybrid, m) {
       "-> (Tensor, Tensor)");
 }
 
-TORCH_LIBRARY_IMPL(posenet_hybrid, CPU, m) { m.impl("silhouette_terms", &silhouette_terms); }
+TORCH_LIBRARY_IMPL(posenet_hybrid_silhouette_cost, CPU, m) { m.impl("silhouette_terms", &silhouette_terms); }

@@ -11,7 +11,7 @@ An autograd route (``torch.func``) differentiating the same retraction gives the
 same Jacobians and is used to test the analytic one.
 
 Without autograd (inputs that do not require grad, no ``torch.func`` transform, CPU),
-the FK runs as one compiled C++ op (``posenet_hybrid/_native/kinematics.cpp``: the same
+the FK runs as one compiled C++ op (``posenet_hybrid/_ext/kinematics.cpp``: the same
 formulas, one pass per particle instead of ~100 small torch ops); everywhere else, and
 where no compiler is there, the eager torch path below runs. It stays the reference:
 tests/body/test_kinematics_native.py checks both equal to float rounding.
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .. import _native
+from .. import _ext
 from ..errors import ShapeError
 from ..geometry import se3, so3
 from .skeleton import Skeleton
@@ -173,7 +173,7 @@ class KinematicChain(nn.Module):
         # Particles-last layout (bone_frames_batch_last): each bone's anchor in level order.
         self.register_buffer("_bone_level_pos", torch.tensor(
             [order.index(pos_of[anchor[j]]) for j in skeleton.bone_joints], dtype=torch.long))
-        # Compiled path (posenet_hybrid/_native/kinematics.cpp): moving joints in level order
+        # Compiled path (posenet_hybrid/_ext/kinematics.cpp): moving joints in level order
         # (parents first), each with its parent's position and its DoFs in slot order.
         self._order = order
         topo = {k: t for t, k in enumerate(order)}
@@ -240,14 +240,14 @@ class KinematicChain(nn.Module):
         require grad (or constants that do, e.g. a fitted shape), ``torch.func``
         transforms and other devices take the eager torch path, which stays the reference.
         """
-        if x.device.type != "cpu" or not _native.enabled():
+        if x.device.type != "cpu" or not _ext.enabled():
             return None
         if torch.is_grad_enabled() and (x.requires_grad or self.rest.requires_grad
                                         or self.K.requires_grad):
             return None
         if torch._C._functorch.is_functorch_wrapped_tensor(x):
             return None
-        return _native.load("kinematics")
+        return _ext.load("kinematics")
 
     def _native_fk(self, ops, x: torch.Tensor, mode: int, bones: bool, want_axes: bool = False):
         """Run the compiled FK (``mode`` 0: joints R, p; 1: bone transforms; 2: particles last)."""

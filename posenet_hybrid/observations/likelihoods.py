@@ -302,8 +302,8 @@ class SilhouetteCost(nn.Module):
             self._say("input", f"SilhouetteCost: no compiled path for {x.dtype} tensors on "
                       f"{x.device}; running the eager torch path", explicit)
             return None
-        op = _ext.load("silhouette_cost")            # warns once per process if it fails
-        if op is None:
+        ops = _ext.load("silhouette_cost")           # warns once per process if it fails
+        if ops is None:
             self._say("build", "SilhouetteCost: running the eager torch path (compiled op "
                       f"unavailable: {_ext.load_error('silhouette_cost')})", explicit)
             return None
@@ -315,7 +315,7 @@ class SilhouetteCost(nn.Module):
                 return None
             self._tables = {**silhouette_compiled.kinematic_tables(self.fk), **blocks,
                             **self._frame_tables()}
-        return op
+        return ops.silhouette_terms
 
     def _frame_tables(self) -> dict:
         """The compiled op's tables that change with the masks (ROI projections, maps)."""

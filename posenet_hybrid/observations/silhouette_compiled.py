@@ -1,4 +1,4 @@
-"""Tables of the compiled silhouette cost (``torch.ops.posenet_hybrid.silhouette_terms``).
+"""Tables of the compiled silhouette cost (``torch.ops.posenet_hybrid_silhouette_cost.silhouette_terms``).
 
 The C++ op (``posenet_hybrid/_ext/silhouette_cost.cpp``, built by
 :func:`posenet_hybrid._ext.load`) evaluates

@@ -21,7 +21,7 @@ for float64 and in float32 for float32 samples, which is enough for those
 from an explicit ``torch.Generator``.
 
 For one κ and one μ with p ≤ 4 on the CPU (the IMU-noise case), sampling and
-:func:`perturb_quaternions` run as compiled C++ ops (``posenet_hybrid/_native/vmf.cpp``:
+:func:`perturb_quaternions` run as compiled C++ ops (``posenet_hybrid/_ext/vmf.cpp``:
 the same algorithm in float64, vectorised blocks, a counter-based stream seeded from
 the generator, so the draws differ from the eager path's but not their law); the eager
 torch path stays the reference and runs for everything else and where no compiler is
@@ -37,7 +37,7 @@ from fractions import Fraction
 
 import torch
 
-from .. import _native
+from .. import _ext
 from ..errors import ShapeError, check_last_dims
 from ..geometry import quaternion
 from ..geometry.vector import safe_norm
@@ -383,10 +383,10 @@ def _seed(generator, device) -> int:
 
 
 def _native_sampler(device):
-    """The compiled vMF ops (posenet_hybrid/_native/vmf.cpp) for CPU samples, else ``None``."""
+    """The compiled vMF ops (posenet_hybrid/_ext/vmf.cpp) for CPU samples, else ``None``."""
     if device is not None and torch.device(device).type != "cpu":
         return None
-    return _native.load("vmf")
+    return _ext.load("vmf")
 
 
 # --------------------------------------------------------------------------- distribution

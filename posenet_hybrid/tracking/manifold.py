@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .. import _native
+from .. import _ext
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, ShapeError, check_last_dims
 from ..geometry import quaternion, so3
@@ -318,7 +318,7 @@ class ManifoldMap(nn.Module):
 
     def _native_plan(self, n: int, axes: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor,
                      active: list[int], dtype: torch.dtype) -> None:
-        """The compiled g⁻¹'s description of the branches (posenet_hybrid/_native/manifold.cpp):
+        """The compiled g⁻¹'s description of the branches (posenet_hybrid/_ext/manifold.cpp):
         one long ``plan`` (layout in the .cpp) and per-sensor float rows (ball-joint axes,
         ⊥ vector, limits, their centre), the same constants as the eager path's buffers."""
         entries = [s for ss in self._levels for s in ss]
@@ -353,13 +353,13 @@ class ManifoldMap(nn.Module):
         torch path stays the reference (and the differentiable one).
         """
         ts = [t for t in tensors if t is not None]
-        if not _native.enabled() or any(t.device.type != "cpu" for t in ts):
+        if not _ext.enabled() or any(t.device.type != "cpu" for t in ts):
             return None
         if torch.is_grad_enabled() and any(t.requires_grad for t in ts):
             return None
         if any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in ts):
             return None
-        return _native.load("manifold")
+        return _ext.load("manifold")
 
     def _const(self, name: str, value64: torch.Tensor, dtype: torch.dtype,
                persistent: bool = True) -> None:
@@ -467,7 +467,7 @@ class ManifoldMap(nn.Module):
         The products are evaluated on quaternion components, all sensors of a
         level in one batch (chains padded with identity rotations). Without autograd
         on the CPU the same formulas run as one compiled C++ op, one pass per particle
-        (``posenet_hybrid/_native/manifold.cpp``); this eager path stays the reference
+        (``posenet_hybrid/_ext/manifold.cpp``); this eager path stays the reference
         (tests/tracking/test_manifold_native.py) and the differentiable one.
 
         Args:

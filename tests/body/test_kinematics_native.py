@@ -1,15 +1,17 @@
-"""The compiled FK (posenet_hybrid/_native/kinematics.cpp) equals the eager torch reference.
+"""The compiled FK (posenet_hybrid/_ext/kinematics.cpp) equals the eager torch reference.
 
 Every public FK entry point is run twice on the same poses: compiled, and inside
-``_native.disabled()`` (the eager path that the other kinematics tests check against
+``_ext.disabled()`` (the eager path that the other kinematics tests check against
 pytorch_kinematics and an independent scipy loop). Gradients and ``torch.func``
 keep the eager path.
 """
 
+import contextlib
+
 import pytest
 import torch
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.body.skeleton import Dof, Skeleton
@@ -17,7 +19,7 @@ from posenet_hybrid.body.skeleton import Dof, Skeleton
 
 @pytest.fixture(scope="module", autouse=True)
 def ops():
-    ops = _native.load("kinematics")
+    ops = _ext.load("kinematics")
     if ops is None:
         pytest.skip("no C++ compiler for the compiled FK (the eager path is tested elsewhere)")
     return ops
@@ -58,7 +60,7 @@ def test_compiled_equals_eager(skeleton, dtype, tol):
     chain = KinematicChain(sk, dtype)
     x = poses(sk, 300, dtype)                            # > one parallel_for grain
     fast = outputs(chain, x)
-    with _native.disabled():
+    with _ext.disabled():
         ref = outputs(chain, x)
     for name, r in ref.items():
         assert fast[name].shape == r.shape and fast[name].dtype == r.dtype, name
@@ -77,7 +79,7 @@ def test_compiled_path_is_the_one_taken(monkeypatch):
     chain.state(x)
     chain.bone_frames_batch_last(x)
     assert len(calls) == 3
-    with _native.disabled():
+    with _ext.disabled():
         chain(x)
     x.requires_grad_(True)
     chain(x)
@@ -100,18 +102,23 @@ def test_gradients_and_torch_func_use_the_eager_path():
     J_auto = chain.pose_jacobian_autograd(xd, pts, bone, "jacfwd")
     J = chain.pose_jacobian(xd, pts, bone)
     torch.testing.assert_close(J, J_auto, atol=1e-10, rtol=1e-10)
-    with _native.disabled():
+    with _ext.disabled():
         J_eager = chain.pose_jacobian(xd, pts, bone)
     torch.testing.assert_close(J, J_eager, atol=1e-13, rtol=0)
 
 
-def test_environment_switch_turns_the_compiled_path_off(monkeypatch):
-    """POSENET_NATIVE=0: load() answers None and every caller runs the eager path."""
+@pytest.mark.parametrize("var", ["POSENET_HYBRID_EXT", "POSENET_NATIVE"])
+def test_environment_switch_turns_the_compiled_path_off(monkeypatch, var):
+    """POSENET_HYBRID_EXT=0 (or the deprecated POSENET_NATIVE=0), set after the op was
+    loaded: load() answers None and every caller runs the eager path."""
     chain = KinematicChain(thesis31(), torch.float64)
     x = poses(chain.skeleton, 3, torch.float64)
     fast = chain(x)
-    monkeypatch.setenv("POSENET_NATIVE", "0")
-    assert not _native.enabled() and _native.load("kinematics") is None
+    monkeypatch.setenv(var, "0")
+    monkeypatch.setattr(_ext, "_warned_deprecated", False)
+    with pytest.warns(DeprecationWarning) if var == "POSENET_NATIVE" else contextlib.nullcontext():
+        assert not _ext.enabled()
+    assert _ext.load("kinematics") is None and var in _ext.load_error("kinematics")
     calls = []
     monkeypatch.setattr(chain, "_native_fk", lambda *a, **k: calls.append(1))
     torch.testing.assert_close(chain(x), fast, atol=1e-13, rtol=0)

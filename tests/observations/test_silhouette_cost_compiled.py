@@ -28,9 +28,9 @@ def op():
     """The compiled op, built once. Where a C++ compiler exists it must build."""
     if shutil.which("c++") is None:
         pytest.skip("no C++ compiler: the compiled path cannot be built here")
-    fn = _ext.load("silhouette_cost")
-    assert fn is not None, f"the compiled op did not build: {_ext.load_error('silhouette_cost')}"
-    return fn
+    ops = _ext.load("silhouette_cost")
+    assert ops is not None, f"the compiled op did not build: {_ext.load_error('silhouette_cost')}"
+    return ops.silhouette_terms
 
 
 @pytest.fixture(scope="module")
@@ -183,9 +183,11 @@ def test_requires_grad_takes_the_eager_path(op, seq, body, monkeypatch):
 
 # --------------------------------------------------------------------------- fallback
 def test_build_failure_falls_back_to_eager_with_one_warning(seq, body, monkeypatch):
-    monkeypatch.setattr(_ext, "_loaded", {})
+    _ext.load("kinematics")              # the eager cost's FK kernel: loaded before the compiler goes
+    monkeypatch.setattr(_ext, "_loaded", {k: v for k, v in _ext._loaded.items()
+                                          if k != "silhouette_cost"})
     monkeypatch.setattr(_ext, "_errors", {})
-    monkeypatch.setattr(_ext, "_registered", lambda op_name: None)   # as in a fresh process
+    monkeypatch.setattr(_ext, "_registered", lambda name: None)      # as in a fresh process
     monkeypatch.setenv("CXX", "/nonexistent/c++")                    # no compiler
     with pytest.warns(PosenetWarning, match="compiled silhouette_cost unavailable"):
         assert _ext.load("silhouette_cost") is None

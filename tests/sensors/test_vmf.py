@@ -18,7 +18,7 @@ from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 from scipy.stats import vonmises_fisher  # needs scipy >= 1.11 (the project pins >= 1.12)
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.errors import ShapeError
 from posenet_hybrid.sensors import vmf
 from posenet_hybrid.sensors.vmf import VonMisesFisher
@@ -44,13 +44,13 @@ def _gen(seed):
 
 @pytest.fixture(params=["compiled", "eager"])
 def sampler(request):
-    """Run a sampling test on the compiled sampler (posenet_hybrid/_native/vmf.cpp, used for
-    one κ and one μ with p ≤ 4) and on the eager torch reference (``_native.disabled()``)."""
+    """Run a sampling test on the compiled sampler (posenet_hybrid/_ext/vmf.cpp, used for
+    one κ and one μ with p ≤ 4) and on the eager torch reference (``_ext.disabled()``)."""
     if request.param == "eager":
-        with _native.disabled():
+        with _ext.disabled():
             yield "eager"
         return
-    if _native.load("vmf") is None:
+    if _ext.load("vmf") is None:
         pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
     yield "compiled"
 
@@ -218,11 +218,11 @@ def test_cosine_matches_the_exact_marginal(p, kappa):
 def test_compiled_and_eager_samplers_agree():
     """Both paths draw the same distribution: KS between them and the mean resultant length
     within 5 standard errors of each other (the spread measured from the samples)."""
-    if _native.load("vmf") is None:
+    if _ext.load("vmf") is None:
         pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
     mu = torch.tensor([0.5, -0.5, 0.5, 0.5], dtype=torch.float64)
     fast = VonMisesFisher(mu, 1000.0).sample(40000, generator=_gen(31)).numpy()
-    with _native.disabled():
+    with _ext.disabled():
         ref = VonMisesFisher(mu, 1000.0).sample(40000, generator=_gen(31)).numpy()
     m = mu.numpy()
     assert stats.ks_2samp(_angle_to(fast, m), _angle_to(ref, m)).pvalue > 1e-3
@@ -237,7 +237,7 @@ def test_compiled_and_eager_samplers_agree():
 def test_compiled_sampler_keeps_subnormals():
     """The sampler is built with -ffast-math at compile time only: loading it must not switch on
     flush-to-zero / denormals-are-zero for the process (crtfastmath)."""
-    if _native.load("vmf") is None:
+    if _ext.load("vmf") is None:
         pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
     VonMisesFisher(torch.tensor([1.0, 0.0, 0.0, 0.0]), 10.0).sample(10, generator=_gen(0))
     assert (torch.tensor([1e-310], dtype=torch.float64) * 1.0).item() > 0

@@ -1,6 +1,6 @@
-"""The compiled g⁻¹ (posenet_hybrid/_native/manifold.cpp) equals the eager torch reference.
+"""The compiled g⁻¹ (posenet_hybrid/_ext/manifold.cpp) equals the eager torch reference.
 
-Same inputs through both paths (the eager one inside ``_native.disabled()``, which the
+Same inputs through both paths (the eager one inside ``_ext.disabled()``, which the
 other manifold tests check against sensor orientations by forward kinematics): several
 rigs (root passive or active), sensor offsets, with and without a reference and joint
 limits, float64 and float32; and sample_manifold's particles reach their (perturbed)
@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from posenet_hybrid import _native
+from posenet_hybrid import _ext
 from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.sensors.imu import IMURig
 from posenet_hybrid.tracking.manifold import ManifoldMap
@@ -21,7 +21,7 @@ F64 = torch.float64
 
 @pytest.fixture(scope="module", autouse=True)
 def ops():
-    ops = _native.load("manifold")
+    ops = _ext.load("manifold")
     if ops is None:
         pytest.skip("no C++ compiler for the compiled g⁻¹ (the eager path is tested elsewhere)")
     return ops
@@ -49,7 +49,7 @@ RIGS = [
 
 def both(mm, *args, **kw):
     fast = mm.g_inv(*args, return_valid=True, **kw)
-    with _native.disabled():
+    with _ext.disabled():
         ref = mm.g_inv(*args, return_valid=True, **kw)
     return fast, ref
 
@@ -90,7 +90,7 @@ def test_compiled_equals_eager_float32_and_broadcast():
     qm = torch.from_numpy(Rotation.from_quat(q.double().numpy()[:, [1, 2, 3, 0]]).as_matrix()).float()
     out = mm.g_inv(xa[:6].reshape(2, 3, -1), qm)
     assert out.shape == (2, 3, sk.pose_dim)
-    with _native.disabled():
+    with _ext.disabled():
         ref = mm.g_inv(xa[:6].reshape(2, 3, -1), qm)
     torch.testing.assert_close(out, ref, atol=1e-4, rtol=0)
 
