@@ -19,5 +19,6 @@ hybrid:
   sensor_ratio: 4.0       # loss: E_sens > max(sensor_floor, sensor_ratio x level)
   sensor_floor: 0.005
   max_root_speed: 4.0     # loss: root faster than this (m/s)
+  fallback_rate: 0.5      # more losses than this in the last `window` frames: the full search (P) tracks alone
   seed: 0
 # lht: and ikst: sections may set the trackers inside (configs/lht.yaml, configs/ikst.yaml fields)

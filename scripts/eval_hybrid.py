@@ -51,7 +51,7 @@ def table(summary: dict) -> str:
     if suite == "indoor":
         head += " | " + " | ".join(f"{LABELS[t]} τ45 %" for t in trackers)
     head += " | " + " | ".join(f"{LABELS[t]} fps" for t in trackers)
-    head += " | hybrid losses / recovered |"
+    head += " | hybrid losses / recovered (fallback) |"
     n_cols = head.count("|") - 1
     rows = [head, "|" + "---|" * 2 + "---:|" * (n_cols - 2)]
     for name, per in summary["sequences"].items():
@@ -63,7 +63,9 @@ def table(summary: dict) -> str:
             cells += [_cell(m[t].get("tau45_percent")) for t in trackers]
         cells += [_cell(m[t].get("fps"), "{:.2f}") for t in trackers]
         h = m.get("hybrid", {}).get("hybrid")
-        cells.append("–" if h is None else f"{h.get('losses', 0)} / {h.get('recovered', 0)}")
+        fb = None if h is None else h.get("fallback_frame")
+        cells.append("–" if h is None else f"{h.get('losses', 0)} / {h.get('recovered', 0)}"
+                     + ("" if fb is None else f", P alone from frame {fb}"))
         rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows)
 

@@ -23,6 +23,12 @@ particles stay coarse. :class:`HybridTracker` runs them together, in one of two 
     of Eq. 5.36) and ``E_sens`` of Eq. 4.10, both in [0, 1]. A recovery that finds nothing
     better keeps the local estimate and flags the frame.
 
+    **Fallback**: when the detector has fired in more than ``fallback_rate`` of the last
+    ``window`` frames (counted from ``window / 2`` frames on), the local tracker does not hold this recording (noisy outdoor masks, a
+    body it cannot follow): from then on the sequence is tracked by the search alone with the
+    full settings of ``ikst:`` (P: 200 × 15, the weighted-mean estimate of Eq. 5.39), whose
+    particles start around the current estimate (event ``"fallback"``).
+
 ``"global"``
     Every frame an IK-sampling step with few particles (e.g. 50 × 5), whose best particles
     and estimate are refined locally; the winner by ``E_J``: a cheaper and more precise P.
@@ -81,6 +87,9 @@ class HybridConfig(YAMLSettings):
         matched_min: loss when the matched fraction falls below this, whatever the level.
         sensor_ratio, sensor_floor: loss when ``E_sens`` > max(floor, ratio × its level).
         max_root_speed: loss when the root moves faster than this (m/s) between frames.
+        fallback_rate: in ``"local"`` mode, track with the full search alone (the ``ikst``
+            settings) once more than this fraction of the last ``window`` frames were losses;
+            1 never falls back.
         seed: seeds the particle search.
     """
 
@@ -104,6 +113,7 @@ class HybridConfig(YAMLSettings):
     sensor_ratio: float = 4.0
     sensor_floor: float = 0.005
     max_root_speed: float = 4.0
+    fallback_rate: float = 0.5
     seed: int = 0
 
     def __post_init__(self):
@@ -113,6 +123,8 @@ class HybridConfig(YAMLSettings):
             raise ConfigError("need particles ≥ 2, layers ≥ 1, refine ≥ 0")
         if self.window < 1 or self.warmup < 0 or self.max_root_speed <= 0:
             raise ConfigError("need window ≥ 1, warmup ≥ 0, max_root_speed > 0")
+        if not 0 < self.fallback_rate <= 1:
+            raise ConfigError(f"fallback_rate must be in (0, 1], got {self.fallback_rate}")
 
 
 def hybrid_settings(config=None, overrides=()) -> dict:
@@ -274,10 +286,14 @@ class HybridTracker:
                        seed=self.cfg.seed, method=search_method(body.skeleton, imu_rig if lcfg.use_sensors
                                                                 else None))
         self.search = IKSamplingTracker(body, cameras, imu_rig if lcfg.use_sensors else None, icfg)
+        # the fallback: the search with the full ikst settings (P), its own particle set
+        self.full = IKSamplingTracker(body, cameras, imu_rig if lcfg.use_sensors else None,
+                                      replace(ikst or IKSTConfig(), method=icfg.method))
         self.chain = self.local.chain
         self.skeleton = self.local.skeleton
         self.detector: LossDetector | None = None
-        self.counts = {"losses": 0, "recovered": 0, "kept_local": 0}
+        self.counts = {"losses": 0, "recovered": 0, "kept_local": 0, "fallback_frame": None}
+        self.recent: deque[bool] = deque(maxlen=self.cfg.window)
 
     # ------------------------------------------------------------------ energies
     def joint_energy(self, x: torch.Tensor, R_meas, ok) -> torch.Tensor:
@@ -310,12 +326,16 @@ class HybridTracker:
             raise ShapeError(f"the hybrid tracker takes one start pose (D,), got {x.shape[0]} hypotheses")
         self.local.reset(sequence, x)
         if sequence.imu is None and self.search.cfg.method != "video-global":  # video only: G
-            s = self.search
-            self.search = IKSamplingTracker(s.body, s.cameras, None, replace(s.cfg, method="video-global"))
+            for name in ("search", "full"):
+                s = getattr(self, name)
+                setattr(self, name, IKSamplingTracker(s.body, s.cameras, None,
+                                                      replace(s.cfg, method="video-global")))
         self.search.reset(sequence, x)
+        self._sequence = sequence
         self.detector = LossDetector(self.cfg, sequence.fps)
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
-        self.counts = {"losses": 0, "recovered": 0, "kept_local": 0}
+        self.counts = {"losses": 0, "recovered": 0, "kept_local": 0, "fallback_frame": None}
+        self.recent = deque(maxlen=self.cfg.window)
 
     def step(self, t: int, obs) -> Step:
         """Frame ``t``: see the module docstring for the two modes."""
@@ -326,9 +346,15 @@ class HybridTracker:
         x_prev = self.local.x[0].clone()
         if self.cfg.mode == "global":
             return self._global_step(t, obs)
+        if self.counts["fallback_frame"] is not None:
+            return self._fallback_step(t, obs)
         st = self.local.step(t, obs)
         sig = self.signals(x_prev)
         why = self.detector.check(sig)
+        self.recent.append(bool(why))
+        if (len(self.recent) >= max(1, self.cfg.window // 2) and self.cfg.fallback_rate < 1
+                and sum(self.recent) > self.cfg.fallback_rate * len(self.recent)):
+            return self._start_fallback(t, obs, x_prev, st, why)
         if not why:
             self.detector.accept(sig)
             self.search.history.append(self.local.x[0].clone())
@@ -351,6 +377,31 @@ class HybridTracker:
             events["recovery"] = "kept local"
         return Step(self.local.x.clone(), E, k, c, flagged=not won, events=events)
 
+    def _start_fallback(self, t: int, obs, x_prev: torch.Tensor, st: Step, why: list) -> Step:
+        """Hand the sequence to the full search (P): its particles around the last estimate, its
+        history the estimates so far, the sensor offsets of the local tracker."""
+        self.counts["fallback_frame"] = t
+        self.counts["losses"] += 1
+        full = self.full
+        full.reset(self._sequence, x_prev[None])  # the silhouette cost, the generator
+        full.particles = x_prev[None] + full.cfg.spread * torch.randn(
+            full.cfg.n_particles, self.skeleton.pose_dim, generator=full.gen, dtype=torch.float64)
+        full.history = list(self.search.history)
+        self._sync_offsets(self.local, full)
+        out = self._fallback_step(t, obs)
+        out.events = {**st.events, **out.events, "loss": why,
+                      "fallback": f"more than {self.cfg.fallback_rate:.0%} of the last "
+                                  f"{self.cfg.window} frames lost: the full search (P) tracks alone"}
+        return out
+
+    def _fallback_step(self, t: int, obs) -> Step:
+        """A frame of the full search alone; the local tracker and the recovery search follow."""
+        st = self.full.step(t, obs)
+        self.local.x = st.poses.reshape(1, -1).to(torch.float64).clone()
+        self.search.history.append(self.local.x[0].clone())
+        self._sync_offsets(self.full, self.local)
+        return st
+
     def _recovery_cloud(self, x_local: torch.Tensor) -> torch.Tensor:
         """``(N, D)`` particles for the search: half around the last estimate (the annealer
         drifts them to the prediction), half around the local estimate minus that drift (so
@@ -371,11 +422,12 @@ class HybridTracker:
         """``dst`` takes the sensor offsets (Eq. 4.9) of ``src`` (the manifold map rebuilt)."""
         if src.R_BS is None:
             return
-        changed = dst.R_BS is None or not torch.equal(dst.offset_known, src.offset_known)
+        changed = (dst.R_BS is None or not torch.equal(dst.offset_known, src.offset_known)
+                   or not torch.equal(dst.R_BS, src.R_BS))
         dst.R_BS, dst.offset_known = src.R_BS.clone(), src.offset_known.clone()
         dst.offset_frame = list(src.offset_frame)
-        if changed and dst is self.search:
-            self.search.strategy.prepare(self.search)
+        if changed and isinstance(dst, IKSamplingTracker):
+            dst.strategy.prepare(dst)
 
     def _search_and_refine(self, t, obs, x_local: torch.Tensor | None, cloud: torch.Tensor | None):
         """The IK-sampling search of frame ``t`` (from ``cloud (N, D)``, or the search's own

@@ -75,7 +75,8 @@ def test_detector_absolute_limits_and_window():
 
 
 @pytest.mark.parametrize("bad", [{"mode": "both"}, {"particles": 1}, {"window": 0},
-                                 {"max_root_speed": 0.0}, {"refine": -1}])
+                                 {"max_root_speed": 0.0}, {"refine": -1}, {"fallback_rate": 0.0},
+                                 {"fallback_rate": 1.5}])
 def test_config_errors(bad):
     with pytest.raises(ConfigError):
         HybridConfig(**bad)
@@ -126,7 +127,7 @@ def test_without_a_loss_it_is_the_local_tracker(indoor):
     ref = LocalHybridTracker(indoor.body(), indoor.cameras, indoor.rig,
                              LHTConfig(**FAST["lht"])).track(indoor, progress=False)
     torch.testing.assert_close(res.poses, ref.poses, rtol=0, atol=0)
-    assert res.info["hybrid"] == {"losses": 0, "recovered": 0, "kept_local": 0}
+    assert res.info["hybrid"] == {"losses": 0, "recovered": 0, "kept_local": 0, "fallback_frame": None}
     assert res.info["events"] == {}
 
 
@@ -218,6 +219,26 @@ def test_global_mode_and_video_only(outdoor):
     t = make_hybrid(outdoor, _fast(energy_max=-1.0))
     r2 = t.track(plain, progress=False)
     assert t.search.cfg.method == "video-global" and bool(torch.isfinite(r2.poses).all())
+
+
+def test_falls_back_to_the_full_search_when_the_local_tracker_keeps_losing(outdoor):
+    """Every frame lost (window 4: decided from 2 frames on): from frame 2 on the full search
+    (the ikst settings, here 10 × 2) tracks alone, its particles around the estimate."""
+    cfg = {**_fast(energy_max=-1.0, window=4), "ikst": {"samples": 100, "n_particles": 10, "n_layers": 2}}
+    t = make_hybrid(outdoor, cfg)
+    res = t.track(outdoor, progress=False)
+    ev = res.info["events"]
+    assert t.counts["fallback_frame"] == 2 and "fallback" in ev["2"] and ev["2"]["loss"]
+    assert [k for k, e in ev.items() if "fallback" in e] == ["2"] and "recovery" in ev["1"]
+    assert t.full.cfg.n_particles == 10 and len(t.full.history) == outdoor.n_frames
+    torch.testing.assert_close(t.full.history[-1], res.poses[-1], rtol=0, atol=0)
+    # the full search samples with the offsets of frame 0 (Eq. 4.9), not with those its reset
+    # estimated from the frame-0 IMU samples and the pose of the fallback frame
+    torch.testing.assert_close(t.full.manifold.R_BS, t.local.R_BS, rtol=0, atol=1e-12)
+    assert bool(torch.isfinite(res.poses).all()) and not res.flagged.any()
+    never = make_hybrid(outdoor, {**cfg, "hybrid": {**cfg["hybrid"], "fallback_rate": 1.0}})
+    never.track(outdoor, frames=3, progress=False)
+    assert never.counts["fallback_frame"] is None and never.counts["losses"] == 2
 
 
 def test_one_start_pose_only(indoor):
