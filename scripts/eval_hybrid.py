@@ -67,7 +67,27 @@ def table(summary: dict) -> str:
         cells.append("–" if h is None else f"{h.get('losses', 0)} / {h.get('recovered', 0)}"
                      + ("" if fb is None else f", P alone from frame {fb}"))
         rows.append("| " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+    if len(summary["sequences"]) > 1:  # the mean over the sequences
+        def avg(t, key):
+            v = [per["metrics"][t][key] for per in summary["sequences"].values()
+                 if t in per["metrics"] and per["metrics"][t].get(key) is not None]
+            return sum(v) / len(v) if len(v) == len(summary["sequences"]) else None
+
+        cells = ["**average**", ""]
+        cells += [_cell(avg(t, "headline_deg")) for t in trackers]
+        cells += [_cell(avg(t, "mpjpe_mm"), "{:.0f}") for t in trackers]
+        if suite == "indoor":
+            cells += [_cell(avg(t, "tau45_percent")) for t in trackers]
+        cells += [_cell(avg(t, "fps"), "{:.2f}") for t in trackers]
+        rows.append("| " + " | ".join(cells + [""]) + " |")
+    notes = []
+    for name, per in summary["sequences"].items():
+        m = per["metrics"]
+        if "hybrid" in m and "lht" in m and m["hybrid"].get("median_ms_without_loss") and m["lht"].get("median_ms"):
+            notes.append(f"{name}: median time per frame without a loss, hybrid "
+                         f"{m['hybrid']['median_ms_without_loss']:.0f} ms vs LS {m['lht']['median_ms']:.0f} ms "
+                         "(same process)")
+    return "\n".join(rows) + ("\n\n" + "; ".join(notes) + "." if notes else "")
 
 
 def run(args) -> dict:
@@ -96,9 +116,13 @@ def run(args) -> dict:
             m = {k: r.metrics.get(k) for k in ("mean_deg", "tau45_percent", "mpjpe_mm", "fps",
                                                 "validation_mean_deg")}
             m["headline"], m["headline_deg"] = headline_error(r.metrics)
+            secs = r.result.seconds[1:]
+            m["median_ms"] = 1000 * float(secs.median()) if secs.numel() else None
             if t == "hybrid":
                 m["hybrid"] = r.result.info.get("hybrid", {})
                 m["loss_frames"] = sorted(int(k) for k, e in r.result.info["events"].items() if "loss" in e)
+                quiet = [i - 1 for i in range(1, len(r.result.seconds)) if str(i) not in r.result.info["events"]]
+                m["median_ms_without_loss"] = 1000 * float(secs[quiet].median()) if quiet else None
             per[t] = m
         summary["sequences"][seq.name] = {"file": str(path), "frames": seq.n_frames, "metrics": per}
     return summary
