@@ -27,7 +27,9 @@ particles stay coarse. :class:`HybridTracker` runs them together, in one of two 
     ``window`` frames (counted from ``window / 2`` frames on), the local tracker does not hold this recording (noisy outdoor masks, a
     body it cannot follow): from then on the sequence is tracked by the search alone with the
     full settings of ``ikst:`` (P: 200 × 15, the weighted-mean estimate of Eq. 5.39), whose
-    particles start around the current estimate (event ``"fallback"``).
+    particles start around the current estimate (event ``"fallback"``). Only where P runs (an
+    IMU rig with the manifold map): its full-space stand-in GS loses the body itself (indoor
+    jump, 400 frames: 10.0° with a fallback to GS at frame 175, 5.0° without).
 
 ``"global"``
     Every frame an IK-sampling step with few particles (e.g. 50 × 5), whose best particles
@@ -87,9 +89,9 @@ class HybridConfig(YAMLSettings):
         matched_min: loss when the matched fraction falls below this, whatever the level.
         sensor_ratio, sensor_floor: loss when ``E_sens`` > max(floor, ratio × its level).
         max_root_speed: loss when the root moves faster than this (m/s) between frames.
-        fallback_rate: in ``"local"`` mode, track with the full search alone (the ``ikst``
-            settings) once more than this fraction of the last ``window`` frames were losses;
-            1 never falls back.
+        fallback_rate: in ``"local"`` mode, track with the full search alone (P with the ``ikst``
+            settings; never GS or G) once more than this fraction of the last ``window`` frames
+            were losses; 1 never falls back.
         seed: seeds the particle search.
     """
 
@@ -352,7 +354,8 @@ class HybridTracker:
         sig = self.signals(x_prev)
         why = self.detector.check(sig)
         self.recent.append(bool(why))
-        if (len(self.recent) >= max(1, self.cfg.window // 2) and self.cfg.fallback_rate < 1
+        if (self.full.cfg.method == "ikst" and self.cfg.fallback_rate < 1
+                and len(self.recent) >= max(1, self.cfg.window // 2)
                 and sum(self.recent) > self.cfg.fallback_rate * len(self.recent)):
             return self._start_fallback(t, obs, x_prev, st, why)
         if not why:

@@ -241,6 +241,15 @@ def test_falls_back_to_the_full_search_when_the_local_tracker_keeps_losing(outdo
     assert never.counts["fallback_frame"] is None and never.counts["losses"] == 2
 
 
+def test_no_fallback_without_the_manifold_search(indoor):
+    """Indoors (no manifold map) the full search would be GS, which loses the body itself."""
+    cfg = {**_fast(energy_max=-1.0, window=2), "ikst": {"samples": 100, "n_particles": 10, "n_layers": 2}}
+    t = make_hybrid(indoor, cfg)
+    t.track(indoor, progress=False)
+    assert t.full.cfg.method == "global-sensor-cost" and t.counts["fallback_frame"] is None
+    assert t.counts["losses"] == indoor.n_frames - 1
+
+
 def test_one_start_pose_only(indoor):
     with pytest.raises(ShapeError):
         make_hybrid(indoor, FAST).track(indoor, x0=indoor.start_pose.expand(2, -1), progress=False)
