@@ -84,7 +84,7 @@ def table(summary: dict) -> str:
     for name, per in summary["sequences"].items():
         m = per["metrics"]
         if "hybrid" in m and "lht" in m and m["hybrid"].get("median_ms_without_loss") and m["lht"].get("median_ms"):
-            notes.append(f"{name}: median time per frame without a loss, hybrid "
+            notes.append(f"{name}: median time per frame without a loss (before any fallback), hybrid "
                          f"{m['hybrid']['median_ms_without_loss']:.0f} ms vs LS {m['lht']['median_ms']:.0f} ms "
                          "(same process)")
     return "\n".join(rows) + ("\n\n" + "; ".join(notes) + "." if notes else "")
@@ -121,7 +121,8 @@ def run(args) -> dict:
             if t == "hybrid":
                 m["hybrid"] = r.result.info.get("hybrid", {})
                 m["loss_frames"] = sorted(int(k) for k, e in r.result.info["events"].items() if "loss" in e)
-                quiet = [i - 1 for i in range(1, len(r.result.seconds)) if str(i) not in r.result.info["events"]]
+                end = m["hybrid"].get("fallback_frame") or len(r.result.seconds)  # P alone after it
+                quiet = [i - 1 for i in range(1, end) if str(i) not in r.result.info["events"]]
                 m["median_ms_without_loss"] = 1000 * float(secs[quiet].median()) if quiet else None
             per[t] = m
         summary["sequences"][seq.name] = {"file": str(path), "frames": seq.n_frames, "metrics": per}
