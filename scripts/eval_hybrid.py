@@ -83,7 +83,8 @@ def table(summary: dict) -> str:
     notes = []
     for name, per in summary["sequences"].items():
         m = per["metrics"]
-        if "hybrid" in m and "lht" in m and m["hybrid"].get("median_ms_without_loss") and m["lht"].get("median_ms"):
+        if ("hybrid" in m and "lht" in m and m["hybrid"].get("median_ms_without_loss")
+                and m["lht"].get("median_ms") and m["hybrid"].get("run") == m["lht"].get("run")):
             notes.append(f"{name}: median time per frame without a loss (before any fallback), hybrid "
                          f"{m['hybrid']['median_ms_without_loss']:.0f} ms vs LS {m['lht']['median_ms']:.0f} ms "
                          "(same process)")
@@ -154,7 +155,7 @@ def main(argv=None):
         for p in parts:
             for name, per in p["sequences"].items():
                 got = summary["sequences"].setdefault(name, {**per, "metrics": {}})
-                got["metrics"].update(per["metrics"])
+                got["metrics"].update({t: {**m, "run": p["command"]} for t, m in per["metrics"].items()})
             summary["files"] += [f for f in p["files"] if f not in summary["files"]]
             summary["commands"].append(p["command"])
     else:

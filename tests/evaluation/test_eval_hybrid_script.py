@@ -24,8 +24,9 @@ def test_collect_merges_trackers_and_sequences(tmp_path):
     a = _run(tmp_path / "a", "jump", {"lht": _m(15.0, 110, 0.5, median_ms=200.0)})
     b = _run(tmp_path / "b", "jump", {"hybrid": _m(5.0, 43, 0.3, median_ms_without_loss=210.0,
                                                    hybrid={"losses": 9, "recovered": 8})})
-    c = _run(tmp_path / "c", "ball", {"lht": _m(7.0, 50, 0.6), "hybrid": _m(3.0, 30, 0.4,
-                                                                             hybrid={"losses": 0})})
+    c = _run(tmp_path / "c", "ball", {"lht": _m(7.0, 50, 0.6, median_ms=300.0),
+                                      "hybrid": _m(3.0, 30, 0.4, median_ms_without_loss=310.0,
+                                                   hybrid={"losses": 0})})
     out = subprocess.run([sys.executable, "scripts/eval_hybrid.py", "--collect", str(a), str(b), str(c)],
                          cwd=ROOT, capture_output=True, text=True, check=True).stdout
     rows = {line.split("|")[1].strip(): [x.strip() for x in line.split("|")[2:-1]]
@@ -34,7 +35,9 @@ def test_collect_merges_trackers_and_sequences(tmp_path):
     assert rows["jump"][:5] == ["400", "15.0", "5.0", "110", "43"] and rows["jump"][-1] == "9 / 8"
     assert rows["ball"][1:3] == ["7.0", "3.0"]
     assert rows["**average**"][1:5] == ["11.0", "4.0", "80", "36"]  # the mean of the two sequences
-    assert "hybrid 210 ms vs LS 200 ms" in out and "`cmd a`; `cmd b`; `cmd c`" in out
+    # frame times are compared only within one run (c), not across runs (a, b)
+    assert "hybrid 310 ms vs LS 300 ms" in out and "210 ms" not in out
+    assert "`cmd a`; `cmd b`; `cmd c`" in out
     d = _run(tmp_path / "d", "walk", {"ikst": _m(9.0, 70, 1.0)}, suite="outdoor")
     bad = subprocess.run([sys.executable, "scripts/eval_hybrid.py", "--collect", str(a), str(d)],
                          cwd=ROOT, capture_output=True, text=True)
