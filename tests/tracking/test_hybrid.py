@@ -105,7 +105,7 @@ def test_settings_precedence_and_prefixes(tmp_path):
 
 def test_make_hybrid_reads_every_form(indoor, tmp_path):
     t = make_hybrid(indoor, _fast(seed=3))
-    assert t.cfg.seed == 3 and t.local.cfg.per_camera == 30 and t.search.cfg.n_particles == 8
+    assert t.cfg.seed == 3 and t.local.cfg.per_camera == 20 and t.search.cfg.n_particles == 8
     assert make_hybrid(indoor, {"particles": 9}).search.cfg.n_particles == 9  # a flat dict
     with pytest.raises(ConfigError):
         make_hybrid(indoor, 3)
