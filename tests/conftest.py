@@ -9,6 +9,25 @@ from pathlib import Path
 import pytest
 
 
+def _compiled_op(name: str):
+    """The compiled kernel ``name`` of ``posenet_hybrid._ext``, built once: a skip (with the
+    reason) only where no C++ compiler exists; where one exists the kernel must build."""
+    from posenet_hybrid import _ext
+
+    if shutil.which("c++") is None and shutil.which("g++") is None:
+        pytest.skip(f"no C++ compiler: the compiled {name} kernel cannot be built here "
+                    "(the eager path is tested)")
+    ops = _ext.load(name)
+    assert ops is not None, f"the compiled {name} kernel did not build: {_ext.load_error(name)}"
+    return ops
+
+
+@pytest.fixture(scope="session")
+def compiled_op():
+    """``compiled_op(name)``: the kernel ``name`` (:func:`_compiled_op`)."""
+    return _compiled_op
+
+
 @pytest.fixture(scope="session")
 def mocap() -> Path:
     """The shared real mocap folder from ``POSENET_MOCAP_DIR``; the test is skipped without it."""

@@ -18,11 +18,8 @@ from posenet_hybrid.body.skeleton import Dof, Skeleton
 
 
 @pytest.fixture(scope="module", autouse=True)
-def ops():
-    ops = _ext.load("kinematics")
-    if ops is None:
-        pytest.skip("no C++ compiler for the compiled FK (the eager path is tested elsewhere)")
-    return ops
+def ops(compiled_op):
+    return compiled_op("kinematics")
 
 
 def generic_skeleton():

@@ -7,7 +7,6 @@ The first test to need the op builds it (~30-60 s once per machine, then cached 
 
 from __future__ import annotations
 
-import shutil
 import warnings
 
 import pytest
@@ -24,13 +23,9 @@ from posenet_hybrid.observations.likelihoods import SilhouetteCost
 
 
 @pytest.fixture(scope="module")
-def op():
+def op(compiled_op):
     """The compiled op, built once. Where a C++ compiler exists it must build."""
-    if shutil.which("c++") is None:
-        pytest.skip("no C++ compiler: the compiled path cannot be built here")
-    ops = _ext.load("silhouette_cost")
-    assert ops is not None, f"the compiled op did not build: {_ext.load_error('silhouette_cost')}"
-    return ops.silhouette_terms
+    return compiled_op("silhouette_cost").silhouette_terms
 
 
 @pytest.fixture(scope="module")

@@ -43,15 +43,14 @@ def _gen(seed):
 
 
 @pytest.fixture(params=["compiled", "eager"])
-def sampler(request):
+def sampler(request, compiled_op):
     """Run a sampling test on the compiled sampler (posenet_hybrid/_ext/vmf.cpp, used for
     one κ and one μ with p ≤ 4) and on the eager torch reference (``_ext.disabled()``)."""
     if request.param == "eager":
         with _ext.disabled():
             yield "eager"
         return
-    if _ext.load("vmf") is None:
-        pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
+    compiled_op("vmf")
     yield "compiled"
 
 

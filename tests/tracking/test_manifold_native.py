@@ -20,11 +20,8 @@ F64 = torch.float64
 
 
 @pytest.fixture(scope="module", autouse=True)
-def ops():
-    ops = _ext.load("manifold")
-    if ops is None:
-        pytest.skip("no C++ compiler for the compiled g⁻¹ (the eager path is tested elsewhere)")
-    return ops
+def ops(compiled_op):
+    return compiled_op("manifold")
 
 
 def random_poses(skel, n, seed, root=1.0):
