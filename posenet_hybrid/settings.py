@@ -21,7 +21,7 @@ from typing import ClassVar
 
 from .errors import ConfigError
 
-__all__ = ["YAMLSettings", "resolve", "parse_overrides", "type_ok"]
+__all__ = ["YAMLSettings", "resolve", "parse_overrides", "read_settings_file", "type_ok"]
 
 
 def type_ok(value, tp) -> bool:
@@ -53,6 +53,20 @@ def type_ok(value, tp) -> bool:
     if tp is str or tp is Path:
         return isinstance(value, str)
     return True
+
+
+def read_settings_file(path: str | Path):
+    """The parsed YAML of a settings file (``{}`` for an empty one); an unreadable file or
+    malformed YAML is a :class:`ConfigError` naming the file."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the settings file ({e})") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    return {} if data is None else data
 
 
 def _type_name(tp) -> str:
@@ -135,15 +149,7 @@ class YAMLSettings:
     def read_yaml(cls, path: str | Path) -> dict:
         """The checked ``SECTION`` of a YAML file (or the whole file when it has no such key):
         the fields the file overrides, not yet applied to the defaults."""
-        import yaml
-
-        try:
-            data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError) as e:
-            raise ConfigError(f"{path}: cannot read the settings file ({e})") from None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML ({e})") from None
-        data = {} if data is None else data
+        data = read_settings_file(path)
         if isinstance(data, dict) and cls.SECTION and cls.SECTION in data:
             data = data[cls.SECTION]
             data = {} if data is None else data

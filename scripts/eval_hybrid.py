@@ -85,8 +85,9 @@ def table(summary: dict) -> str:
         m = per["metrics"]
         if ("hybrid" in m and "lht" in m and m["hybrid"].get("median_ms_without_loss")
                 and m["lht"].get("median_ms") and m["hybrid"].get("run") == m["lht"].get("run")):
+            h_ms, ls_ms = m["hybrid"]["median_ms_without_loss"], m["lht"]["median_ms"]
             notes.append(f"{name}: median time per frame without a loss (before any fallback), hybrid "
-                         f"{m['hybrid']['median_ms_without_loss']:.0f} ms vs LS {m['lht']['median_ms']:.0f} ms "
+                         f"{h_ms:.0f} ms vs LS {ls_ms:.0f} ms "
                          "(same process)")
     return "\n".join(rows) + ("\n\n" + "; ".join(notes) + "." if notes else "")
 
@@ -171,16 +172,19 @@ def main(argv=None):
         summary["commands"] = [summary["command"]]
         (args.out / "summary.json").write_text(json.dumps(summary, indent=1))
     suite = summary["suite"]
+    error = ("tracking-sensor d_ang (Eq. 4.29)" if suite == "indoor"
+             else "validation-sensor d_quat (Eq. 5.40)")
     md = ("Command(s): " + "; ".join(f"`{c}`" for c in summary["commands"]) + "\n\n"
           f"{suite.capitalize()} suite v1 (BENCHMARK.md), every tracker with the CLI defaults, started "
-          f"from the true first frame; {'tracking-sensor d_ang (Eq. 4.29)' if suite == 'indoor' else 'validation-sensor d_quat (Eq. 5.40)'} "
+          f"from the true first frame; {error} "
           "and MPJPE against the noise-free truth; fps on the shared 2-core CPU, 1 torch thread. "
           f"{THESIS[suite]}.\n\n" + table(summary) + "\n")
     if args.out and not args.collect:
         (args.out / "summary.md").write_text(md)
     print(md)
     if args.write:
-        update_benchmarks_section(args.write, f"Local + global tracking (hybrid), {suite} suite, long sequences",
+        update_benchmarks_section(args.write,
+                                  f"Local + global tracking (hybrid), {suite} suite, long sequences",
                                   md, record_machine=False)
 
 

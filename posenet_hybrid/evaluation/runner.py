@@ -134,14 +134,14 @@ class Experiment:
         fmt = lambda v, p=1: "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{p}f}"
         for r in self.runs:
             m = r.metrics
-            lines.append(f"| {r.sequence.name} | {_label(r.tracker)} | {m['frames']} | {fmt(r.error)} | "
-                         f"{fmt(m.get('mpjpe_mm'))} | {fmt(m.get('tau45_percent'))} | "
+            lines.append(f"| {r.sequence.name} | {tracker_label(r.tracker)} | {m['frames']} | "
+                         f"{fmt(r.error)} | {fmt(m.get('mpjpe_mm'))} | {fmt(m.get('tau45_percent'))} | "
                          f"{fmt(m.get('fps'), 2)} |")
         if average and len(self.sequences) > 1:
             for t in self.trackers:
                 err = [r.error for r in self.runs if r.tracker == t]
                 avg = lambda k, p=1, t=t: fmt(self.average(t, k), p)
-                lines.append(f"| **average** | {_label(t)} | | {fmt(sum(err) / len(err))} | "
+                lines.append(f"| **average** | {tracker_label(t)} | | {fmt(sum(err) / len(err))} | "
                              f"{avg('mpjpe_mm')} | {avg('tau45_percent')} | {avg('fps', 2)} |")
         return "\n".join(lines)
 
@@ -197,10 +197,6 @@ class Experiment:
         p = out / "summary.json"
         p.write_text(json.dumps(_finite(self.summary()), indent=1) + "\n")
         return p
-
-
-def _label(tracker: str) -> str:
-    return tracker_label(tracker)
 
 
 def _finite(x):

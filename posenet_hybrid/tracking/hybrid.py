@@ -24,16 +24,13 @@ particles stay coarse. :class:`HybridTracker` runs them together, in one of two 
     better keeps the local estimate and flags the frame.
 
     **Fallback**: when the detector has fired in more than ``fallback_rate`` of the last
-    ``window`` frames (counted from ``window / 2`` frames on), the local tracker does not hold this recording (noisy outdoor masks, a
-    body it cannot follow): from then on the sequence is tracked by the search alone with the
-    full settings of ``ikst:`` (P: 200 × 15, the weighted-mean estimate of Eq. 5.39), whose
-    particles start around the current estimate (event ``"fallback"``). Only where P runs (an
-    IMU rig with the manifold map): its full-space stand-in GS loses the body itself (indoor
-    jump, 400 frames: 10.0° with a fallback to GS at frame 175, 5.0° without).
-
-``"global"``
-    Every frame an IK-sampling step with few particles (e.g. 50 × 5), whose best particles
-    and estimate are refined locally; the winner by ``E_J``: a cheaper and more precise P.
+    ``window`` frames (counted from ``window / 2`` frames on), the local tracker does not hold
+    this recording (noisy outdoor masks, a body it cannot follow): from then on the sequence
+    is tracked by the search alone with the full settings of ``ikst:`` (P: 200 × 15, the
+    weighted-mean estimate of Eq. 5.39), whose particles start around the current estimate
+    (event ``"fallback"``). Only where P runs (an IMU rig with the manifold map): its
+    full-space stand-in GS loses the body itself (indoor jump, 400 frames: 10.0° with a
+    fallback to GS at frame 175, 5.0° without).
 
 Events in ``TrackResult.info["events"]`` (per frame): ``"loss"`` (the detector's reasons),
 ``"recovery"`` (``"particles"`` when a refined particle won, ``"kept local"`` when the local
@@ -52,7 +49,7 @@ from typing import ClassVar, NamedTuple
 import torch
 
 from ..errors import ConfigError, ShapeError
-from ..settings import YAMLSettings, resolve
+from ..settings import YAMLSettings, parse_overrides, read_settings_file
 from .driver import run
 from .dynamics import motion_history, predict
 from .local import LHTConfig, LocalHybridTracker
@@ -134,14 +131,9 @@ def hybrid_settings(config=None, overrides=()) -> dict:
     defaults < the YAML file ``config`` (its sections ``hybrid:``, ``lht:``, ``ikst:``, each
     optional) < ``overrides`` (``key=value`` of :class:`HybridConfig`, or ``lht.key=value`` /
     ``ikst.key=value`` for the trackers inside)."""
-    import yaml
-
     data = {}
     if config is not None:
-        try:
-            data = yaml.safe_load(Path(config).read_text()) or {}
-        except (OSError, yaml.YAMLError) as e:
-            raise ConfigError(f"cannot read the hybrid settings {config}: {e}") from e
+        data = read_settings_file(config)
         if not isinstance(data, dict) or not set(data) <= set(SECTIONS):
             raise ConfigError(f"{config}: the hybrid settings file has sections hybrid:, lht:, "
                               f"ikst: only, got {sorted(data) if isinstance(data, dict) else data!r}")
@@ -155,9 +147,9 @@ def hybrid_settings(config=None, overrides=()) -> dict:
             sets["hybrid"].append(kv)
     out = {}
     for name, cls in (("hybrid", HybridConfig), ("lht", LHTConfig), ("ikst", IKSTConfig)):
-        section = data.get(name) or {}
-        base = cls.from_dict(section, source=config)
-        out[name] = resolve(cls, None, {**asdict(base), **_parsed(cls, sets[name])}).to_dict()
+        section = cls.check_dict(data.get(name) or {}, source=config)  # errors name the file
+        out[name] = cls.from_dict({**section, **parse_overrides(cls, sets[name])},
+                                  source="--set" if sets[name] else config).to_dict()
     return out
 
 
@@ -193,12 +185,6 @@ def search_method(skeleton, imu_rig) -> str:
     except ConfigError:
         return "global-sensor-cost"
     return "ikst"
-
-
-def _parsed(cls, overrides) -> dict:
-    from ..settings import parse_overrides
-
-    return parse_overrides(cls, overrides)
 
 
 class LossSignals(NamedTuple):
@@ -284,13 +270,12 @@ class HybridTracker:
         if imu_rig is None:
             lcfg.use_sensors = False
         self.local = LocalHybridTracker(body, cameras, imu_rig, lcfg)
-        icfg = replace(ikst or IKSTConfig(), n_particles=self.cfg.particles, n_layers=self.cfg.layers,
-                       seed=self.cfg.seed, method=search_method(body.skeleton, imu_rig if lcfg.use_sensors
-                                                                else None))
-        self.search = IKSamplingTracker(body, cameras, imu_rig if lcfg.use_sensors else None, icfg)
+        rig = imu_rig if lcfg.use_sensors else None  # the rig the searches read
+        icfg = replace(ikst or IKSTConfig(), method=search_method(body.skeleton, rig))
+        self.search = IKSamplingTracker(body, cameras, rig, replace(
+            icfg, n_particles=self.cfg.particles, n_layers=self.cfg.layers, seed=self.cfg.seed))
         # the fallback: the search with the full ikst settings (P), its own particle set
-        self.full = IKSamplingTracker(body, cameras, imu_rig if lcfg.use_sensors else None,
-                                      replace(ikst or IKSTConfig(), method=icfg.method))
+        self.full = IKSamplingTracker(body, cameras, rig, icfg)
         self.chain = self.local.chain
         self.skeleton = self.local.skeleton
         self.detector: LossDetector | None = None
@@ -345,11 +330,11 @@ class HybridTracker:
             st = Step.held(self.local.x, "no silhouettes")
             self.search.history.append(self.local.x[0].clone())
             return st
-        x_prev = self.local.x[0].clone()
         if self.cfg.mode == "global":
             return self._global_step(t, obs)
         if self.counts["fallback_frame"] is not None:
             return self._fallback_step(t, obs)
+        x_prev = self.local.x[0].clone()
         st = self.local.step(t, obs)
         sig = self.signals(x_prev)
         why = self.detector.check(sig)
@@ -456,9 +441,7 @@ class HybridTracker:
         k = min(self.cfg.refine, res.energies.numel())
         best = res.poses[torch.topk(-res.energies, k).indices]
         cands = torch.cat([st.poses.reshape(1, -1), best]).to(torch.float64)
-        q = obs.imu_quats if loc._use_imu else None
-        if q is not None and loc.offset_known is not None:
-            q = q.masked_fill(~loc.offset_known[:, None], float("nan"))
+        q = loc.usable_quats(obs)
         own = loc.last
         refined, _, its, conv = loc.track_frame(cands, obs.masks, q)
         R_meas, ok = loc.measured_rotations(q)

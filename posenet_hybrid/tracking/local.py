@@ -166,7 +166,7 @@ class LocalHybridTracker:
     def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
         """``E = E_video + λ E_sens`` (Eq. 4.6–4.7, both in [0, 1]) at poses ``(B, D)``."""
         E_video, E_sens = self.energy_terms(x, corr, R_meas, sensor_ok)
-        return E_video + self.cfg.lambda_sensor * E_sens if sensor_ok is not None else E_video
+        return E_video + self.cfg.lambda_sensor * E_sens
 
     def _residuals_of_step(self, dx, x, corr, R_meas, use_sensors):
         """Stacked residual vector at ``retract(x, dx)`` for one hypothesis (for autograd)."""
@@ -303,6 +303,14 @@ class LocalHybridTracker:
                 None, None, quats[0].to(torch.float64), R_TB0)
             self.offset_frame = [0 if bool(n) else None for n in new]
 
+    def usable_quats(self, obs) -> torch.Tensor | None:
+        """The tracking-sensor quaternions ``(S, 4)`` (w, x, y, z) of ``obs`` this tracker can use:
+        NaN (lost) for a sensor whose offset (Eq. 4.9) is not known yet; None without IMUs."""
+        q = obs.imu_quats if self._use_imu else None
+        if q is None or bool(self.offset_known.all()):
+            return q
+        return q.masked_fill(~self.offset_known[:, None], float("nan"))
+
     def step(self, t: int, obs) -> Step:
         """Refine the previous estimate on frame ``t`` (:class:`~posenet_hybrid.data.types.Observation`).
 
@@ -314,8 +322,7 @@ class LocalHybridTracker:
             return Step.held(self.x, "no silhouettes")
         q = obs.imu_quats if self._use_imu else None
         pending = q is not None and not bool(self.offset_known.all())
-        q_use = q.masked_fill(~self.offset_known[:, None], float("nan")) if pending else q
-        self.x, E, k, c = self.track_frame(self.x, obs.masks, q_use)
+        self.x, E, k, c = self.track_frame(self.x, obs.masks, self.usable_quats(obs))
         events = {}
         if pending:
             R_TB = self.chain.bone_rotations(self.x[:1])[0, self.sensor_bones]

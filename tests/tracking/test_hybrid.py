@@ -6,8 +6,15 @@ import pytest
 import torch
 
 from posenet_hybrid.errors import ConfigError, ShapeError
-from posenet_hybrid.tracking.hybrid import (HybridConfig, HybridTracker, LossDetector, LossSignals,
-                                            hybrid_settings, make_hybrid, search_method)
+from posenet_hybrid.tracking.hybrid import (
+    HybridConfig,
+    HybridTracker,
+    LossDetector,
+    LossSignals,
+    hybrid_settings,
+    make_hybrid,
+    search_method,
+)
 from posenet_hybrid.tracking.local import LHTConfig, LocalHybridTracker
 from posenet_hybrid.tracking.sampling import IKSTConfig
 
