@@ -11,7 +11,9 @@ smooth for gradient descent, over ``F`` frames and ``C`` cameras:
   projected sample, ``min(d, τ)/τ`` (a chamfer term): every observed pixel must be
   explained, so it grows a body that is too thin and reaches limbs the start pose misses.
 
-``E = w₀ E_model→image + w₁ E_image→model`` averaged over the cameras with foreground,
+``E = w₀ E_model→image + w₁ E_image→model`` averaged over the cameras with foreground
+(with clutter in the masks, the image → model term is a trimmed mean: :class:`FitSettings`
+``robust``),
 plus weak priors keeping the shape near the template (log-factors, Gaussian). Poses are
 free per frame (joint limits by projection after every step), the shape is shared. The
 optimiser is Adam over the pose vectors and the log shape factors.
@@ -37,7 +39,7 @@ from ..geometry.camera import CameraRig
 from ..observations.silhouettes import distance_transform, silhouette_samples
 from ..settings import YAMLSettings
 
-__all__ = ["FitSettings", "FitResult", "SilhouetteFitEnergy", "fit_body"]
+__all__ = ["FitSettings", "FitResult", "SilhouetteFitEnergy", "fit_body", "masks_have_clutter"]
 
 
 @dataclass
@@ -56,6 +58,14 @@ class FitSettings(YAMLSettings):
         fit_lengths: also fit the bone-length factors (else height and radii only).
         nn_every: the nearest projected sample of every observed pixel (image → model term) is
             searched anew every this many steps (ICP-like), kept in between.
+        robust: ``"auto"``, ``"on"`` or ``"off"``: the robust image → model term for masks with
+            clutter. On, each camera's observed pixels farthest from the model (the fraction
+            ``trim``) are left out of that term (a trimmed mean), and the terms are weighted by
+            ``robust_weights``: clutter blobs and shadows that touch the person then do not pull
+            the body taller or thicker. ``"auto"`` turns it on where the masks hold foreground
+            apart from the person (:func:`masks_have_clutter`).
+        trim: see ``robust``.
+        robust_weights: ``(w_model→image, w_image→model)`` of the robust term.
         seed: surface and pixel sampling.
     """
 
@@ -71,16 +81,40 @@ class FitSettings(YAMLSettings):
     shape_prior: float = 0.002
     fit_lengths: bool = True
     nn_every: int = 4
+    robust: str = "auto"
+    trim: float = 0.35
+    robust_weights: list[float] = field(default_factory=lambda: [0.7, 0.3])
     seed: int = 0
 
     def __post_init__(self):
         if (self.frames < 1 or self.samples < 10 or self.observed < 10 or self.iterations < 0
                 or self.nn_every < 1):
             raise ConfigError("need frames ≥ 1, samples ≥ 10, observed ≥ 10, iterations ≥ 0, nn_every ≥ 1")
-        if not (self.tau_px > 0 and self.lr > 0 and self.shape_prior >= 0):
-            raise ConfigError("need tau_px > 0, lr > 0, shape_prior ≥ 0")
-        if len(self.weights) != 2 or min(self.weights) < 0 or sum(self.weights) <= 0:
-            raise ConfigError(f"weights must be two non-negative numbers, got {self.weights}")
+        if not (self.tau_px > 0 and self.lr > 0 and self.shape_prior >= 0 and 0 <= self.trim < 1):
+            raise ConfigError("need tau_px > 0, lr > 0, shape_prior ≥ 0, 0 ≤ trim < 1")
+        for name in ("weights", "robust_weights"):
+            w = getattr(self, name)
+            if len(w) != 2 or min(w) < 0 or sum(w) <= 0:
+                raise ConfigError(f"{name} must be two non-negative numbers, got {w}")
+        if self.robust not in ("auto", "on", "off"):
+            raise ConfigError(f"robust must be 'auto', 'on' or 'off', got {self.robust!r}")
+
+
+def masks_have_clutter(masks: torch.Tensor, fraction: float = 0.01) -> bool:
+    """Whether any mask of ``masks (..., H, W)`` has more than ``fraction`` of its foreground
+    outside its largest 8-connected region (clutter, shadows or noise apart from the person;
+    exact masks of one person are one region)."""
+    import cv2
+    import numpy as np
+
+    m = torch.as_tensor(masks).bool().reshape(-1, *masks.shape[-2:]).numpy()
+    for mask in m:
+        n, _, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        if n > 2:
+            area = stats[1:, cv2.CC_STAT_AREA]
+            if 1.0 - area.max() / area.sum() > fraction:
+                return True
+    return False
 
 
 class SilhouetteFitEnergy:
@@ -93,16 +127,19 @@ class SilhouetteFitEnergy:
         tau_px: truncation (pixels).
         weights: ``(w_model→image, w_image→model)``.
         seed: pixel sampling.
+        trim: fraction of the observed pixels of each camera farthest from the model that the
+            image → model term leaves out (:class:`FitSettings`).
     """
 
     def __init__(self, cameras: CameraRig, masks: torch.Tensor, observed: int = 300, tau_px: float = 20.0,
-                 weights=(0.5, 0.5), seed: int = 0, dtype: torch.dtype = torch.float32):
+                 weights=(0.5, 0.5), seed: int = 0, dtype: torch.dtype = torch.float32, trim: float = 0.0):
         m = torch.as_tensor(masks).bool()
         if m.dim() != 4 or m.shape[1] != len(cameras):
             raise ShapeError(f"masks must be (F, {len(cameras)}, H, W), got {tuple(m.shape)}")
         self.cameras = cameras.to(dtype)
         self.F, self.C, self.H, self.W = m.shape
         self.tau = float(tau_px)
+        self.keep = max(1, int(round((1.0 - float(trim)) * observed)))
         self.dt = (distance_transform(m, dtype=torch.float32).clamp(max=self.tau) / self.tau).to(dtype)
         gen = torch.Generator().manual_seed(int(seed))
         fg = torch.zeros(self.F, self.C, observed, 2, dtype=dtype)
@@ -151,7 +188,10 @@ class SilhouetteFitEnergy:
             focal = self.cameras.K[:, 0, 0][None, None, :, None]             # (1, 1, C, 1)
             rho = (0.5 * spacing * focal / z.clamp_min(1e-3)).reshape(-1, N).gather(1, idx)
             d = torch.relu(d - rho)
-        i2m = (d.clamp(max=self.tau) / self.tau).reshape(B, self.F, self.C, -1).mean(-1)
+        d = d.clamp(max=self.tau) / self.tau
+        if self.keep < d.shape[-1]:  # trimmed mean: the farthest pixels are left out
+            d = d.topk(self.keep, dim=-1, largest=False).values
+        i2m = d.reshape(B, self.F, self.C, -1).mean(-1)
         e = self.w[0] * m2i + self.w[1] * i2m
         has = self.has[None]
         return (e * has).sum((1, 2)) / has.sum((1, 2)).clamp_min(1)
@@ -167,6 +207,7 @@ class FitResult:
         energy: final energy; ``energy_start``: at the start.
         seconds: wall time.
         history: energy every 10 steps.
+        robust: whether the robust image → model term was used (:class:`FitSettings`).
     """
 
     shape: BodyShape
@@ -175,6 +216,7 @@ class FitResult:
     energy_start: float
     seconds: float
     history: list[float] = field(default_factory=list)
+    robust: bool = False
 
 
 def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
@@ -214,8 +256,10 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
             model.log_scale.fill_(float(torch.log(torch.tensor(shape.height_scale))))
             model.log_lengths.copy_(torch.tensor([shape.lengths.get(g, 1.0) for g in model.lgroups]).log())
             model.log_radii.copy_(torch.tensor([shape.radii.get(g, 1.0) for g in model.rgroups]).log())
-    energy = SilhouetteFitEnergy(cameras, masks, cfg.observed, cfg.tau_px, cfg.weights, cfg.seed,
-                                 torch.float64)
+    robust = cfg.robust == "on" or (cfg.robust == "auto" and masks_have_clutter(masks))
+    energy = SilhouetteFitEnergy(cameras, masks, cfg.observed, cfg.tau_px,
+                                 cfg.robust_weights if robust else cfg.weights, cfg.seed, torch.float64,
+                                 cfg.trim if robust else 0.0)
     x = torch.nn.Parameter(x)
     params = [x]
     if fit_shape:
@@ -243,4 +287,5 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
             hist.append(float(E.detach()))
     with torch.no_grad():
         e_end = float(total()[0])
-    return FitResult(model.shape(), x.detach().clone(), e_end, e_start, time.perf_counter() - t0, hist)
+    return FitResult(model.shape(), x.detach().clone(), e_end, e_start, time.perf_counter() - t0, hist,
+                     robust)
