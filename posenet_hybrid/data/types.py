@@ -72,6 +72,9 @@ class Sequence:
             sequence has none (the tracker must then find the person).
         radius_scale: bone name → factor of that part's radii (the thickness of the body;
             :class:`~posenet_hybrid.body.mesh.BodyMesh`'s ``shape``), or None for the template's.
+        sensor_offsets: ``(S, 3, 3)`` float64 sensor-to-bone offsets ``R_BS`` (Eq. 4.9) of the
+            tracking sensors known before tracking (a NaN block: not known), or None: the
+            trackers estimate them from the start pose (Eq. 4.9 at frame 0).
         meta: provenance (suite, benchmark version, IMU offset, where each part came from).
         path: the folder it was read from, or None.
         name: a short name for reports (the folder name by default).
@@ -87,6 +90,7 @@ class Sequence:
     fps: float
     start_pose: torch.Tensor | None = None
     radius_scale: dict[str, float] | None = None
+    sensor_offsets: torch.Tensor | None = None
     meta: dict = field(default_factory=dict)
     path: Path | None = None
     name: str = ""
@@ -103,6 +107,13 @@ class Sequence:
                 raise ShapeError(f"start_pose must have {self.skeleton.pose_dim} numbers, got "
                                  f"{x0.shape[0]}")
             self.start_pose = x0
+        if self.sensor_offsets is not None:
+            R = torch.as_tensor(self.sensor_offsets, dtype=torch.float64)
+            S = None if self.imu is None else self.imu.quats.shape[1]
+            if S is None or R.shape != (S, 3, 3):
+                raise ShapeError(f"sensor_offsets must be (S, 3, 3) for the S = {S} tracking sensors, "
+                                 f"got {tuple(R.shape)}")
+            self.sensor_offsets = R
         if not self.name and self.path is not None:
             self.name = Path(self.path).name
 

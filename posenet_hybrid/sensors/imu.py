@@ -244,6 +244,84 @@ def update_offsets(R_BS: torch.Tensor | None, known: torch.Tensor | None, R_TS: 
     return R_BS, known, new
 
 
+def start_offsets(given: torch.Tensor | None, R_TS0: torch.Tensor, R_TB0: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, list]:
+    """The offsets a tracker starts with: the given ones, the rest from frame 0 (Eq. 4.9).
+
+    Args:
+        given: ``(S, 3, 3)`` offsets estimated before tracking (``Sequence.sensor_offsets``,
+            e.g. :func:`consensus_offsets` over several fitted frames), a NaN block for a
+            sensor without one; or None (every offset from frame 0).
+        R_TS0: ``(S, 4)`` (w, x, y, z) or ``(S, 3, 3)`` measured orientations of frame 0 (NaN
+            where lost). R_TB0: ``(S, 3, 3)`` bone orientations of the start pose.
+
+    Returns:
+        ``(R_BS (S, 3, 3), known (S,), source)``: as :func:`update_offsets`, and per sensor
+        where its offset came from: ``"given"``, ``0`` (frame 0) or None (not known yet: the
+        tracker estimates it at its first sample).
+    """
+    R_TB0 = _as_matrix(torch.as_tensor(R_TB0), "R_TB0")
+    S = R_TB0.shape[0]
+    if given is None:
+        R_BS, known = None, None
+        have = torch.zeros(S, dtype=torch.bool)
+    else:
+        G = torch.as_tensor(given).to(R_TB0)
+        if G.shape != (S, 3, 3):
+            raise ShapeError(f"given sensor offsets must be ({S}, 3, 3), got {tuple(G.shape)}")
+        have = torch.isfinite(G.flatten(1)).all(-1)
+        if not bool(is_rotation_or_nan(G, have)):
+            raise ConfigError("given sensor offsets must be rotation matrices (or NaN for unknown)")
+        eye = torch.eye(3, dtype=R_TB0.dtype, device=R_TB0.device)
+        R_BS, known = torch.where(have[:, None, None], G, eye), have.clone()
+    R_BS, known, new = update_offsets(R_BS, known, R_TS0, R_TB0)
+    source = ["given" if bool(h) else (0 if bool(n) else None) for h, n in zip(have, new, strict=True)]
+    return R_BS, known, source
+
+
+def is_rotation_or_nan(R: torch.Tensor, have: torch.Tensor) -> bool:
+    """Whether every block of ``R (S, 3, 3)`` marked in ``have (S,)`` is a rotation."""
+    return bool(so3.is_rotation(R[have], atol=1e-6).all()) if bool(have.any()) else True
+
+
+def consensus_offsets(estimates: torch.Tensor, inlier_deg: float = 25.0
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sensor-to-bone offsets (Eq. 4.9) agreed on by several frames' estimates.
+
+    Eq. (4.9) gives ``R_BS = R_TB(t)ᵀ R_TS(t)`` at any frame ``t`` whose pose is known; the
+    offset is constant (§4.4.2), so estimates from frames whose poses were fitted
+    independently agree where those poses are right and scatter where a fit went wrong (a
+    limb found the wrong way round). Per sensor, the estimate with the most others within
+    ``inlier_deg`` is the consensus (ties: the earlier frame); its inliers are averaged by the
+    chordal L2 mean (``argmin Σ ‖R − R_k‖²_F``, the SVD projection of their sum onto SO(3)).
+
+    Args:
+        estimates: ``(K, S, 3, 3)`` offsets of ``K`` frames, a NaN block where a frame has no
+            estimate for that sensor (a lost sample).
+        inlier_deg: the largest angle (degrees) between two estimates that agree.
+
+    Returns:
+        ``(R_BS (S, 3, 3), inliers (K, S) bool)``; a sensor without any estimate gets a NaN
+        block and no inliers.
+    """
+    E = torch.as_tensor(estimates)
+    if E.dim() != 4 or E.shape[-2:] != (3, 3) or E.shape[0] < 1:
+        raise ShapeError(f"estimates must be (K, S, 3, 3) with K >= 1, got {tuple(E.shape)}")
+    if not (isinstance(inlier_deg, (int, float)) and 0 < inlier_deg <= 180):
+        raise ConfigError(f"inlier_deg must be in (0, 180], got {inlier_deg!r}")
+    K, S = E.shape[:2]
+    valid = torch.isfinite(E.flatten(2)).all(-1)                                # (K, S)
+    Ez = torch.where(valid[..., None, None], E, torch.eye(3, dtype=E.dtype, device=E.device))
+    # angle between every pair of one sensor's estimates: cos = (tr(Aᵀ B) − 1) / 2
+    cos = ((torch.einsum("ksij,lsij->skl", Ez, Ez) - 1.0) / 2.0).clamp(-1.0, 1.0)  # (S, K, K)
+    agree = (cos >= math.cos(math.radians(inlier_deg))) & valid.T[:, :, None] & valid.T[:, None, :]
+    best = agree.sum(-1).argmax(-1)                                               # (S,) first max
+    inliers = agree[torch.arange(S), best].T.contiguous()                         # (K, S)
+    M = (Ez * inliers[..., None, None]).sum(0)                                    # (S, 3, 3)
+    R_BS = so3.project_to_so3(M)
+    return torch.where(valid.any(0)[:, None, None], R_BS, torch.full_like(R_BS, float("nan"))), inliers
+
+
 def _index(rig, skeleton: Skeleton, which: str) -> torch.Tensor:
     if isinstance(rig, IMURig):
         return rig.bone_index(skeleton, which)

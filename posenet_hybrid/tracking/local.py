@@ -116,7 +116,7 @@ class LocalHybridTracker:
         self.sensor_bones = (imu_rig.bone_index(self.skeleton) if imu_rig is not None else None)
         self.R_BS: torch.Tensor | None = None
         self.offset_known: torch.Tensor | None = None
-        self.offset_frame: list[int | None] = []
+        self.offset_frame: list[int | str | None] = []  # per sensor: "given", the frame, None
         self.last = None
 
     # ----------------------------------------------------------------- energies
@@ -285,9 +285,11 @@ class LocalHybridTracker:
     def reset(self, sequence, x0: torch.Tensor) -> None:
         """Start on ``sequence`` (a :class:`~posenet_hybrid.data.types.Sequence`) from ``x0 (B, D)``.
 
-        The sensor-to-bone offsets ``R_BS`` (Eq. 4.9) come from the IMU samples of frame 0
-        and the first start hypothesis; a sensor without a frame-0 sample gets its offset in
-        :meth:`step`, at its first sample (:func:`~posenet_hybrid.sensors.imu.update_offsets`).
+        The sensor-to-bone offsets ``R_BS`` (Eq. 4.9) are the sequence's ``sensor_offsets``
+        where it has them (estimated before tracking, :func:`~.init.prepare`), else they come
+        from the IMU samples of frame 0 and the first start hypothesis; a sensor without
+        either gets its offset in :meth:`step`, at its first sample
+        (:func:`~posenet_hybrid.sensors.imu.start_offsets`, ``update_offsets``).
         """
         self.x = torch.as_tensor(x0, dtype=torch.float64).reshape(-1, self.skeleton.pose_dim).clone()
         self.R_BS = self.offset_known = None
@@ -299,9 +301,8 @@ class LocalHybridTracker:
                 raise ShapeError(f"the IMU stream has {quats.shape[1]} sensors, the rig "
                                  f"{len(self.sensor_bones)}")
             R_TB0 = self.chain.bone_rotations(self.x[:1])[0, self.sensor_bones]
-            self.R_BS, self.offset_known, new = imu_mod.update_offsets(  # Eq. 4.9
-                None, None, quats[0].to(torch.float64), R_TB0)
-            self.offset_frame = [0 if bool(n) else None for n in new]
+            self.R_BS, self.offset_known, self.offset_frame = imu_mod.start_offsets(  # Eq. 4.9
+                sequence.sensor_offsets, quats[0].to(torch.float64), R_TB0)
 
     def usable_quats(self, obs) -> torch.Tensor | None:
         """The tracking-sensor quaternions ``(S, 4)`` (w, x, y, z) of ``obs`` this tracker can use:
@@ -337,7 +338,7 @@ class LocalHybridTracker:
 
     def info(self) -> dict:
         """Settings, offsets ``R_BS`` (None for a sensor that never had a sample) and the frame
-        each offset was estimated at (``R_BS_frame``)."""
+        each offset was estimated at (``R_BS_frame``; ``"given"``: the sequence's ``sensor_offsets``)."""
         R_BS = None if self.R_BS is None else [
             r.tolist() if bool(ok) else None for r, ok in zip(self.R_BS, self.offset_known, strict=True)]
         return {"config": asdict(self.cfg), "R_BS": R_BS, "R_BS_frame": list(self.offset_frame)}

@@ -146,7 +146,7 @@ class IKSamplingTracker:
         self.cost: SilhouetteCost | None = None
         self.R_BS: torch.Tensor | None = None
         self.offset_known: torch.Tensor | None = None
-        self.offset_frame: list[int | None] = []
+        self.offset_frame: list[int | str | None] = []  # per sensor: "given", the frame, None
         self.gen = torch.Generator().manual_seed(self.cfg.seed)
         self.last_result = None
 
@@ -167,8 +167,9 @@ class IKSamplingTracker:
     # ------------------------------------------------------------------ driver API
     def reset(self, sequence, x0: torch.Tensor) -> None:
         """Start on ``sequence`` from one start pose ``x0 (1, D)`` (or ``(D,)``): particles spread
-        around it, sensor offsets ``R_BS`` from frame 0 (Eq. 4.9; a sensor without a frame-0
-        sample gets its offset in :meth:`step`, at its first sample), the silhouette cost built."""
+        around it, sensor offsets ``R_BS`` given by the sequence (``sensor_offsets``) or from frame 0
+        (Eq. 4.9; a sensor without either gets its offset in :meth:`step`, at its first sample),
+        the silhouette cost built."""
         x = torch.as_tensor(x0, dtype=torch.float64)
         if x.dim() == 2:
             if x.shape[0] != 1:
@@ -182,10 +183,9 @@ class IKSamplingTracker:
         if self._use_imu:
             if sequence.imu is None:
                 raise ConfigError(f"method {cfg.method!r} needs IMU data; the sequence has none")
-            self.R_BS, self.offset_known, new = imu_mod.update_offsets(
-                None, None, sequence.imu.quats[0].double(),
+            self.R_BS, self.offset_known, self.offset_frame = imu_mod.start_offsets(
+                sequence.sensor_offsets, sequence.imu.quats[0].double(),
                 self.chain.bone_rotations(x[None])[0, self.bones])
-            self.offset_frame = [0 if bool(n) else None for n in new]
         self.strategy.prepare(self)
         self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
                                    seed=cfg.seed, backend=cfg.cost_backend)

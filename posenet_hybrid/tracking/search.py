@@ -1,0 +1,156 @@
+"""The global search of a start pose: locate the person, then anneal over yaw hypotheses and limbs.
+
+Steps 1 and 2 of :mod:`.init`: the root position from the multi-view silhouettes
+(:func:`locate_person`), yaw hypotheses and the limbs drawn around the neutral pose, annealed
+together on the rendering-free silhouette cost (:func:`search_start_pose`, the G annealer of
+§5.5 with Deutscher's partitions).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ..body.mesh import BodyMesh
+from ..body.pose import heading, upright_pose
+from ..errors import ConfigError
+from ..observations.likelihoods import SilhouetteCost
+from .annealing import AnnealingConfig, anneal, diffuse
+
+__all__ = ["SearchSettings", "locate_person", "search_start_pose"]
+
+
+def locate_person(cameras, masks: torch.Tensor) -> torch.Tensor:
+    """The world point ``(3,)`` closest to the viewing rays through the masks' centroids.
+
+    Args:
+        cameras: :class:`~posenet_hybrid.geometry.camera.CameraRig` (``C`` cameras).
+        masks: ``(C, H, W)`` silhouettes of one frame.
+
+    Raises:
+        ConfigError: fewer than two cameras see any foreground.
+    """
+    m = torch.as_tensor(masks).bool()
+    A = torch.zeros(3, 3, dtype=torch.float64)
+    b = torch.zeros(3, dtype=torch.float64)
+    seen = 0
+    for c in range(len(cameras)):
+        fg = torch.nonzero(m[c]).double()
+        if not len(fg):
+            continue
+        uv = fg.mean(0).flip(-1)[None]                                   # (1, 2) pixel (x, y)
+        n, _ = cameras[c].double().pixel_rays(uv)                        # unit direction
+        d = n[0] / n[0].norm()
+        o = cameras[c].double().center
+        P = torch.eye(3, dtype=torch.float64) - d[:, None] * d[None]
+        A += P
+        b += P @ o
+        seen += 1
+    if seen < 2:
+        raise ConfigError(f"only {seen} camera(s) see the person in the first frame; need 2 to "
+                          f"locate them")
+    return torch.linalg.solve(A, b)
+
+
+@dataclass
+class SearchSettings:
+    """The global search of the start pose: particles × layers of the annealer, yaw hypotheses."""
+
+    n_particles: int = 300
+    n_layers: int = 12
+    yaw_step_deg: float = 15.0
+    yaw_range_deg: float = 45.0      # around an approximate start pose; all around without one
+    limb_spread: float = 0.35         # rad, std of the limb angles drawn around the neutral pose
+    root_spread: float = 0.05         # m
+    samples: int = 500                # surface samples per camera of the silhouette cost
+    seed: int = 0
+    offset_frames: int = 6            # frames (frame 0 included) whose fitted poses give the offsets
+    offset_window: int = 50           # ... spread over the first this many frames
+    offset_inlier_deg: float = 25.0   # estimates of one sensor that agree (consensus_offsets)
+    start_refinement: int = 3         # hybrid LM passes on frame 0 with the agreed offsets
+
+    def __post_init__(self):
+        if self.offset_frames < 1 or self.offset_window < 1 or self.start_refinement < 0:
+            raise ConfigError(f"offset_frames and offset_window must be >= 1 and start_refinement "
+                              f">= 0, got {self.offset_frames}, {self.offset_window}, "
+                              f"{self.start_refinement}")
+
+
+def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torch.Tensor | None = None,
+                      settings: SearchSettings | None = None) -> tuple[torch.Tensor, dict]:
+    """The start pose ``(D,)`` of frame 0 by annealing over yaw hypotheses and limbs (step 2 above).
+
+    Args:
+        body: the body to search with (the template or a fitted one).
+        cameras: the calibration.
+        masks: ``(C, H, W)`` silhouettes of frame 0.
+        approx: an approximate start pose (its root position and heading are kept as the
+            centre of the search); None: locate the person and search all headings.
+
+    Returns:
+        ``(pose, info)``: the best pose and ``{"root", "yaws_deg", "energy"}``.
+    """
+    cfg = settings or SearchSettings()
+    skel = body.skeleton
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if approx is not None:
+        x_ap = torch.as_tensor(approx, dtype=torch.float64)
+        root = torch.as_tensor(body.chain.double().joint_positions(x_ap[None])[0, 0])
+        y0 = float(heading(x_ap))
+        k = int(cfg.yaw_range_deg // cfg.yaw_step_deg)
+        yaws = [y0 + math.radians(cfg.yaw_step_deg * i) for i in range(-k, k + 1)]
+    else:
+        root = locate_person(cameras, masks)
+        n = int(round(360 / cfg.yaw_step_deg))
+        yaws = [2 * math.pi * i / n for i in range(n)]
+    N = cfg.n_particles
+    lo, hi = skel.limits()
+    per = torch.arange(N) % len(yaws)
+    jitter = torch.randn(N, 3, generator=gen, dtype=torch.float64) * cfg.root_spread
+    jitter[: len(yaws)] = 0.0
+    x = torch.stack([upright_pose(skel, root + jitter[i], yaws[int(per[i])]) for i in range(N)])
+    limbs = cfg.limb_spread * torch.randn(N, skel.pose_dim - 6, generator=gen, dtype=torch.float64)
+    limbs[: len(yaws)] = 0.0                     # the neutral pose at every heading
+    x[:, 6:] = torch.maximum(torch.minimum(limbs, hi[6:]), lo[6:])
+    cost = SilhouetteCost(body, cameras, masks, n_samples=cfg.samples, seed=cfg.seed)
+
+    def energy(p):
+        p = skel.clamp_to_limits(p)
+        return cost(p.float()).double(), p
+
+    # partitioned annealing (Deutscher's partitions): the root and torso first with the limbs as
+    # drawn, then the legs, then the arms and head, each stage diffusing only its own DoFs
+    best_e, best = float("inf"), x[0]
+    for dims in _partitions(skel):
+        mask = torch.zeros(skel.pose_dim, dtype=torch.float64)
+        mask[dims] = 1.0
+
+        def diffusion(p, cov, mask=mask):
+            return diffuse(p, cov * mask[:, None] * mask[None], gen)
+
+        res = anneal(energy, x, AnnealingConfig(n_particles=N, n_layers=cfg.n_layers, alpha=0.3), gen,
+                     diffusion=diffusion)
+        x = res.poses
+        k = int(res.energies.argmin())
+        if float(res.energies[k]) < best_e:
+            best_e, best = float(res.energies[k]), res.poses[k]
+    return best, {"root": root.tolist(), "yaws_deg": [math.degrees(y) for y in yaws], "energy": best_e}
+
+
+def _partitions(skel) -> list[list[int]]:
+    """DoF index groups of the partitioned search: root + spine, legs, arms + neck/head."""
+    legs = ("hip", "thigh", "knee", "shin", "ankle", "foot", "toe")
+    arms = ("clavicle", "sternoclavicular", "shoulder", "upper_arm", "elbow", "forearm", "wrist", "hand",
+            "neck", "head", "knuckles", "finger")
+    part = {"legs": [], "arms": [], "torso": list(range(6))}
+    for i, d in enumerate(skel.dof_names):
+        k = 6 + i
+        if any(w in d for w in legs):
+            part["legs"].append(k)
+        elif any(w in d for w in arms):
+            part["arms"].append(k)
+        else:
+            part["torso"].append(k)
+    return [part["torso"], part["legs"], part["arms"]]

@@ -1,0 +1,128 @@
+"""Sensor-to-bone offsets (Eq. 4.9) agreed on by several fitted frames, and trackers that take given ones.
+
+References: the chordal L2 mean of scipy's ``Rotation.mean`` and a brute-force inlier count over
+every pair of estimates; the true mounting of the synthetic sensors.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from posenet_hybrid.data.procedural import procedural_motion
+from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.errors import ConfigError, ShapeError
+from posenet_hybrid.sensors.imu import consensus_offsets, start_offsets
+from posenet_hybrid.tracking.registry import make_tracker
+
+LHT_CHEAP = {"per_camera": 30, "samples": 800, "icp_rounds": 1, "lm_iterations": 2}
+IKST_CHEAP = {"n_particles": 16, "n_layers": 3, "samples": 150, "method": "ikst"}
+
+
+def _angle_deg(A: np.ndarray, B: np.ndarray) -> float:
+    return float(np.degrees((Rotation.from_matrix(A).inv() * Rotation.from_matrix(B)).magnitude()))
+
+
+def _brute_force(E: np.ndarray, inlier_deg: float):
+    """Per sensor: the estimate with the most others within inlier_deg (first on ties), the scipy
+    chordal mean of its inliers."""
+    K, S = E.shape[:2]
+    out, inl = np.zeros((S, 3, 3)), np.zeros((K, S), bool)
+    for s in range(S):
+        ok = [k for k in range(K) if np.isfinite(E[k, s]).all()]
+        counts = [sum(_angle_deg(E[k, s], E[m, s]) <= inlier_deg for m in ok) for k in ok]
+        best = ok[int(np.argmax(counts))]
+        members = [m for m in ok if _angle_deg(E[best, s], E[m, s]) <= inlier_deg]
+        inl[members, s] = True
+        out[s] = Rotation.from_matrix(E[members, s]).mean().as_matrix()
+    return out, inl
+
+
+def test_consensus_matches_brute_force_and_rejects_flipped_frames():
+    rng = np.random.default_rng(3)
+    K, S = 7, 4
+    truth = Rotation.random(S, random_state=rng)
+    E = np.zeros((K, S, 3, 3))
+    for k in range(K):
+        noise = Rotation.from_rotvec(rng.normal(scale=np.radians(4), size=(S, 3)))
+        E[k] = (truth * noise).as_matrix()
+    # wrong fits: sensor 0 flipped in frames 1 and 4, sensor 2 twisted 120° in frame 0, sensor 3
+    # lost in frames 2, 3 (NaN)
+    flip = Rotation.from_rotvec([0, 0, np.pi])
+    E[1, 0] = (truth[0] * flip).as_matrix()
+    E[4, 0] = (truth[0] * flip * Rotation.from_rotvec([0.05, 0, 0])).as_matrix()
+    E[0, 2] = (truth[2] * Rotation.from_rotvec([0, np.radians(120), 0])).as_matrix()
+    E[2:4, 3] = np.nan
+    R, inliers = consensus_offsets(torch.from_numpy(E), 25.0)
+    R_ref, inl_ref = _brute_force(E, 25.0)
+    assert np.array_equal(inliers.numpy(), inl_ref)
+    np.testing.assert_allclose(R.numpy(), R_ref, atol=1e-9)
+    assert not inliers[1, 0] and not inliers[4, 0] and not inliers[0, 2] and not inliers[2:4, 3].any()
+    for s in range(S):  # the agreed offsets are near the truth; the flipped frames did not pull them
+        assert _angle_deg(R[s].numpy(), truth[s].as_matrix()) < 5.0
+
+
+def test_consensus_of_one_frame_is_that_frame_and_a_sensor_never_seen_is_nan():
+    E = torch.from_numpy(Rotation.random(3, random_state=1).as_matrix())[None].clone()
+    E[0, 1] = float("nan")
+    R, inliers = consensus_offsets(E)
+    assert torch.allclose(R[0], E[0, 0], atol=1e-12) and torch.allclose(R[2], E[0, 2], atol=1e-12)
+    assert torch.isnan(R[1]).all() and inliers.tolist() == [[True, False, True]]
+
+
+def test_consensus_bad_input():
+    with pytest.raises(ShapeError):
+        consensus_offsets(torch.zeros(3, 3, 3))
+    with pytest.raises(ConfigError):
+        consensus_offsets(torch.eye(3).expand(2, 1, 3, 3), inlier_deg=0.0)
+
+
+def test_start_offsets_given_then_frame_0():
+    rng = np.random.default_rng(0)
+    R_TB0 = torch.from_numpy(Rotation.random(3, random_state=rng).as_matrix())
+    q0 = torch.from_numpy(Rotation.random(3, random_state=rng).as_quat(scalar_first=True))
+    given = torch.from_numpy(Rotation.random(3, random_state=rng).as_matrix())
+    given[1] = float("nan")                        # sensor 1 not given: Eq. 4.9 at frame 0
+    q0[2] = float("nan")                           # sensor 2 lost at frame 0 but given
+    R, known, source = start_offsets(given, q0, R_TB0)
+    assert source == ["given", 0, "given"] and known.all()
+    assert torch.allclose(R[0], given[0]) and torch.allclose(R[2], given[2])
+    R1 = R_TB0[1].T @ torch.from_numpy(Rotation.from_quat(q0[1].numpy(), scalar_first=True).as_matrix())
+    assert torch.allclose(R[1], R1, atol=1e-12)
+    R, known, source = start_offsets(None, q0, R_TB0)
+    assert source == [0, 0, None] and known.tolist() == [True, True, False]
+    with pytest.raises(ConfigError, match="rotation"):
+        start_offsets(2 * torch.eye(3, dtype=torch.float64).expand(3, 3, 3), q0, R_TB0)
+    with pytest.raises(ShapeError):
+        start_offsets(torch.eye(3).expand(2, 3, 3), q0, R_TB0)
+
+
+@pytest.fixture(scope="module")
+def indoor():
+    return make_sequence(procedural_motion("walking", 8 / 40, 40), "indoor", seed=2, frames=6)
+
+
+def test_sequence_checks_the_offsets_shape(indoor):
+    with pytest.raises(ShapeError, match="sensor_offsets"):
+        dataclasses.replace(indoor.observed(), sensor_offsets=torch.eye(3).expand(2, 3, 3))
+
+
+@pytest.mark.parametrize("name, cfg", [("lht", LHT_CHEAP), ("ikst", IKST_CHEAP)])
+def test_trackers_take_the_sequence_offsets(indoor, name, cfg):
+    # The true mounting given, and a start pose with the left arm and leg turned: the frame-0
+    # estimate of Eq. 4.9 would be off, the given offsets are used as they are.
+    seq = make_sequence(procedural_motion("walking", 8 / 40, 40), "outdoor" if name == "ikst" else "indoor",
+                        seed=2, frames=4)
+    S = len(seq.rig.names("tracking"))
+    R_true = seq.ground_truth.R_BS[:S].double()
+    x0 = seq.start_pose.clone()
+    x0[6:] += 0.3
+    given = dataclasses.replace(seq.observed(), sensor_offsets=R_true)
+    res = make_tracker(name, given, cfg).track(given, x0, progress=False)
+    assert res.info["R_BS_frame"] == ["given"] * S
+    assert torch.allclose(torch.tensor(res.info["R_BS"], dtype=torch.float64), R_true, atol=1e-12)
+    own = make_tracker(name, seq, cfg).track(seq, x0, frames=2, progress=False)
+    assert own.info["R_BS_frame"] == [0] * S
+    assert not torch.allclose(torch.tensor(own.info["R_BS"], dtype=torch.float64), R_true, atol=1e-3)
