@@ -1,5 +1,7 @@
 """Rendering-free silhouette and appearance likelihoods over particles (thesis §2.4.1, §5.4.4).
 
+The appearance term lives in :mod:`.appearance` (:class:`AppearanceCost`, re-exported here).
+
 The sampling tracker (ch. 5, Eq. 5.36) scores thousands of pose hypotheses per
 frame, so nothing here rasterises the body. :class:`SilhouetteCost` is the
 bidirectional silhouette term the thesis recommends after Eq. (2.66):
@@ -68,6 +70,7 @@ from ..body.skeleton import Skeleton
 from ..errors import ConfigError, PosenetWarning, ShapeError
 from ..geometry.camera import CameraRig
 from . import silhouette_compiled
+from .appearance import AppearanceCost
 from .blocks import SampleBlocks, blocks_from_samples, make_sample_blocks, rigid_groups
 from .silhouettes import distance_transform, silhouette_samples
 
@@ -434,90 +437,3 @@ class SilhouetteCost(nn.Module):
         m2i, i2m = self.terms(x)
         wm, wi = self.term_weights
         return (wm * m2i + wi * i2m) @ self.cam_w
-
-
-# --------------------------------------------------------------------------- appearance
-class AppearanceCost(nn.Module):
-    """Per-part colour likelihood ratio of projected surface samples (Eq. 2.63–2.64, §5.4.4).
-
-    Foreground model: one colour ``μ_b`` per bone, the median of the reference
-    image colours at the bone's front-facing samples in the reference pose
-    (learnt "from pixels where the model projects in an initialization pose").
-    For a pose ``x`` every sample facing camera ``c`` (``n·(c − p) > 0``) and
-    inside its image reads the colour ``I`` there (bilinear) and scores
-    ``ρ = p_B / (p_F + p_B)``, ``p_F ∝ exp(−‖I − μ_b‖²/2σ²)``,
-    ``p_B ∝ exp(−‖I − B‖²/2σ_B²)`` with ``B`` the background image (without one,
-    ``p_B`` is the 3σ level ``exp(−4.5)``): the likelihood ratio of Eq. (2.64)
-    over the model's pixels, normalised. The cost is the mean ``ρ`` over the
-    visible samples, averaged over the cameras, in ``[0, 1]``. Self-occlusion
-    by other parts is not modelled.
-
-    Args:
-        body: the :class:`~posenet_hybrid.body.mesh.BodyMesh`; rig: the cameras.
-        images: ``(C, H, W, 3)`` colour frames (uint8, or floats in [0, 1]).
-        reference_pose: ``(D,)`` pose of ``reference_images`` (default ``images``).
-        background: optional ``(C, H, W, 3)`` background frames.
-        sigma, sigma_background: colour noise (in [0, 1] units).
-        chromaticity: compare ``rgb / (r + g + b)`` (invariant to the global
-            illumination gain of the outdoor suite).
-    """
-
-    def __init__(self, body: BodyMesh, rig: CameraRig, images, reference_pose, *,
-                 reference_images=None, background=None, n_samples: int = 1000,
-                 sigma: float = 0.1, sigma_background: float = 0.1, chromaticity: bool = False,
-                 skinning: bool = True, seed: int = 0):
-        super().__init__()
-        self.body, self.rig = copy.deepcopy(body), copy.deepcopy(rig)
-        self.skinning, self.chromaticity = bool(skinning), bool(chromaticity)
-        self.sigma, self.sigma_bg = float(sigma), float(sigma_background)
-        self.samples = body.surface_samples(n_samples, int(seed))
-        ref = self._frames(images if reference_images is None else reference_images)
-        col, vis = self._read(ref, torch.as_tensor(reference_pose, dtype=rig.K.dtype).reshape(1, -1))
-        mu = torch.full((body.skeleton.n_bones, 3), 0.5, dtype=ref.dtype)
-        for b in range(body.skeleton.n_bones):
-            sel = (self.samples.bone_index == b)[None, None] & vis
-            if bool(sel.any()):
-                mu[b] = col[sel].median(0).values
-        self.register_buffer("part_colours", mu)
-        self.set_images(images, background)
-
-    def _frames(self, images) -> torch.Tensor:
-        x = torch.as_tensor(images)
-        C, H, W = len(self.rig), self.rig.heights[0], self.rig.widths[0]
-        if x.shape != (C, H, W, 3):
-            raise ShapeError(f"images must have shape ({C}, {H}, {W}, 3), got {tuple(x.shape)}")
-        x = x.to(self.rig.K) / 255.0 if x.dtype == torch.uint8 else x.to(self.rig.K)
-        if self.chromaticity:
-            x = x / x.sum(-1, keepdim=True).clamp_min(1e-3)
-        return x.permute(0, 3, 1, 2).contiguous()                             # (C, 3, H, W)
-
-    def set_images(self, images, background=None) -> None:
-        """Use new colour frames ``(C, H, W, 3)`` (and optionally background frames)."""
-        img = self._frames(images)
-        self.images = img if background is None else torch.cat([img, self._frames(background)], 1)
-
-    def _read(self, img: torch.Tensor, x: torch.Tensor):
-        """Colours ``(B, C, N, ch)`` at the projected samples and their visibility ``(B, C, N)``."""
-        p, n = self.body.pose_samples(self.samples, x, skinning=self.skinning)
-        uv, z = self.rig.project_with_depth(p)                                  # (B, C, N, 2)
-        view = self.rig.centers[None, :, None] - p[:, None]
-        vis = ((n[:, None] * view).sum(-1) > 0) & (z > 0) & self.rig.in_image(uv)
-        half = torch.tensor([self.rig.widths[0] - 1, self.rig.heights[0] - 1]).to(uv) / 2
-        col = F.grid_sample(img, uv.transpose(0, 1) / half - 1, mode="bilinear",
-                            padding_mode="border", align_corners=True)          # (C, ch, B, N)
-        return col.permute(2, 0, 3, 1), vis
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Cost ``(B,)`` in ``[0, 1]`` of poses ``x (B, D)`` (or ``(D,)``)."""
-        x = torch.as_tensor(x, dtype=self.rig.K.dtype)
-        x = x.reshape(-1, x.shape[-1])
-        mu = self.part_colours[self.samples.bone_index]                          # (N, 3)
-        out = []
-        for s in range(0, x.shape[0], 64):
-            col, vis = self._read(self.images, x[s:s + 64])
-            lf = -((col[..., :3] - mu) ** 2).sum(-1) / (2 * self.sigma ** 2)
-            lb = (torch.full_like(lf, -4.5) if col.shape[-1] == 3 else
-                  -((col[..., :3] - col[..., 3:]) ** 2).sum(-1) / (2 * self.sigma_bg ** 2))
-            rho, visf = torch.sigmoid(lb - lf), vis.to(lf.dtype)                 # p_B/(p_F+p_B)
-            out.append(((rho * visf).sum(-1) / visf.sum(-1).clamp_min(1)).mean(-1))
-        return torch.cat(out)
