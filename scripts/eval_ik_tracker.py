@@ -3,6 +3,8 @@
 MFN (Fig. 5.16).
 
     python scripts/eval_ik_tracker.py --mocap FILE... --out DIR [--frames 60] [--write RESULTS.md]
+    python scripts/eval_ik_tracker.py --mocap FILE... --out DIR --appearance 0 0.3 1   # P only,
+        with each appearance_weight (λ2/λ1 of Eq. 5.36), colour images rendered
 
 Errors against the noise-free truth: d_quat of the five validation sensors (Eq. 5.40) and MPJPE.
 Every run goes through the evaluation runner (``posenet_hybrid.evaluation.runner.run_experiment``);
@@ -140,6 +142,42 @@ def _version_2(args, seqs: dict, lht: Path, ikst: Path) -> None:
                                   record_machine=False)
 
 
+def _appearance(args, seqs: dict, base: dict) -> None:
+    """P (ikst) with each ``appearance_weight`` of ``--appearance`` (the other settings those of
+    configs/ikst.yaml): d_quat, MPJPE and frames/s per sequence, into DIR/summary_appearance.*"""
+    ws = list(args.appearance)
+    per_seq = {name: {w: run("ikst", seq, {**base, "appearance_weight": w}, args.frames)
+                      for w in ws} for name, seq in seqs.items()}
+    keep = ("validation_mean_deg", "mpjpe_mm", "fps")
+    (args.out / "summary_appearance.json").write_text(json.dumps(
+        {"weights": ws, "files": [str(p) for p in args.mocap], "frames": args.frames,
+         "config": base, "sequences": {n: {str(w): {k: m[k] for k in keep} for w, m in r.items()}
+                                       for n, r in per_seq.items()}}, indent=1))
+    cols = " | ".join(f"w = {w:g}" for w in ws)
+    sep = "|---|" + "---:|" * len(ws)
+    tab = lambda key, fmt: "\n".join(
+        f"| {n} | " + " | ".join(format(r[w][key], fmt) for w in ws) + " |" for n, r in per_seq.items())
+    avg = {w: sum(r[w]["validation_mean_deg"] for r in per_seq.values()) / len(per_seq) for w in ws}
+    mavg = {w: sum(r[w]["mpjpe_mm"] for r in per_seq.values()) / len(per_seq) for w in ws}
+    files = " ".join(str(p) for p in args.mocap)
+    md = (f"Command: `python scripts/eval_ik_tracker.py --mocap {files} --out {args.out} "
+          f"--frames {args.frames} --appearance {' '.join(f'{w:g}' for w in ws)}` "
+          f"({args.frames} frames per sequence at 40 fps)\n\n"
+          "P (ikst, configs/ikst.yaml, "
+          f"{base['n_particles']} × {base['n_layers']}) with image energy E_silh + w·E_app "
+          f"(Eq. 5.36, w = λ2/λ1; appearance: {base['appearance_samples']} samples, σ = "
+          f"{base['appearance_sigma']:g}, chromaticity {base['appearance_chromaticity']}), "
+          "part colours from frame 0 at the start pose.\n\n"
+          f"d_quat (Eq. 5.40) of the five validation sensors, degrees:\n\n| sequence | {cols} |\n{sep}\n"
+          + tab("validation_mean_deg", ".1f") + "\n| **average** | "
+          + " | ".join(f"**{avg[w]:.1f}**" for w in ws) + " |\n\n"
+          f"MPJPE, mm:\n\n| sequence | {cols} |\n{sep}\n" + tab("mpjpe_mm", ".0f")
+          + "\n| **average** | " + " | ".join(f"**{mavg[w]:.0f}**" for w in ws) + " |\n\n"
+          f"Frames/s (1 thread, under load):\n\n| sequence | {cols} |\n{sep}\n" + tab("fps", ".2f") + "\n")
+    (args.out / "summary_appearance.md").write_text(md)
+    print(md)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mocap", nargs="+", required=True, type=Path)
@@ -153,6 +191,9 @@ def main(argv=None):
     ap.add_argument("--version", type=int, choices=(1, 2), default=1,
                     help="benchmark version: 2 (template body, approximate start, both fitted first) "
                          "runs the main table only, for L, LS, G and P")
+    ap.add_argument("--appearance", type=float, nargs="+", default=None,
+                    help="run only P (ikst) with each of these appearance_weight values (colour "
+                         "images rendered) and write summary_appearance.md/json")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -166,11 +207,13 @@ def main(argv=None):
     seqs = {}
     for i, p in enumerate(args.mocap):
         seq = make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i, frames=args.frames,
-                            version=args.version)
+                            version=args.version, images=args.appearance is not None)
         seq.name = Path(p).stem
         seqs[seq.name] = seq
     if args.version == 2:
         return _version_2(args, seqs, lht, ikst)
+    if args.appearance is not None:
+        return _appearance(args, seqs, base)
     exp = run_experiment(seqs.values(), LABELS, out=args.out, frames=args.frames,
                          configs={t: lht if t in LOCAL else ikst for t in LABELS})
     per_seq = {name: {t: metrics(exp.get(name, t)) for t in LABELS} for name in seqs}

@@ -8,8 +8,11 @@ coordinates only: every particle is mapped back to a full pose with a fresh
 sample of the sensor noise (von Mises-Fisher, Eq. 5.34, or the ``gaussian`` /
 ``none`` ablations) and ``g⁻¹`` (Paden-Kahan IK, Eq. 5.9–5.32), and weighted
 by the rendering-free silhouette cost (:class:`~posenet_hybrid.observations.
-likelihoods.SilhouetteCost`, the ``λ1 E_silh`` term of Eq. 5.36; the optional
-appearance term is not used).
+likelihoods.SilhouetteCost`, the ``λ1 E_silh`` term of Eq. 5.36) plus, with
+``appearance_weight`` > 0, the colour term ``λ2 E_app`` (:class:`~posenet_hybrid.
+observations.appearance.AppearanceCost`; part colours learnt once in the start frame at
+the start pose, as the thesis learns them in the initialisation pose; each frame's
+colour images then scored against them).
 
 The same annealer gives the global baselines of §5.5 (``method``): ``video-global``
 (G, all 31 parameters, image term only), ``global-sensor-cost`` (GS, all 31
@@ -30,6 +33,7 @@ from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
 from ..geometry import quaternion
 from ..geometry.camera import CameraRig
+from ..observations.appearance import AppearanceCost
 from ..observations.likelihoods import BACKENDS, SilhouetteCost
 from ..sensors import imu as imu_mod
 from ..settings import YAMLSettings
@@ -62,6 +66,12 @@ class IKSTConfig(YAMLSettings):
         cost_backend: evaluation path of the silhouette cost (:data:`~posenet_hybrid.
             observations.likelihoods.BACKENDS`): ``auto`` (the compiled CPU op where it
             builds, else eager torch), ``eager`` or ``compiled``.
+        appearance_weight: λ2/λ1 of Eq. (5.36): the image energy is ``E_silh + w E_app``
+            (both in [0, 1]); 0 (default, the best measured setting on the outdoor suite,
+            RESULTS.md) leaves the colour images unread. > 0 needs colour images.
+        appearance_samples, appearance_sigma, appearance_chromaticity: surface samples, colour
+            noise σ and chromaticity (illumination-gain invariant) comparison of the
+            appearance term (:class:`~posenet_hybrid.observations.appearance.AppearanceCost`).
         sensor_weight: µ2 of GS (the image term gets µ1 = 1 − µ2).
         sensor_knee_deg, sensor_slope: GS's piecewise-linear penalty (10°, ×5 above).
         rejection_tol_deg: RS accepts a particle when every tracking sensor is within this angle.
@@ -86,6 +96,10 @@ class IKSTConfig(YAMLSettings):
     prediction_noise: float = 0.3
     samples: int = 500
     cost_backend: str = "auto"
+    appearance_weight: float = 0.0
+    appearance_samples: int = 300
+    appearance_sigma: float = 0.05
+    appearance_chromaticity: bool = True
     sensor_weight: float = 0.5
     sensor_knee_deg: float = 10.0
     sensor_slope: float = 5.0
@@ -101,6 +115,11 @@ class IKSTConfig(YAMLSettings):
         if self.cost_backend not in BACKENDS:
             raise ConfigError(f"cost_backend must be one of {', '.join(BACKENDS)}, "
                               f"got {self.cost_backend!r}")
+        if not (self.appearance_weight >= 0 and self.appearance_samples >= 1
+                and self.appearance_sigma > 0):
+            raise ConfigError("need appearance_weight ≥ 0, appearance_samples ≥ 1 and "
+                              f"appearance_sigma > 0, got {self.appearance_weight}, "
+                              f"{self.appearance_samples}, {self.appearance_sigma}")
         if not 0 <= self.sensor_weight <= 1:
             raise ConfigError(f"sensor_weight must be in [0, 1], got {self.sensor_weight}")
         if not (self.rejection_tol_deg > 0 and self.rejection_budget_s > 0):
@@ -131,8 +150,6 @@ class IKSamplingTracker:
         config: :class:`IKSTConfig`.
     """
 
-    uses_images = False
-
     def __init__(self, body: BodyMesh, cameras: CameraRig, imu_rig=None,
                  config: IKSTConfig | None = None):
         self.cfg = config or IKSTConfig()
@@ -144,6 +161,8 @@ class IKSamplingTracker:
         self.bones = imu_rig.bone_index(self.skeleton) if imu_rig is not None else None
         self.manifold: ManifoldMap | None = None
         self.cost: SilhouetteCost | None = None
+        self.appearance: AppearanceCost | None = None
+        self._app_on = False
         self.R_BS: torch.Tensor | None = None
         self.offset_known: torch.Tensor | None = None
         self.offset_frame: list[int | None] = []
@@ -153,6 +172,19 @@ class IKSamplingTracker:
     @property
     def name(self) -> str:
         return self.cfg.method
+
+    @property
+    def uses_images(self) -> bool:
+        """Whether :meth:`step` reads the colour frames (``appearance_weight`` > 0)."""
+        return self.cfg.appearance_weight > 0
+
+    def image_energy(self, x: torch.Tensor) -> torch.Tensor:
+        """``E_im (B,)`` float64 of full poses ``x (B, D)`` (Eq. 5.36 with λ1 = 1): the silhouette
+        cost plus ``appearance_weight`` × the appearance cost where this frame has colour images."""
+        e = self.cost(x.float()).double()
+        if self._app_on:
+            e = e + self.cfg.appearance_weight * self.appearance(x.float()).double()
+        return e
 
     def _fill_dropouts(self, q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``q (S, 4)`` (w, x, y, z) with lost (NaN) samples replaced by ``R_TB(x) R_BS`` of the pose
@@ -189,6 +221,16 @@ class IKSamplingTracker:
         self.strategy.prepare(self)
         self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
                                    seed=cfg.seed, backend=cfg.cost_backend)
+        self.appearance, self._app_on = None, False
+        if self.uses_images:
+            if sequence.images is None:
+                raise ConfigError("appearance_weight > 0 needs colour images; the sequence has none "
+                                  "(set appearance_weight: 0)")
+            # the part colours: the start frame at the start pose (thesis: the initialisation pose)
+            self.appearance = AppearanceCost(
+                self.body, self.cameras, sequence.images[0], x.float(),
+                n_samples=cfg.appearance_samples, sigma=cfg.appearance_sigma,
+                chromaticity=cfg.appearance_chromaticity, seed=cfg.seed)
         N, D = cfg.n_particles, self.skeleton.pose_dim
         self.particles = x[None] + cfg.spread * torch.randn(N, D, generator=self.gen, dtype=torch.float64)
         self.history = [x]
@@ -208,6 +250,9 @@ class IKSamplingTracker:
             self.history.append(self.history[-1])
             return Step.held(self.history[-1][None], "no silhouettes")
         self.cost.set_masks(obs.masks)
+        self._app_on = self.appearance is not None and obs.images is not None
+        if self._app_on:  # a frame without colour images is scored by its silhouettes alone
+            self.appearance.set_images(obs.images)
         pred = predict(motion_history(self.history))
         # drift the particles to the prediction, diffuse with the prediction uncertainty
         drift = pred.mean - self.history[-1]

@@ -1,7 +1,8 @@
 """How the annealer of :class:`~.sampling.IKSamplingTracker` searches: one strategy per method of §5.5.
 
 Every strategy answers three questions for one frame, given the tracker's state
-(its body chain, sensor offsets ``R_BS``, silhouette cost, generator):
+(its body chain, sensor offsets ``R_BS``, image energy ``trk.image_energy`` — silhouette
+plus optional appearance term, Eq. 5.36 —, generator):
 
 - ``energy(trk, quats)``: the annealer's ``particles -> (energies (B,), full poses (B, D))``;
 - ``start(trk, propose, particles, quats, stats)``: the particles the search starts from
@@ -46,7 +47,7 @@ class FullSpaceSearch:
     def energy(self, trk, quats):
         def full_space(x):
             x = trk.skeleton.clamp_to_limits(x)
-            return trk.cost(x.float()).double(), x
+            return trk.image_energy(x), x
 
         return full_space
 
@@ -65,7 +66,7 @@ class SensorCostSearch(FullSpaceSearch):
         def sensor_cost(x):
             x = trk.skeleton.clamp_to_limits(x)
             e_sens = global_sensor_energy(trk.sensor_angles(x, quats), cfg.sensor_knee_deg, cfg.sensor_slope)
-            return (1 - cfg.sensor_weight) * trk.cost(x.float()).double() + cfg.sensor_weight * e_sens, x
+            return (1 - cfg.sensor_weight) * trk.image_energy(x) + cfg.sensor_weight * e_sens, x
 
         return sensor_cost
 
@@ -112,7 +113,7 @@ class ManifoldSearch:
             x = trk.manifold.sample_manifold(xa, quats, model=cfg.noise, kappa=cfg.kappa,
                                              sigma=cfg.sigma, generator=trk.gen, limits=True)
             x = torch.nan_to_num(x.double())
-            return trk.cost(x.float()).double(), x
+            return trk.image_energy(x), x
 
         return manifold_space
 
