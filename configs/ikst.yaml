@@ -15,7 +15,7 @@ ikst:
   prediction_noise: 0.3   # scale of the AR(3) prediction std when moving particles to the next frame
   samples: 500            # surface samples per camera of the silhouette cost
   cost_backend: auto      # silhouette cost: auto (compiled C++ op where it builds, else eager), eager, compiled
-  appearance_weight: 0.0  # lambda2/lambda1 of Eq. 5.36: E_im = E_silh + w E_app (0: colour images unread; RESULTS.md)
+  appearance_weight: 0.3  # lambda2/lambda1 of Eq. 5.36: E_im = E_silh + w E_app (0: colour images unread; best measured, RESULTS.md)
   appearance_samples: 300 # surface samples of the appearance term
   appearance_sigma: 0.05  # colour noise of the part colour models (chromaticity units)
   appearance_chromaticity: true  # compare rgb/(r+g+b): invariant to the outdoor illumination gain

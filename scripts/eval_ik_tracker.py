@@ -161,9 +161,10 @@ def _appearance(args, seqs: dict, base: dict) -> None:
     mavg = {w: sum(r[w]["mpjpe_mm"] for r in per_seq.values()) / len(per_seq) for w in ws}
     files = " ".join(str(p) for p in args.mocap)
     md = (f"Command: `python scripts/eval_ik_tracker.py --mocap {files} --out {args.out} "
-          f"--frames {args.frames} --appearance {' '.join(f'{w:g}' for w in ws)}` "
+          f"--frames {args.frames} --appearance {' '.join(f'{w:g}' for w in ws)}"
+          + (f" --tracker-seed {args.tracker_seed}" if args.tracker_seed is not None else "") + "` "
           f"({args.frames} frames per sequence at 40 fps)\n\n"
-          "P (ikst, configs/ikst.yaml, "
+          f"P (ikst, configs/ikst.yaml, tracker seed {base['seed']}, "
           f"{base['n_particles']} × {base['n_layers']}) with image energy E_silh + w·E_app "
           f"(Eq. 5.36, w = λ2/λ1; appearance: {base['appearance_samples']} samples, σ = "
           f"{base['appearance_sigma']:g}, chromaticity {base['appearance_chromaticity']}), "
@@ -194,6 +195,8 @@ def main(argv=None):
     ap.add_argument("--appearance", type=float, nargs="+", default=None,
                     help="run only P (ikst) with each of these appearance_weight values (colour "
                          "images rendered) and write summary_appearance.md/json")
+    ap.add_argument("--tracker-seed", type=int, default=None,
+                    help="with --appearance: the trackers' seed instead of configs/ikst.yaml's")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -207,12 +210,15 @@ def main(argv=None):
     seqs = {}
     for i, p in enumerate(args.mocap):
         seq = make_sequence(read_mocap(p), suite="outdoor", seed=args.seed + i, frames=args.frames,
-                            version=args.version, images=args.appearance is not None)
+                            version=args.version,
+                            images=args.appearance is not None or base["appearance_weight"] > 0)
         seq.name = Path(p).stem
         seqs[seq.name] = seq
     if args.version == 2:
         return _version_2(args, seqs, lht, ikst)
     if args.appearance is not None:
+        if args.tracker_seed is not None:
+            base["seed"] = args.tracker_seed
         return _appearance(args, seqs, base)
     exp = run_experiment(seqs.values(), LABELS, out=args.out, frames=args.frames,
                          configs={t: lht if t in LOCAL else ikst for t in LABELS})

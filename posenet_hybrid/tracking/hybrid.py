@@ -271,7 +271,9 @@ class HybridTracker:
             lcfg.use_sensors = False
         self.local = LocalHybridTracker(body, cameras, imu_rig, lcfg)
         rig = imu_rig if lcfg.use_sensors else None  # the rig the searches read
-        icfg = replace(ikst or IKSTConfig(), method=search_method(body.skeleton, rig))
+        # the hybrid reads no colour images (uses_images False): its searches score silhouettes only
+        icfg = replace(ikst or IKSTConfig(), method=search_method(body.skeleton, rig),
+                       appearance_weight=0.0)
         self.search = IKSamplingTracker(body, cameras, rig, replace(
             icfg, n_particles=self.cfg.particles, n_layers=self.cfg.layers, seed=self.cfg.seed))
         # the fallback: the search with the full ikst settings (P), its own particle set

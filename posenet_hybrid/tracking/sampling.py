@@ -23,6 +23,7 @@ sensor is within 10°, with a time budget per frame); see :mod:`.baselines`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -30,7 +31,7 @@ import torch
 
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
-from ..errors import ConfigError, ShapeError
+from ..errors import ConfigError, PosenetWarning, ShapeError
 from ..geometry import quaternion
 from ..geometry.camera import CameraRig
 from ..observations.appearance import AppearanceCost
@@ -67,8 +68,10 @@ class IKSTConfig(YAMLSettings):
             observations.likelihoods.BACKENDS`): ``auto`` (the compiled CPU op where it
             builds, else eager torch), ``eager`` or ``compiled``.
         appearance_weight: λ2/λ1 of Eq. (5.36): the image energy is ``E_silh + w E_app``
-            (both in [0, 1]); 0 (default, the best measured setting on the outdoor suite,
-            RESULTS.md) leaves the colour images unread. > 0 needs colour images.
+            (both in [0, 1]); default 0.3, the best measured of 0, 0.3 and 1 on the outdoor
+            suite (RESULTS.md: lower d_quat and MPJPE than 0 on every sequence and seed tried,
+            at ~3× the time per frame); 0 leaves the colour images unread. A sequence
+            without colour images is tracked on its silhouettes alone (a one-line warning).
         appearance_samples, appearance_sigma, appearance_chromaticity: surface samples, colour
             noise σ and chromaticity (illumination-gain invariant) comparison of the
             appearance term (:class:`~posenet_hybrid.observations.appearance.AppearanceCost`).
@@ -96,7 +99,7 @@ class IKSTConfig(YAMLSettings):
     prediction_noise: float = 0.3
     samples: int = 500
     cost_backend: str = "auto"
-    appearance_weight: float = 0.0
+    appearance_weight: float = 0.3
     appearance_samples: int = 300
     appearance_sigma: float = 0.05
     appearance_chromaticity: bool = True
@@ -222,10 +225,11 @@ class IKSamplingTracker:
         self.cost = SilhouetteCost(self.body, self.cameras, sequence.silhouettes[0], n_samples=cfg.samples,
                                    seed=cfg.seed, backend=cfg.cost_backend)
         self.appearance, self._app_on = None, False
-        if self.uses_images:
-            if sequence.images is None:
-                raise ConfigError("appearance_weight > 0 needs colour images; the sequence has none "
-                                  "(set appearance_weight: 0)")
+        if self.uses_images and sequence.images is None:
+            warnings.warn(f"{self.name}: the sequence has no colour images; the appearance term "
+                          f"(appearance_weight {cfg.appearance_weight:g}) is off, silhouettes only",
+                          PosenetWarning, stacklevel=3)
+        elif self.uses_images:
             # the part colours: the start frame at the start pose (thesis: the initialisation pose)
             self.appearance = AppearanceCost(
                 self.body, self.cameras, sequence.images[0], x.float(),

@@ -6,7 +6,7 @@ import torch
 from posenet_hybrid.body.mesh import BodyMesh
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
-from posenet_hybrid.errors import ConfigError
+from posenet_hybrid.errors import ConfigError, PosenetWarning
 from posenet_hybrid.tracking.registry import make_tracker
 from posenet_hybrid.tracking.sampling import IKSamplingTracker, IKSTConfig
 
@@ -18,21 +18,28 @@ def seq():
     return make_sequence(procedural_motion("walking", 0.2), suite="outdoor", seed=2, images=True)
 
 
-def test_default_reads_no_images():
-    cfg = IKSTConfig()
-    assert cfg.appearance_weight == 0
-    seq = make_sequence(procedural_motion("walking", 0.1), suite="outdoor", seed=2)   # no images
-    trk = make_tracker("ikst", seq, SMALL)
-    assert not trk.uses_images
-    res = trk.track(seq, frames=2, progress=False)
+def test_default_uses_appearance_where_images_exist(seq):
+    assert IKSTConfig().appearance_weight > 0                  # the best measured (RESULTS.md)
+    small = {k: v for k, v in SMALL.items() if k != "appearance_weight"}
+    trk = make_tracker("ikst", seq, small)
+    assert trk.uses_images
+    trk.track(seq, frames=2, progress=False)
+    assert trk.appearance is not None and trk._app_on
+    plain = make_sequence(procedural_motion("walking", 0.1), suite="outdoor", seed=2)  # no images
+    trk = make_tracker("ikst", plain, small)
+    with pytest.warns(PosenetWarning, match="no colour images"):
+        res = trk.track(plain, frames=2, progress=False)
     assert bool(torch.isfinite(res.poses).all()) and trk.appearance is None
 
 
-def test_appearance_needs_images():
+def test_without_images_a_warning_and_silhouettes_only():
     seq = make_sequence(procedural_motion("walking", 0.1), suite="outdoor", seed=2)
     trk = make_tracker("ikst", seq, {**SMALL, "appearance_weight": 1.0})
-    with pytest.raises(ConfigError, match="colour images"):
-        trk.track(seq, frames=2, progress=False)
+    with pytest.warns(PosenetWarning, match="no colour images"):
+        res = trk.track(seq, frames=2, progress=False)
+    ref = make_tracker("ikst", seq, {**SMALL, "appearance_weight": 0.0}).track(seq, frames=2,
+                                                                              progress=False)
+    assert trk.appearance is None and torch.equal(res.poses, ref.poses)
     for bad in ({"appearance_weight": -1.0}, {"appearance_sigma": 0.0}, {"appearance_samples": 0}):
         with pytest.raises(ConfigError):
             IKSTConfig(**bad)
