@@ -263,11 +263,12 @@ def _posebits(out: Path, quick: bool) -> tuple[list[str], dict]:
 
     import cv2
 
+    from .posebits.definitions import FULL_POOL
     from .posebits.estimate import DETECTOR_JOINTS
     from .posebits.evaluation import camera_frame_poses, joint_errors_mm
     from .posebits.files import write_joints2d
+    from .posebits.fitting import train_posebit_model
     from .posebits.imageset import load_image_set
-    from .posebits.model import train_posebit_model
     from .posebits.render import render_posebit_images
 
     threads = torch.get_num_threads()
@@ -283,15 +284,17 @@ def _posebits(out: Path, quick: bool) -> tuple[list[str], dict]:
                                          progress=False)
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
-            ds = load_image_set(render_posebit_images(test, Path(tmp) / "test", per_motion=per_test, seed=1))
+            ds = load_image_set(render_posebit_images(test, Path(tmp) / "test", posebits=FULL_POOL,
+                                                      per_motion=per_test, seed=1))
             images = ds.read_images()
         rep["timings_s"]["render_test"] = time.perf_counter() - t0
         jn = ds.meta["joint_names"]
         j2d = ds.joints2d[:, [jn.index(j) for j in DETECTOR_JOINTS]]
-        labels = ds.labels[:, [ds.names.index(n) for n in model.names]]
         t0 = time.perf_counter()
         est = model.estimate(images, j2d)
         t_est = time.perf_counter() - t0
+        names = [p.name for p in est.posebit_defs]  # the default (soft) pipeline's posebits
+        labels = ds.labels[:, [ds.names.index(n) for n in names]]
         t0 = time.perf_counter()
         pose0, _, _ = model.estimate_without_posebits(j2d)
         rep["timings_s"].update(estimate_test=t_est, whole_database=time.perf_counter() - t0)
@@ -305,37 +308,38 @@ def _posebits(out: Path, quick: bool) -> tuple[list[str], dict]:
         err = joint_errors_mm(chain, est.pose.double(), gt, det)
         err0 = joint_errors_mm(chain, pose0.double(), gt, det)
         acc = (est.posebits == labels).double().mean(0)
-        rate = torch.tensor([rep["train_label_rate"][n] for n in model.names], dtype=torch.float64)
+        rate = torch.tensor([rep["train_label_rate"][n] for n in names], dtype=torch.float64)
         const = torch.where(rate >= 0.5, labels.double().mean(0), 1 - labels.double().mean(0))
         model.save(out / "posebits_model")
         cv2.imwrite(str(out / "posebits_example.png"), cv2.cvtColor(images[0].numpy(), cv2.COLOR_RGB2BGR))
         write_joints2d(out / "posebits_example_joints.json", j2d[0])
-        _plot_posebits(model.names, acc, const, out / "posebits_accuracy.png")
+        _plot_posebits(names, acc, const, out / "posebits_accuracy.png")
         rep["timings_s"]["total"] = time.perf_counter() - t_start
     finally:
         torch.set_num_threads(threads)
     c = rep["counts"]
     summary = {"accuracy_mean": float(acc.mean()), "accuracy_constant_mean": float(const.mean()),
-               "accuracy_per_posebit": dict(zip(model.names, acc.tolist(), strict=True)),
+               "accuracy_per_posebit": dict(zip(names, acc.tolist(), strict=True)),
                "error_mm_selected": float(err.mean()), "error_mm_no_posebits": float(err0.mean()),
-               "fps": len(images) / t_est, "selected": model.names, "test_images": len(images),
+               "fps": len(images) / t_est, "selected": names, "test_images": len(images),
                "train_images": c["train_images"], "database_poses": c["database_poses"],
                "train_fps": fps, "test_fps": 0.77 * fps, "timings_s": rep["timings_s"]}
     lines = ["## Posebits (ch. 6: person image → posebits → 3D pose)", "",
-             f"Model: {len(model.names)} posebits selected from the 30 of Fig. 6.11 "
-             f"({c['validation_images']} of its {c['train_images']} training images rendered from the 7 "
-             f"procedural motions at {fps:g} fps validate the selection), pairwise structural SVM on HOG, "
-             f"{c['database_poses']} database poses, N = {model.n_mix}, K = {model.k_codes}, "
-             f"τ = {model.tau:g}, {model.n_yaw} yaws. Test: {len(images)} images of the same motions "
+             f"Model: {len(names)} posebits selected by the pipeline's 3D error from the 39 of the "
+             f"pool ({c['validation_images']} of its {c['train_images']} training images rendered from "
+             f"the 7 procedural motions at {fps:g} fps validate the selection), one-bit SVMs on HOG + "
+             f"2D-joint features, soft prior over {c['database_poses']} database poses with camera "
+             f"posebits per yaw (the default pipeline), {model.n_yaw} yaws. Test: {len(images)} images "
+             "of the same motions "
              f"sampled at {0.77 * fps:g} fps (other frames) with other views, colours and backgrounds; the "
              "motions are periodic, so this is a smoke test (the evaluation on real mocap is "
              "`scripts/eval_posebits.py`).", "",
              "| measure | value |", "|---|---:|",
-             f"| mean test accuracy of the {len(model.names)} posebits | {100 * acc.mean():.1f} % "
+             f"| mean test accuracy of the {len(names)} posebits | {100 * acc.mean():.1f} % "
              f"(constant answer: {100 * const.mean():.1f} %) |",
              f"| 3D error, 15 joints, selected posebits | {err.mean():.0f} mm |",
              f"| 3D error, 0 posebits (whole database) | {err0.mean():.0f} mm |",
-             f"| frames/s (HOG + SSVM + proposals + 2D fit) | {len(images) / t_est:.0f} |", "",
+             f"| frames/s (features + classifiers + proposals + 2D fit) | {len(images) / t_est:.0f} |", "",
              "![posebit accuracy](posebits_accuracy.png)", "",
              "The model is in [posebits_model/](posebits_model/), the numbers in "
              "[posebits.json](posebits.json); one test image and its 2D joints: "

@@ -65,8 +65,7 @@ from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.errors import ConfigError
 from posenet_hybrid.evaluation.benchmarks import cpu_model, update_benchmarks_section
 from posenet_hybrid.evaluation.posebits_report import markdown, plots
-from posenet_hybrid.geometry import so3
-from posenet_hybrid.posebits.database import MoCapDatabase, remove_yaw
+from posenet_hybrid.posebits.database import MoCapDatabase
 from posenet_hybrid.posebits.definitions import THESIS_POOL
 from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS
 from posenet_hybrid.posebits.eval_arms import (
@@ -83,25 +82,20 @@ from posenet_hybrid.posebits.eval_arms import (
     time_pipeline,
     time_thesis_pipeline,
 )
-from posenet_hybrid.posebits.evaluation import (
-    camera_frame_poses,
-    platt_fit,
-    platt_prob,
-    stacked_margins,
-    view_angle,
-    wrap_angle,
-)
-from posenet_hybrid.posebits.hog import SpatialPyramidHOG
-from posenet_hybrid.posebits.imageset import load_image_set
-from posenet_hybrid.posebits.model import (
+from posenet_hybrid.posebits.evaluation import platt_fit, platt_prob, stacked_margins, view_angle
+from posenet_hybrid.posebits.fitting import (
     fit_one_bit_svms,
     fit_pairwise_ssvm,
-    posebit_features,
+    fit_soft_classifiers,
+    image_frames,
     rank_posebits,
     validation_split,
 )
+from posenet_hybrid.posebits.hog import SpatialPyramidHOG
+from posenet_hybrid.posebits.imageset import load_image_set
+from posenet_hybrid.posebits.model import JOINT_WEIGHT, PosebitModel, posebit_features
+from posenet_hybrid.posebits.pipeline import margins_of, one_bit_weights
 from posenet_hybrid.posebits.render import render_posebit_images
-from posenet_hybrid.posebits.selection import select_by_error
 
 SECTION = "Posebits (Fig. 6.9–6.12)"
 SIGMAS = (0.02, 0.03, 0.05)  # 2D noise σ (fraction of the person's height) tried on validation
@@ -171,6 +165,28 @@ def procedural_motions(fps: float, kinds):
     return (train, list(kinds)), (test, list(kinds))
 
 
+def reuse_or_render(earlier: Path | None, part: str, motions, out: Path, per_motion: int, seed: int) -> Path:
+    """``earlier/images/part`` when its metadata match these motions (names, frame counts) and
+    settings (pool, images per motion, seed, front/back cues), else freshly rendered into
+    ``out/images/part``; ConfigError when ``earlier`` is given but does not match."""
+    if earlier is None:
+        return render_posebit_images(motions, out / "images" / part, posebits=POOL, per_motion=per_motion,
+                                     seed=seed)
+    root = Path(earlier) / "images" / part
+    meta = json.loads((root / "meta.json").read_text()) if (root / "meta.json").is_file() else None
+    want = {"posebits": [p.name for p in POOL], "frames_per_motion": per_motion, "seed": seed,
+            "front_back_cues": True}
+    names = [m.name for m in motions for _ in range(min(per_motion, len(m)))]
+    if meta is None or any(meta.get(k) != v for k, v in want.items()) or meta.get("sources") != names:
+        raise ConfigError(f"{root}: not the images of these {part} motions and settings ({want}): "
+                          "render them (leave out --images)")
+    for m in motions:  # the frames must exist in these (subsampled) motions
+        fr = [f for s, f in zip(meta["sources"], meta["frames"], strict=True) if s == m.name]
+        if max(fr) >= len(m):
+            raise ConfigError(f"{root}: frame {max(fr)} of {m.name} is past its {len(m)} frames")
+    return root
+
+
 # ----------------------------------------------------------------------------- evaluation
 def by_group(values: torch.Tensor, groups: list[str]) -> dict[str, float]:
     out = {g: float(values[[i for i, x in enumerate(groups) if x == g]].double().mean())
@@ -209,6 +225,12 @@ def main(argv=None) -> dict:
                     "selection (default 120; --quick 24)")
     ap.add_argument("--whole-database-every", type=int, help="the whole-database arms (every pose "
                     "a candidate: slow) on every k-th test frame (default 5; --quick 2)")
+    ap.add_argument("--joint-weight", type=float, default=JOINT_WEIGHT, help="weight λ of the 2D-joint "
+                    "features beside the HOG in the one-bit SVMs (0: HOG only; default the model's)")
+    ap.add_argument("--images", type=Path, help="reuse the rendered images of an earlier run's output "
+                    "folder (its images/train and images/test, checked against these motions and settings)")
+    ap.add_argument("--save-model", type=Path, help="save the evaluated model (both pipelines) there, "
+                    "for posenet-hybrid estimate")
     args = ap.parse_args(argv)
     for k, v in (QUICK if args.quick else DEFAULTS).items():
         if getattr(args, k) is None:
@@ -275,10 +297,8 @@ def main(argv=None) -> dict:
     db_fit = build_db([m for m, _ in fit_m], [c for _, c in fit_m], held) if val_names else db
     tm["database"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tr_dir = render_posebit_images(train_m, out / "images" / "train", posebits=POOL,
-                                   per_motion=args.train_per_file, seed=args.seed)
-    te_dir = render_posebit_images(test_m, out / "images" / "test", posebits=POOL,
-                                   per_motion=args.test_per_file, seed=args.seed + 1)
+    tr_dir = reuse_or_render(args.images, "train", train_m, out, args.train_per_file, args.seed)
+    te_dir = reuse_or_render(args.images, "test", test_m, out, args.test_per_file, args.seed + 1)
     tm["render"] = time.perf_counter() - t0
     tr_set, te_set = load_image_set(tr_dir), load_image_set(te_dir)
     names = [p.name for p in POOL]
@@ -290,59 +310,52 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     te_images = te_set.read_images()
     hog = SpatialPyramidHOG(cells=CELLS)
-    F_tr, F_te = posebit_features(hog, tr_set.read_images()), posebit_features(hog, te_images)
-    tm["hog"] = time.perf_counter() - t0
+    jn = te_set.meta["joint_names"]
+    det_img = [jn.index(j) for j in DETECTOR_JOINTS]
+    det = [template.joint_index(j) for j in DETECTOR_JOINTS]
+    lam = args.joint_weight
+    Fh_tr, Fh_te = posebit_features(hog, tr_set.read_images()), posebit_features(hog, te_images)
+    if lam > 0:  # [HOG, λ · joint features, 1] (the default); the HOG-only features stay the peer
+        F_tr = posebit_features(hog, tr_set.read_images(), joints2d=tr_set.joints2d[:, det_img],
+                                joint_weight=lam)
+        F_te = posebit_features(hog, te_images, joints2d=te_set.joints2d[:, det_img], joint_weight=lam)
+    else:
+        F_tr, F_te = Fh_tr, Fh_te
+    tm["features"] = time.perf_counter() - t0
+
+    def frames_of(iset, rows=None):
+        return image_frames(iset, motion_of, template, det_img, rows)
 
     # 4. one-bit SVMs (fit split), Platt scaling, the two selections, final classifiers ---------
     t0 = time.perf_counter()
     val = validation_split([m.name for m in train_m], train_c, src_tr, args.seed)
     n_rank = min(15, len(names))
     # the thesis' criterion (Eq. 6.7–6.11) ranks the thesis' 30 posebits over the database poses
-    # (camera posebits have no value on the yaw-free database)
-    ranking = rank_posebits(F_tr, y_tr[:, :N_THESIS], val, THESIS_POOL, db, C=args.C, n_select=n_rank,
-                            mu=args.mu, seed=args.seed, progress="one-bit SVMs (fit split)")
-    fit_svms = ranking.svms + fit_one_bit_svms(F_tr[~val], y_tr[~val, N_THESIS:], args.C,
-                                               "camera one-bit SVMs (fit split)")
-    m_val = stacked_margins(fit_svms, F_tr[val])
-    val_acc = ((m_val > 0) == y_tr[val]).double().mean(0)
-    platt = platt_fit(m_val, y_tr[val])
+    # (camera posebits have no value on the yaw-free database); the thesis' features: HOG
+    ranking = rank_posebits(Fh_tr, y_tr[:, :N_THESIS], val, THESIS_POOL, db, C=args.C, n_select=n_rank,
+                            mu=args.mu, seed=args.seed, progress="one-bit SVMs on HOG (fit split)")
     order_thesis = ranking.selection.order
     sel_thesis = order_thesis[:N_SEL]
-    tm["one_bit_svms_fit_split"] = time.perf_counter() - t0
+    hog_fit = ranking.svms + fit_one_bit_svms(Fh_tr[~val], y_tr[~val, N_THESIS:], args.C,
+                                              "camera one-bit SVMs on HOG (fit split)")
+    tm["one_bit_svms_hog_fit_split"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    jn = te_set.meta["joint_names"]
-    det_img = [jn.index(j) for j in DETECTOR_JOINTS]
-    det = [template.joint_index(j) for j in DETECTOR_JOINTS]
-
-    def frames_of(iset, rows=None):
-        rows = torch.arange(len(iset)) if rows is None else rows
-        src, fr = iset.meta["sources"], iset.meta["frames"]
-        P = torch.stack([motion_of[src[i]].poses[fr[i]] for i in rows.tolist()])
-        yaw = torch.tensor([iset.meta["yaw"][i] for i in rows.tolist()], dtype=torch.float64)
-        _, psi = remove_yaw(so3.exp(P[:, 3:6].double()))
-        return (iset.joints2d[rows][:, det_img].float(), camera_frame_poses(P, yaw, template),
-                wrap_angle(psi - yaw), P, yaw)
-
     vrows = torch.nonzero(val).flatten()
     g = torch.Generator().manual_seed(args.seed + 5)
     vsel = torch.randperm(len(vrows), generator=g)[:args.selection_frames]
     j2d_v, gt_v, yaw_v, _, _ = frames_of(tr_set, vrows[vsel])
-    prob_v = platt_prob(m_val[vsel], platt)
     ev_val = Evaluator(db_fit, j2d_v, gt_v, yaw_v, det, sigma=0.03, seed=args.seed)
-    selection = select_by_error(lambda c: float(ev_val.soft(c, prob_v[:, c])["camera"].mean()),
-                                len(POOL), n_rank, progress="selection by 3D error (validation)",
-                                shortlist=SHORTLIST)
+    soft = fit_soft_classifiers(F_tr, y_tr, val, (vsel, j2d_v, gt_v, yaw_v), db_fit, det, POOL, C=args.C,
+                                n_rank=n_rank, shortlist=SHORTLIST, sigmas=SIGMAS, n_select=N_SEL,
+                                fit_svms=hog_fit if lam == 0 else None, seed=args.seed, evaluator=ev_val)
+    m_val, platt, selection, sigma = soft.margins_val, soft.platt, soft.selection, soft.sigma
+    val_acc = ((m_val > 0) == y_tr[val]).double().mean(0)
     order = selection.order
     sel10 = order[:N_SEL]
-    sigma_val = {}
-    for sg in SIGMAS:  # the 2D noise of the likelihood, chosen on the validation frames
-        ev_val.sigma = sg
-        sigma_val[sg] = float(ev_val.soft(sel10, prob_v[:, sel10])["camera"].mean())
-    sigma = min(sigma_val, key=sigma_val.get)
-    ev_val.sigma = sigma
+    prob_v = platt_prob(m_val[vsel], platt)
     val_thesis_soft = float(ev_val.soft(sel_thesis, prob_v[:, sel_thesis])["camera"].mean())
-    tm["selection_by_3d_error"] = time.perf_counter() - t0
+    tm["soft_classifiers"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     learning = {}  # test accuracy of the one-bit SVMs vs number of training images
@@ -352,20 +365,34 @@ def main(argv=None) -> dict:
         sub = perm[: max(2, int(frac * len(y_tr)))]
         part = fit_one_bit_svms(F_tr[sub], y_tr[sub], args.C, f"one-bit SVMs ({frac:.0%} of training)")
         learning[str(len(sub))] = float(((stacked_margins(part, F_te) > 0) == y_te).double().mean())
-    svms = fit_one_bit_svms(F_tr, y_tr, args.C, "one-bit SVMs (all training)")
-    margins = stacked_margins(svms, F_te)
+    margins = margins_of(F_te, soft.weights)
     prob_te = platt_prob(margins, platt)
     pred_te = margins > 0
     acc = (pred_te == y_te).double().mean(0)
     learning[str(len(y_tr))] = float(acc.mean())
     const = torch.where(y_tr.double().mean(0) >= 0.5, y_te.double().mean(0), 1 - y_te.double().mean(0))
+    # the HOG-only peer: the same one-bit SVMs, Platt scaling and 10 posebits on HOG alone
+    if lam > 0:
+        hog_all = fit_one_bit_svms(Fh_tr, y_tr, args.C, "one-bit SVMs on HOG (all training)")
+        platt_h = platt_fit(margins_of(Fh_tr[val], one_bit_weights(hog_fit)), y_tr[val])
+        margins_h = margins_of(Fh_te, one_bit_weights(hog_all))
+    else:
+        platt_h, margins_h = platt, margins
+    prob_h = platt_prob(margins_h, platt_h)
+    acc_h = ((margins_h > 0) == y_te).double().mean(0)
     tm["one_bit_svms_all"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    svm10 = fit_pairwise_ssvm(F_tr, y_tr, sel_thesis, POOL, db, args.C_ssvm, progress=True)
-    lab10, sc10 = svm10.top_k(F_te, N_MIX)
+    svm10 = fit_pairwise_ssvm(Fh_tr, y_tr, sel_thesis, POOL, db, args.C_ssvm, progress=True)
+    lab10, sc10 = svm10.top_k(Fh_te, N_MIX)
     pred10 = lab10[:, 0]
     acc10 = (pred10 == y_te[:, sel_thesis]).double().mean(0)
     tm["pairwise_ssvm"] = time.perf_counter() - t0
+    model = PosebitModel(svm10, [POOL[c] for c in sel_thesis], db, cells=CELLS, n_mix=N_MIX, k_codes=K_CODES,
+                         tau=TAU, n_yaw=N_YAW, soft=soft.classifiers(POOL, N_SEL, lam, BUDGET, args.seed),
+                         info={"selected": [names[c] for c in sel10], "sigma": sigma,
+                               "made_by": "scripts/eval_posebits.py", "train_files": train_files})
+    if args.save_model:
+        model.save(args.save_model)
 
     # 5. pose estimation ----------------------------------------------------------
     t0 = time.perf_counter()
@@ -373,9 +400,10 @@ def main(argv=None) -> dict:
     ev = Evaluator(db, j2d, gt_te, yaw_rel, det, sigma=sigma, seed=args.seed)
     B = j2d.shape[0]
     yb = y_te.double()
+    e_sel = ev.soft(sel10, prob_te[:, sel10], name="10 selected by 3D error: soft prior + camera posebits")
+    sel_pose, sel_index = ev.last_pose, ev.last_index  # the default arm's estimates
     err = {
-        "selected10": ev.soft(sel10, prob_te[:, sel10],
-                              name="10 selected by 3D error: soft prior + camera posebits"),
+        "selected10": e_sel,
         "selected10_gated": ev.gated_independent(sel10, margins, prob_te,
                                                  name="10 selected by 3D error: gated K-medoids (option)"),
         "selected10_thesis": ev.gated(sel_thesis, lab10, sc10, N_MIX,
@@ -384,6 +412,8 @@ def main(argv=None) -> dict:
             sel_thesis, margins, name="thesis: 10 selected by Eq. 6.7, one-bit SVMs, gated"),
         "selected10_thesis_soft": ev.soft(sel_thesis, prob_te[:, sel_thesis],
                                           name="10 selected by Eq. 6.7: soft prior"),
+        "selected10_hog_only": ev.soft(sel10, prob_h[:, sel10],
+                                       name="10 selected, one-bit SVMs on HOG alone: soft prior"),
         "gt10": ev.soft(sel10, yb[:, sel10], name="true posebits of the 10 selected (soft prior, p = 0/1)"),
         "gt10_thesis": ev.gated(sel_thesis, y_te[:, sel_thesis][:, None], torch.zeros(B, 1), 1,
                                 name="thesis: true posebits of its 10 selected, gated"),
@@ -416,14 +446,22 @@ def main(argv=None) -> dict:
         curve_gt.append(ev.soft(order[:k], yb[:, order[:k]]))
     ev.diagnostics.update(ortho.diagnostics)
     tm["pose_estimation"] = time.perf_counter() - t0
+    # the model (what posenet-hybrid estimate loads) against the evaluated default arm, same frames
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        mest = model.estimate(te_images, j2d)
+    same = {"images": B, "same_database_pose": int((mest.index == sel_index).sum()),
+            "max_pose_difference": float((mest.pose.double() - sel_pose.double()).abs().max()),
+            "same_posebits": int((mest.posebits == pred_te[:, sel10]).all(1).sum())}
+    tm["model_check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     runs, peer = [], []
     for _ in range(2):  # interleaved with the thesis pipeline (the shared machine's load varies)
-        runs.append(time_pipeline((te_images, j2d), svms, platt, sel10, ev, batch=64))
+        runs.append(time_pipeline((te_images, j2d), model, batch=64))
         peer.append(time_thesis_pipeline((te_images, j2d), svm10, sel_thesis, ev, batch=64))
     fps = max(runs, key=lambda r: r["total"])
     fps_peer = max(peer)
-    fps1 = time_pipeline((te_images[:32], j2d[:32]), svms, platt, sel10, ev, batch=1)["total"]
+    fps1 = time_pipeline((te_images[:32], j2d[:32]), model, batch=1)["total"]
     tm["timing"] = time.perf_counter() - t0
     tm["total"] = time.perf_counter() - t_all
 
@@ -442,6 +480,12 @@ def main(argv=None) -> dict:
         "accuracy_mean": float(acc.mean()),
         "accuracy_per_posebit": dict(zip(names, acc.tolist(), strict=True)),
         "accuracy_by_kind": {k: float(acc[m].mean()) for k, m in kind_mask.items()},
+        "accuracy_hog_only_mean": float(acc_h.mean()),
+        "accuracy_hog_only_per_posebit": dict(zip(names, acc_h.tolist(), strict=True)),
+        "accuracy_hog_only_by_kind": {k: float(acc_h[m].mean()) for k, m in kind_mask.items()},
+        "accuracy_hog_only_selected10_mean": float(acc_h[sel10].mean()),
+        "error_mm_selected10_hog_only": cam_mean(err["selected10_hog_only"]),
+        "model_check": same,
         "accuracy_constant_baseline": dict(zip(names, const.tolist(), strict=True)),
         "accuracy_validation_per_posebit": dict(zip(names, val_acc.tolist(), strict=True)),
         "accuracy_selected10_ssvm": dict(zip([names[c] for c in sel_thesis], acc10.tolist(), strict=True)),
@@ -460,7 +504,7 @@ def main(argv=None) -> dict:
         "selected_thesis_criterion": [names[c] for c in order_thesis],
         "selection_validation_error_mm": selection.error.tolist(),
         "selection_validation_error_mm_thesis_criterion": val_thesis_soft,
-        "sigma_validation_error_mm": {str(k): v for k, v in sigma_val.items()},
+        "sigma_validation_error_mm": {str(k): v for k, v in soft.sigma_error.items()},
         "sigma": sigma,
         "error_mm_by_num_posebits": [cam_mean(e) for e in curve],
         "error_mm_gt_by_num_posebits": [cam_mean(e) for e in curve_gt],
@@ -490,7 +534,8 @@ def main(argv=None) -> dict:
                        [POOL[c] for c in sel_thesis], K=K_CODES, max_points=ev.max_points).classes))},
         "settings": {**{k: getattr(args, k) for k in (
             "train_per_file", "test_per_file", "render_fps", "db_fps", "random_subsets", "C", "C_ssvm", "mu",
-            "seed", "threads", "quick", "db_min_distance", "no_mirrors", "selection_frames")},
+            "seed", "threads", "quick", "db_min_distance", "no_mirrors", "selection_frames", "joint_weight")},
+            "images_reused_from": str(args.images) if args.images else None,
             "db_mocap_dir": str(args.db_mocap_dir) if args.db_mocap_dir else None,
             "n_mix": N_MIX, "k_codes": K_CODES, "tau": TAU, "n_yaw": N_YAW, "budget": BUDGET,
             "n_selected": N_SEL, "medoid_max_points": ev.max_points},

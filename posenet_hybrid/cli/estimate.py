@@ -28,6 +28,10 @@ def register(subparsers):
     p.add_argument("--unlabelled", action="store_true",
                    help="without --joints: fit the detected joints without their labels (the thesis' "
                         "Eq. 6.14, each point against its nearest model joint) instead of joint by joint")
+    p.add_argument("--pipeline", choices=("soft", "gated"), default=None,
+                   help="soft: one-bit classifiers, soft prior over the database, camera posebits per "
+                        "yaw (the default of models that have it, what scripts/eval_posebits.py "
+                        "reports); gated: the thesis' SSVM top-N posebytes x K class medoids")
     p.add_argument("--out", type=Path, default=Path("runs/estimate"),
                    help="pose.json, pose.bvh, joints.json (and joints2d.json from the detector)")
     add_common(p)
@@ -55,18 +59,23 @@ def run(args) -> int:
     from ..posebits.model import PosebitModel
 
     model = PosebitModel.load(args.model)
+    if args.pipeline == "soft" and model.soft is None:
+        from ..errors import ConfigError
+
+        raise ConfigError(f"{args.model} has no soft classifiers (a version-1 model folder): use "
+                          "--pipeline gated or retrain it with posenet-hybrid posebit-model")
     if args.joints is None:
         est, extra = _from_photo(args, model)
     else:
         img = read_query(args.image, model)
         joints = read_joints2d(args.joints)
         try:
-            est = model.estimate(img[None], joints[None])
+            est = model.estimate(img[None], joints[None], pipeline=args.pipeline)
         except ShapeError as e:
             raise FormatError(args.joints, str(e)) from None
         extra = {}
-    print(f"posebits of {args.image}:")
-    for p, v in zip(model.posebits, est.posebits[0].tolist(), strict=True):
+    print(f"posebits of {args.image} ({est.pipeline} pipeline):")
+    for p, v in zip(est.posebit_defs or model.posebits, est.posebits[0].tolist(), strict=True):
         print(f"  {'yes' if v else 'no ':4s} {p.question}")
     paths = {**write_estimate(args.out, model, est), **extra}
     print(f"3D pose (yaw {math.degrees(float(est.yaw[0])):.0f} deg): " + ", ".join(map(str, paths.values())))
@@ -86,7 +95,8 @@ def _from_photo(args, model):
     photo = read_person_image(args.image).numpy()
     with PoseDetector() as detector:
         try:
-            res = estimate_photo(model, photo, detector, path=args.image, labelled=not args.unlabelled)
+            res = estimate_photo(model, photo, detector, path=args.image, labelled=not args.unlabelled,
+                                 pipeline=args.pipeline)
         except ShapeError as e:
             raise FormatError(args.image, f"the detected joints cannot be fitted: {e}") from None
     det = res.detection

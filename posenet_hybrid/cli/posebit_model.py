@@ -1,5 +1,5 @@
 """``posenet-hybrid posebit-model``: a complete posebit model (classifier + MoCap database) for
-``estimate`` and ``retrieve`` (:func:`posenet_hybrid.posebits.model.train_posebit_model`)."""
+``estimate`` and ``retrieve`` (:func:`posenet_hybrid.posebits.fitting.train_posebit_model`)."""
 
 from __future__ import annotations
 
@@ -51,7 +51,7 @@ def motions_of(args) -> tuple[list, list[str]]:
 
 
 def run(args) -> int:
-    from ..posebits.model import train_posebit_model
+    from ..posebits.fitting import train_posebit_model
 
     motions, cats = motions_of(args)
     model, report = train_posebit_model(motions, cats, n_select=args.n_select, per_motion=args.per_file,

@@ -125,6 +125,45 @@ def _reading(s: dict) -> list[str]:
     ]
 
 
+def _features(st: dict) -> str:
+    lam = st.get("joint_weight", 0)
+    if not lam:
+        return "spatial-pyramid HOG 8/16/32 px + constant"
+    return (f"spatial-pyramid HOG 8/16/32 px, {lam:g} × the unlabelled 2D-joint features (pairwise "
+            "offsets and distances of the 15 joints in torso lengths, arms and legs in image order) "
+            "+ constant")
+
+
+def _steps(fs: dict) -> str:
+    names = {"features": "features", "classifiers": "classifiers", "proposals_and_fit":
+             "proposals + 2D-joint fit", "hog": "HOG", "proposals": "proposals", "estimate": "2D-joint fit"}
+    return ", ".join(f"{names.get(k, k)} {v:.0f}" for k, v in fs.items() if k != "total")
+
+
+def _hog_only(s: dict) -> list[str]:
+    """The HOG-only peer of the accuracy table and the model check (empty when absent)."""
+    if "accuracy_hog_only_by_kind" not in s:
+        return []
+    kinds = lambda d: ", ".join(f"{k} {100 * v:.1f} %" for k, v in d.items())
+    out = [f"HOG alone (the same one-bit SVMs, C and training images): mean "
+           f"{100 * s['accuracy_hog_only_mean']:.1f} % ({kinds(s['accuracy_hog_only_by_kind'])}; "
+           "the 10 selected "
+           f"{100 * s['accuracy_hog_only_selected10_mean']:.1f} %) against {100 * s['accuracy_mean']:.1f} % "
+           f"({kinds(s['accuracy_by_kind'])}; the 10 selected "
+           f"{100 * s['accuracy_selected10_mean']:.1f} %) "
+           f"with the 2D-joint features; the 10 selected through the default pipeline with the HOG-only "
+           f"classifiers: {s['error_mm_selected10_hog_only']:.0f} mm against "
+           f"{s['error_mm_selected10']:.0f} mm."]
+    mc = s.get("model_check")
+    if mc:
+        out.append(f"The saved model (`PosebitModel.estimate`, what `posenet-hybrid estimate` runs) on "
+                   f"the {mc['images']} test images: the default arm's database pose in "
+                   f"{mc['same_database_pose']}, "
+                   f"its posebits in {mc['same_posebits']}, largest pose difference "
+                   f"{mc['max_pose_difference']:.1e}.")
+    return out + [""]
+
+
 def markdown(s: dict, argv: list[str], cpu: str) -> str:
     """The summary.md / RESULTS.md section."""
     c, st = s["counts"], s["settings"]
@@ -188,7 +227,8 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"{st['db_min_distance']:g} m{', no mirrors' if st['no_mirrors'] else ', with mirrored copies'}"
         + (f", plus every motion of `{st['db_mocap_dir']}` except the test files" if st.get("db_mocap_dir")
            else "") + f"; {c['database_poses_selection']} without the validation motions for the "
-        f"selection). Features: spatial-pyramid HOG 8/16/32 px + constant; one-bit SVMs C = {st['C']:g} "
+        f"selection). Features of the one-bit SVMs: {_features(st)}; the thesis arms' SSVM: "
+        f"spatial-pyramid HOG 8/16/32 px + constant; one-bit SVMs C = {st['C']:g} "
         f"(Platt-scaled on the validation images), 10-bit SSVM C = {st['C_ssvm']:g}. Every arm has "
         f"{budget} candidates per image and {st['n_yaw']} yaws. Default pipeline: soft prior "
         f"Q(x|r) ∝ Π p(a_i(x)|r) over the whole database ({budget} poses drawn from Q, weights Q), "
@@ -257,6 +297,7 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"| | **mean** | {100 * s['accuracy_mean']:.1f} | {100 * const_mean:.1f} | | "
         f"{100 * s['accuracy_selected10_ssvm_mean']:.1f} |",
         "",
+        *_hog_only(s),
         f"Ranks 1–15 are the 3D-error selection's order, the rest pool order. By kind: {kinds}. 10 "
         "selected, mean accuracy per category: " + ", ".join(
             f"{k} {100 * v:.1f} %" for k, v in s["accuracy_selected10_by_category"].items()) + ".",
@@ -267,11 +308,11 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         "",
         "### Speed",
         "",
-        f"HOG + {n_sel} one-bit SVMs with Platt scaling + soft proposals over the whole database + "
-        f"2D-joint fit with the camera posebits ({budget} candidates, {st['n_yaw']} yaws; decoded images "
-        f"and 2D joints given): **{s['fps']:.0f} frames/s** with 64 frames per call (steps alone: HOG "
-        f"{fs['hog']:.0f}, classifiers {fs['classifiers']:.0f}, proposals {fs['proposals']:.0f}, "
-        f"2D-joint fit {fs['estimate']:.0f} frames/s), {s['fps_single_frame']:.0f} frames/s one frame "
+        f"`PosebitModel.estimate`'s default pipeline: features + {n_sel} one-bit SVMs with Platt scaling "
+        f"+ soft proposals over the whole database + 2D-joint fit with the camera posebits ({budget} "
+        f"candidates, {st['n_yaw']} yaws; decoded images and 2D joints given): **{s['fps']:.0f} "
+        f"frames/s** with 64 frames per call (steps alone: {_steps(fs)} frames/s), "
+        f"{s['fps_single_frame']:.0f} frames/s one frame "
         f"per call ({cpu}, {st['threads']} thread(s), shared machine, measured under load). Thesis: "
         "22 frames/s (Matlab)." + (
             f" Peer in the same run, interleaved: the thesis pipeline (HOG + 10-bit SSVM top-{n_mix} + "

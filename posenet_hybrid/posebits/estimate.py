@@ -185,7 +185,7 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
                   beta: float | torch.Tensor = 1.0, image_y_down: bool = True,
                   max_elements: int = 2 ** 20, camera_posebits: Sequence | None = None,
                   camera_vectors: torch.Tensor | None = None,
-                  camera_prob: torch.Tensor | None = None) -> PoseEstimate:
+                  camera_prob: torch.Tensor | None = None, labelled: bool = False) -> PoseEstimate:
     """Pose estimate from unlabelled 2D joints and weighted candidates (§6.4, Eq. 6.12–6.14).
 
     Args:
@@ -208,6 +208,9 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
             ``(B, K, m_c, 3)`` (:func:`~.definitions.camera_vectors` of the candidates' full
             joints) and ``camera_prob`` ``(B, m_c)`` (probability each bit is true)
             :func:`camera_log_prior` is added to every hypothesis' log-posterior.
+        labelled: the detections are labelled, ``joints2d[:, i]`` is model joint ``i``: the energy
+            is ``Σ_i ‖m_i − P_i‖²`` joint by joint instead of Eq. 6.14's nearest joint (needs
+            ``J2 = Jm``).
 
     Returns:
         :class:`PoseEstimate`.
@@ -251,6 +254,8 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
         candidate_joints = candidate_joints[:, :, sel]
     P3 = candidate_joints.to(dtype)
     Jm = P3.shape[2]
+    if labelled and Jm != J2:
+        raise ShapeError(f"a labelled fit needs one model joint per detection, got {Jm} and {J2}")
     yaws = yaw_angles(n_yaw, dtype, dev)
     lo, hi = joints2d.amin(1), joints2d.amax(1)
     h_img = hi[:, 1] - lo[:, 1]
@@ -262,7 +267,10 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
     for b0 in range(0, B, chunk):
         sl = slice(b0, b0 + chunk)
         uv, scale = project_hypotheses(P3[sl], yaws, h_img[sl], center[sl], image_y_down)
-        E_all.append(chamfer_energy(joints2d[sl], uv, center[sl]))  # (b, K, Y)
+        if labelled:
+            E_all.append((uv - joints2d[sl, None, None]).square().sum((-1, -2)))  # (b, K, Y)
+        else:
+            E_all.append(chamfer_energy(joints2d[sl], uv, center[sl]))  # (b, K, Y)
         s_all.append(scale)
     E = torch.cat(E_all)  # (B, K, Y)
     scale = torch.cat(s_all)

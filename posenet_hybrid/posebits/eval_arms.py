@@ -23,14 +23,13 @@ from .evaluation import (
     independent_top_k,
     joint_errors_mm,
     oracle_errors_mm,
-    platt_prob,
     procrustes_errors_mm,
-    stacked_margins,
     wrap_angle,
 )
 from .hog import SpatialPyramidHOG
 from .model import posebit_features
-from .proposals import proposals, soft_proposals
+from .pipeline import likelihood_beta, soft_estimate
+from .proposals import proposals
 
 N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10
 BUDGET = N_MIX * K_CODES  # candidates per image of every arm (the thesis' N·K)
@@ -77,8 +76,7 @@ class Evaluator:
 
     @property
     def beta(self) -> torch.Tensor:
-        h = self.j2d[:, :, 1].amax(1) - self.j2d[:, :, 1].amin(1)
-        return 1.0 / (2 * (self.sigma * h.double()).clamp_min(1e-6) ** 2)
+        return likelihood_beta(self.j2d, self.sigma)
 
     def subset(self, rows) -> Evaluator:
         """The same evaluator on the frames ``rows``."""
@@ -89,9 +87,11 @@ class Evaluator:
         ev.diagnostics = {}
         return ev
 
-    def _finish(self, name, est, cand_poses, cand_joints, valid) -> dict[str, torch.Tensor]:
+    def _finish(self, name, est, cand_poses, cand_joints, valid, index=None) -> dict[str, torch.Tensor]:
         pose, yaw, k = est
         ar = torch.arange(len(k))
+        # the last arm's estimates: pose (B, D), and (soft arms) the database index (B,)
+        self.last_pose, self.last_index = pose, None if index is None else index[ar, k]
         Pe = self.chain.joint_positions(pose.double())
         Pe = (Pe - Pe[:, :1])[:, self.det]
         err = {"camera": 1000.0 * (Pe - self.gt_joints).norm(dim=-1).mean(-1),
@@ -128,12 +128,13 @@ class Evaluator:
         body posebits weigh the whole database (soft prior, ``M`` candidates), camera posebits the
         (candidate, yaw) hypotheses."""
         cols = list(cols)
-        body = [i for i, c in enumerate(cols) if c < N_THESIS]
-        cam = [i for i, c in enumerate(cols) if c >= N_THESIS]
-        bits = [POOL[cols[i]] for i in body]
-        pr = soft_proposals(prob[:, body], self.db, bits, M=M, seed=self.seed,
-                            bits=self.db_bits[:, [cols[i] for i in body]])
-        return self.run(pr.index, pr.weights, prob[:, cam], [cols[i] - N_THESIS for i in cam], name)
+        body = [c for c in cols if c < N_THESIS]
+        cam = [c - N_THESIS for c in cols if c >= N_THESIS]
+        (pose, yaw, k), pr = soft_estimate(self.j2d, prob, [POOL[c] for c in cols], self.db, self.det,
+                                           self.sigma, M=M, n_yaw=N_YAW, seed=self.seed,
+                                           db_bits=self.db_bits[:, body], db_camera=self.db_cam[:, cam])
+        cj = self.db.joints[pr.index][:, :, self.det]
+        return self._finish(name, (pose, yaw, k), pr.poses, cj, pr.weights > 0, pr.index)
 
     def gated(self, cols, labelings, scores, n_mix, cam_prob=None, cam_cols=(), name=None):
         """The thesis' gated proposals (Eq. 6.4–6.6: top ``n_mix`` posebytes × K k-medoids) of the
@@ -181,44 +182,31 @@ class Evaluator:
         return self._finish(name, est, cand, cj, torch.ones(1, 1, dtype=torch.bool).expand(B, N))
 
 
-def time_pipeline(images, svms, platt, cols, ev: Evaluator, batch: int) -> dict[str, float]:
-    """Frames/s of the default pipeline and of each step (median of 3 runs, ``batch`` frames per
-    call, 2D joints from the image set; images already decoded): HOG, the one-bit SVMs of the
-    selected posebits + Platt scaling, the soft proposals over the whole database, the 2D-joint
-    fit with the camera posebits."""
-    from posenet_hybrid.posebits.estimate import estimate_pose
+def time_pipeline(images, model, batch: int) -> dict[str, float]:
+    """Frames/s of the default pipeline as :meth:`~.model.PosebitModel.estimate` runs it, and of
+    each step (median of 3 runs after a warm-up, ``batch`` frames per call, decoded images and 2D
+    joints given): features (HOG + 2D-joint features), classifiers (one-bit SVMs + Platt scaling),
+    soft proposals over the whole database + the 2D-joint fit with the camera posebits."""
+    from .pipeline import soft_estimate, split_kinds
 
-    hog = SpatialPyramidHOG(cells=CELLS)
     imgs, j2d = images
-    cols = list(cols)
-    body = [c for c in cols if c < N_THESIS]
-    cam = [c - N_THESIS for c in cols if c >= N_THESIS]
-    bits = [POOL[c] for c in body]
-    sel_svms = [svms[c] for c in cols]
-    ab = platt[cols]
-    db_bits = ev.db_bits[:, body]
-    steps = {k: 0.0 for k in ("hog", "classifiers", "proposals", "estimate")}
-    det = ev.det
+    s = model.soft
+    _, cam = split_kinds(s.posebits)
+    model.estimate(imgs[:1], j2d[:1])  # builds the database's camera vectors once
+    steps = {k: 0.0 for k in ("features", "classifiers", "proposals_and_fit")}
 
     def run():
-        for s in range(0, len(imgs), batch):
+        for b in range(0, len(imgs), batch):
             t = [time.perf_counter()]
-            F = posebit_features(hog, imgs[s:s + batch], batch)
+            F = model.features(imgs[b:b + batch], joints2d=j2d[b:b + batch])
             t.append(time.perf_counter())
-            prob = platt_prob(stacked_margins(sel_svms, F), ab)
+            prob = s.probabilities(F)
             t.append(time.perf_counter())
-            pr = soft_proposals(prob[:, [cols.index(c) for c in body]],
-                                ev.db, bits, M=BUDGET, bits=db_bits)
+            soft_estimate(j2d[b:b + batch], prob, s.posebits, model.database, model._det, s.sigma, M=s.budget,
+                          n_yaw=model.n_yaw, seed=s.seed, db_camera=model._db_cam)
             t.append(time.perf_counter())
-            h = j2d[s:s + batch, :, 1].amax(1) - j2d[s:s + batch, :, 1].amin(1)
-            estimate_pose(j2d[s:s + batch], pr.poses, pr.weights, n_yaw=N_YAW,
-                          candidate_joints=pr.joints[:, :, det], beta=1.0 / (2 * (ev.sigma * h) ** 2),
-                          camera_posebits=[CAMERA_POOL[c] for c in cam],
-                          camera_vectors=ev.db_cam[pr.index][:, :, cam],
-                          camera_prob=prob[:, [cols.index(c + N_THESIS) for c in cam]])
-            t.append(time.perf_counter())
-            for k, a, b in zip(steps, t[:-1], t[1:], strict=True):
-                steps[k] += b - a
+            for k, a, c in zip(steps, t[:-1], t[1:], strict=True):
+                steps[k] += c - a
 
     totals = []
     with torch.no_grad():

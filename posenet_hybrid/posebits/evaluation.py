@@ -138,7 +138,7 @@ def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights
                        block: int | None = None, progress: str | None = None,
                        beta: float | torch.Tensor = 1.0, camera_posebits: Sequence | None = None,
                        camera_vectors: torch.Tensor | None = None,
-                       camera_prob: torch.Tensor | None = None
+                       camera_prob: torch.Tensor | None = None, labelled: bool = False
                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """:func:`~.estimate.estimate_pose` evaluated ``chunk`` frames and ``block`` candidates at a time.
 
@@ -157,7 +157,7 @@ def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights
         block: candidates per call (``None``: all).
         progress: tqdm description (``None``: no bar).
         beta: float or ``(B,)``; camera_posebits, camera_vectors ``(B, K, m_c, 3)``, camera_prob
-            ``(B, m_c)``: as :func:`~.estimate.estimate_pose` takes them.
+            ``(B, m_c)``, labelled: as :func:`~.estimate.estimate_pose` takes them.
 
     Returns:
         ``(pose (B, D), yaw (B,), candidate (B,))``: the estimate ``M(θ*; x*)``, ``θ*`` (rad) and
@@ -182,7 +182,7 @@ def estimate_in_chunks(joints2d: torch.Tensor, candidates: torch.Tensor, weights
                 camera_prob=camera_prob[sl])
             est = estimate_pose(joints2d[sl], candidates[sl, ks].contiguous(), weights[sl, ks].contiguous(),
                                 n_yaw=n_yaw, candidate_joints=candidate_joints[sl, ks].contiguous(),
-                                beta=beta[sl], **extra)
+                                beta=beta[sl], labelled=labelled, **extra)
             cur = (est.log_posterior, est.pose, est.yaw, est.candidate + k0)
             if best is None:
                 best = cur

@@ -116,12 +116,16 @@ def write_estimate(out: str | Path, model, est, b: int = 0) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     skel = model.database.skeleton
     pose = est.pose[b].detach().double().cpu()
-    bits = {p.name: bool(v) for p, v in zip(model.posebits, est.posebits[b].tolist(), strict=True)}
+    defs = est.posebit_defs or model.posebits
+    bits = {p.name: bool(v) for p, v in zip(defs, est.posebits[b].tolist(), strict=True)}
     paths = {"pose": out / "pose.json", "bvh": out / "pose.bvh", "joints": out / "joints.json"}
     paths["pose"].write_text(json.dumps({
         "pose": [round(v, 7) for v in pose.tolist()], "skeleton": skel.name,
         "layout": "root twist (v, omega) then the joint angles (rad), thesis31 pose vector",
         "dof_names": list(skel.dof_names), "yaw_rad": float(est.yaw[b]), "posebits": bits,
+        "pipeline": est.pipeline,
+        "posebit_probabilities": None if est.probabilities is None else {
+            p.name: round(float(v), 4) for p, v in zip(defs, est.probabilities[b].tolist(), strict=True)},
         "database_index": int(est.index[b]),
         "frame": "root at the origin; camera looking along -x, image right = +y, z up"}, indent=1))
     write_bvh(Motion(skel, pose[None], fps=30.0, name="estimate"), paths["bvh"])

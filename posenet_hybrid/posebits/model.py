@@ -23,8 +23,6 @@ with ``torch.load(weights_only=True)``, settings as JSON)::
 from __future__ import annotations
 
 import json
-import tempfile
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,17 +32,22 @@ import torch
 
 from ..errors import ConfigError, FormatError, ShapeError
 from .database import ClassMedoids, MoCapDatabase
-from .definitions import THESIS_POOL, Posebit, evaluate
+from .definitions import Posebit, evaluate
 from .estimate import DETECTOR_JOINTS, estimate_pose
 from .files import open_images
 from .hog import SpatialPyramidHOG
-from .imageset import ImageSet, load_image_set
+from .imageset import ImageSet
+from .joint_features import JOINT_FEATURE_DIM, joint_features
+from .pipeline import SoftClassifiers
 from .proposals import Proposals, proposals
 from .retrieval import Retrieval, retrieve
-from .selection import SelectionResult, select_posebits
-from .ssvm import MAX_BITS, StructuredSVM
+from .ssvm import StructuredSVM
 
-FORMAT, VERSION = "posenet_hybrid.PosebitModel", 1
+FORMAT, VERSION = "posenet_hybrid.PosebitModel", 2
+#: Weight λ of the 2D-joint features beside the HOG (:mod:`.joint_features`; chosen on the
+#: validation motions of ``scripts/eval_posebits.py``, RESULTS.md).
+JOINT_WEIGHT = 10.0
+PIPELINES = ("soft", "gated")
 _FIELDS = ("name", "kind", "joints", "threshold", "greater", "direction", "question")
 
 
@@ -68,9 +71,14 @@ class PosebitEstimate:
         pose: ``(B, 31)`` thesis31 pose on the database template, root at the origin, turned by
             ``yaw`` (the estimator's camera looks along −x, image right = +y, §6.4).
         yaw: ``(B,)`` yaw θ* (rad) about the vertical.
-        posebits: ``(B, m)`` bool, the best posebyte of the SSVM.
-        labelings: ``(B, N, m)`` bool, the top ``N`` posebytes; ``scores`` ``(B, N)`` their scores.
+        posebits: ``(B, m)`` bool, the best posebyte of the SSVM (soft pipeline: the one-bit SVMs'
+            decisions, margin > 0).
+        labelings: ``(B, N, m)`` bool, the top ``N`` posebytes; ``scores`` ``(B, N)`` their scores
+            (soft pipeline: ``N = 1``, the most probable posebyte and its log-probability).
         index: ``(B,)`` database index of the chosen code pose.
+        probabilities: ``(B, m)`` float64 ``p(posebit true)`` (soft pipeline; None for gated).
+        posebit_defs: the ``m`` posebits the columns of ``posebits`` refer to.
+        pipeline: ``"soft"`` or ``"gated"``.
     """
 
     pose: torch.Tensor
@@ -79,6 +87,9 @@ class PosebitEstimate:
     labelings: torch.Tensor
     scores: torch.Tensor
     index: torch.Tensor
+    probabilities: torch.Tensor | None = None
+    posebit_defs: tuple = ()
+    pipeline: str = "gated"
 
 
 @dataclass
@@ -96,6 +107,12 @@ class ImageMatches:
 class PosebitModel:
     """Posebit classifier + MoCap database + settings: ``estimate`` 3D poses, ``retrieve`` images.
 
+    Two pipelines (:meth:`estimate`): ``"soft"`` (the default when the model has
+    :class:`~.pipeline.SoftClassifiers`: one-bit classifiers over HOG + 2D-joint features, soft
+    prior over the database, camera posebits per yaw hypothesis — what ``scripts/eval_posebits.py``
+    measures as its default) and ``"gated"`` (the thesis: pairwise SSVM top-N posebytes × K class
+    medoids; the only one of version-1 model folders).
+
     Args:
         svm: trained :class:`~.ssvm.StructuredSVM` over ``m`` posebits, ``feature_dim`` = HOG + 1.
         posebits: the ``m`` posebits in the SVM's bit order.
@@ -108,12 +125,14 @@ class PosebitModel:
         medoid_max_points: class size above which k-medoids run on a random subset.
         medoids: precomputed :class:`~.database.ClassMedoids` (default: computed on first use).
         info: JSON-able training summary kept in ``model.json``.
+        soft: the default pipeline's classifiers (None: the model runs the gated pipeline only).
     """
 
     def __init__(self, svm: StructuredSVM, posebits: Sequence[Posebit], database: MoCapDatabase,
                  image_size=(128, 64), cells=(8, 16, 32), n_mix: int = 4, k_codes: int = 10,
                  tau: float = 0.5, n_yaw: int = 32, medoid_max_points: int = 1000,
-                 medoids: ClassMedoids | None = None, info: dict | None = None):
+                 medoids: ClassMedoids | None = None, info: dict | None = None,
+                 soft: SoftClassifiers | None = None):
         self.svm, self.posebits, self.database = svm, tuple(posebits), database
         self.image_size, self.cells = (int(image_size[0]), int(image_size[1])), tuple(int(c) for c in cells)
         self.n_mix, self.k_codes, self.tau, self.n_yaw = int(n_mix), int(k_codes), float(tau), int(n_yaw)
@@ -126,12 +145,26 @@ class PosebitModel:
             raise ConfigError(f"need n_mix, k_codes, n_yaw ≥ 1 and tau > 0, got {n_mix}, {k_codes}, "
                               f"{n_yaw}, {tau}")
         evaluate(self.posebits, database.joints[:1], database.skeleton)  # joint names exist
+        self.soft = soft
+        if soft is not None:
+            want = self.hog.feature_dim() + (JOINT_FEATURE_DIM if soft.joint_weight > 0 else 0) + 1
+            if soft.feature_dim != want:
+                raise ConfigError(f"the soft classifiers read {soft.feature_dim} features, HOG"
+                                  f"{' + joints' if soft.joint_weight > 0 else ''} + 1 = {want}")
+            evaluate(list(soft.posebits), database.joints[:1], database.skeleton)
+            self._db_cam = None
         self._medoids = medoids
         self._det = [database.skeleton.joint_index(j) for j in DETECTOR_JOINTS]
 
     def __repr__(self) -> str:
-        return (f"PosebitModel({len(self.posebits)} posebits, {len(self.database)} database poses, "
-                f"images {self.image_size[0]}×{self.image_size[1]})")
+        soft = f"soft pipeline over {len(self.soft.posebits)} posebits, " if self.soft else ""
+        return (f"PosebitModel({soft}gated over {len(self.posebits)} posebits, {len(self.database)} "
+                f"database poses, images {self.image_size[0]}×{self.image_size[1]})")
+
+    @property
+    def pipeline(self) -> str:
+        """The default pipeline: ``"soft"`` when the model has soft classifiers, else ``"gated"``."""
+        return "soft" if self.soft is not None else "gated"
 
     @property
     def names(self) -> list[str]:
@@ -157,9 +190,15 @@ class PosebitModel:
                              f"{x.shape[1]}×{x.shape[2]}: crop the person box and resize it to {W}×{H}")
         return x
 
-    def features(self, images, batch: int = 256) -> torch.Tensor:
-        """``(B, d + 1)`` float32 spatial-pyramid HOG plus a constant 1 of ``(B, H, W, 3)`` uint8 images."""
-        return posebit_features(self.hog, self._check_images(images), batch)
+    def features(self, images, batch: int = 256, joints2d=None) -> torch.Tensor:
+        """``(B, d + 1)`` float32 spatial-pyramid HOG plus a constant 1 of ``(B, H, W, 3)`` uint8 images
+        (the gated pipeline's SSVM); with ``joints2d`` ``(B, 15, 2)`` the soft classifiers'
+        ``[HOG, λ · joint features, 1]``."""
+        x = self._check_images(images)
+        if joints2d is None:
+            return posebit_features(self.hog, x, batch)
+        lam = self.soft.joint_weight if self.soft is not None else 0.0
+        return posebit_features(self.hog, x, batch, joints2d if lam > 0 else None, lam)
 
     def top_k(self, images, n: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """The ``n`` (default ``N``, at most ``2^m``) best posebytes ``(B, n, m)`` bool and their
@@ -190,21 +229,58 @@ class PosebitModel:
             raise ShapeError("joints2d must span a positive height (all joints on one image row)")
         return j
 
-    def estimate(self, images, joints2d) -> PosebitEstimate:
-        """3D poses from person crops and their unlabelled 2D joints (§6.4, Eq. 6.12–6.14).
+    def estimate(self, images, joints2d, pipeline: str | None = None, labelled: bool = False
+                 ) -> PosebitEstimate:
+        """3D poses from person crops and their 2D joints (§6.4, Eq. 6.12–6.14).
 
         Args:
             images: ``(B, H, W, 3)`` uint8 RGB person crops of :attr:`image_size`.
             joints2d: ``(B, 15, 2)`` pixel positions of the :data:`~.estimate.DETECTOR_JOINTS`
-                (order and labels are not used: each point matches its nearest model joint).
+                (unlabelled by default: each point matches its nearest model joint, and the
+                2D-joint features do not read the left/right labels).
+            pipeline: ``"soft"`` or ``"gated"`` (default :attr:`pipeline`).
+            labelled: fit joint by joint with the given labels (``Σ_i ‖m_i − P_i‖²``, e.g. a
+                detector's labelled joints) instead of Eq. 6.14.
         """
-        j = self._check_joints(joints2d, len(self._check_images(images)))
-        lab, sc = self.top_k(images)
+        pipeline = self.pipeline if pipeline is None else pipeline
+        if pipeline not in PIPELINES:
+            raise ConfigError(f"pipeline must be one of {PIPELINES}, got {pipeline!r}")
+        if pipeline == "soft" and self.soft is None:
+            raise ConfigError("this model has no soft classifiers (a version-1 model folder): use "
+                              "pipeline='gated' or retrain it with posenet-hybrid posebit-model")
+        x = self._check_images(images)
+        j = self._check_joints(joints2d, len(x))
+        ar = torch.arange(len(j))
+        if pipeline == "soft":
+            return self._estimate_soft(x, j, labelled)
+        lab, sc = self.top_k(x)
         pr = self.proposals(lab, sc)
         est = estimate_pose(j, pr.poses, pr.weights, n_yaw=self.n_yaw,
-                            candidate_joints=pr.joints[:, :, self._det])
+                            candidate_joints=pr.joints[:, :, self._det], labelled=labelled)
+        return PosebitEstimate(est.pose, est.yaw, lab[:, 0], lab, sc, pr.index[ar, est.candidate],
+                               posebit_defs=self.posebits, pipeline="gated")
+
+    def _estimate_soft(self, images, j, labelled: bool) -> PosebitEstimate:
+        from .definitions import camera_vectors
+        from .evaluation import platt_prob
+        from .pipeline import soft_estimate, split_kinds
+
+        s = self.soft
+        with torch.no_grad():
+            margins = s.margins(self.features(images, joints2d=j))
+        prob = platt_prob(margins, s.platt)
+        body, cam = split_kinds(s.posebits)
+        if cam and self._db_cam is None:
+            self._db_cam = camera_vectors([s.posebits[i] for i in cam], self.database.joints.double(),
+                                          self.database.skeleton).float()
+        (pose, yaw, k), pr = soft_estimate(j, prob, s.posebits, self.database, self._det, s.sigma,
+                                           M=min(s.budget, len(self.database)), n_yaw=self.n_yaw,
+                                           seed=s.seed, db_camera=self._db_cam, labelled=labelled)
+        bits = margins > 0  # the SVMs' decisions (what the accuracies of eval_posebits measure)
+        logp = torch.where(bits, prob, 1 - prob).clamp_min(1e-12).log().sum(1, keepdim=True)
         ar = torch.arange(len(j))
-        return PosebitEstimate(est.pose, est.yaw, lab[:, 0], lab, sc, pr.index[ar, est.candidate])
+        return PosebitEstimate(pose, yaw, bits, bits[:, None], logp, pr.index[ar, k], prob, s.posebits,
+                               "soft")
 
     def estimate_without_posebits(self, joints2d, chunk: int = 8, block: int = 64
                                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -258,6 +334,11 @@ class PosebitModel:
                 "n_mix": self.n_mix, "k_codes": self.k_codes, "tau": self.tau, "n_yaw": self.n_yaw,
                 "medoid_max_points": self.medoid_max_points}
 
+    def _soft_meta(self) -> dict | None:
+        if self.soft is None:
+            return None
+        return {**self.soft.settings(), "posebits": [posebit_to_dict(p) for p in self.soft.posebits]}
+
     def save(self, path: str | Path) -> Path:
         """Write the model into the folder ``path`` (see the module docstring); returns ``path``."""
         path = Path(path)
@@ -267,8 +348,11 @@ class PosebitModel:
         m = self.medoids
         torch.save({"classes": m.classes, "medoids": m.medoids, "counts": m.counts, "sizes": m.sizes},
                    path / "medoids.pt")
+        if self.soft is not None:
+            torch.save(self.soft.state(), path / "soft.pt")
         meta = {"format": FORMAT, "version": VERSION, "settings": self.settings(),
-                "posebits": [posebit_to_dict(p) for p in self.posebits], "info": self.info}
+                "posebits": [posebit_to_dict(p) for p in self.posebits], "soft": self._soft_meta(),
+                "info": self.info}
         (path / "model.json").write_text(json.dumps(meta, indent=1))
         return path
 
@@ -302,10 +386,27 @@ class PosebitModel:
         svm = StructuredSVM.load(path / "ssvm.pt")
         db = MoCapDatabase.load(path / "database")
         med = _load_medoids(path / "medoids.pt", bits, len(db))
+        soft = _load_soft(path, meta.get("soft"))
         try:
-            return cls(svm, bits, db, medoids=med, info=meta.get("info"), **kw)
+            return cls(svm, bits, db, medoids=med, info=meta.get("info"), soft=soft, **kw)
         except (KeyError, TypeError, ValueError) as e:  # ConfigError, ShapeError: ValueErrors
             raise FormatError(mj, f"the parts do not fit together: {e}") from None
+
+
+def _load_soft(path: Path, meta) -> SoftClassifiers | None:
+    """The soft classifiers of a model folder (None in version-1 folders)."""
+    if meta is None:
+        return None
+    f = path / "soft.pt"
+    try:
+        t = torch.load(f, weights_only=True)
+        return SoftClassifiers(tuple(posebit_from_dict(d) for d in meta["posebits"]), t["weights"],
+                               t["platt"], float(meta["sigma"]), int(meta["budget"]), int(meta["seed"]),
+                               float(meta["joint_weight"]))
+    except FileNotFoundError:
+        raise FormatError(f, "missing: model.json names soft classifiers") from None
+    except Exception as e:  # noqa: BLE001 - any unpickling, key or layout problem is a format error
+        raise FormatError(f, f"cannot read the soft classifiers: {e}") from None
 
 
 def _load_medoids(path: Path, bits, n_db: int) -> ClassMedoids | None:
@@ -324,197 +425,24 @@ def _load_medoids(path: Path, bits, n_db: int) -> ClassMedoids | None:
     return ClassMedoids(tuple(bits), c.long(), m.long(), n.long(), s.long())
 
 
-# ---------------------------------------------------------------------------- training steps
-# The steps of the training pipeline (§6.3.2–6.3.4), shared by train_posebit_model and
-# scripts/eval_posebits.py.
-def posebit_features(hog: SpatialPyramidHOG, images: torch.Tensor, batch: int = 256) -> torch.Tensor:
+# ---------------------------------------------------------------------------- features
+def posebit_features(hog: SpatialPyramidHOG, images: torch.Tensor, batch: int = 256,
+                     joints2d: torch.Tensor | None = None, joint_weight: float = JOINT_WEIGHT
+                     ) -> torch.Tensor:
     """``(N, d + 1)`` float32 spatial-pyramid HOG of ``(N, H, W, 3)`` uint8 images plus a constant 1
-    (Eq. 6.2 has no bias), computed ``batch`` images at a time."""
+    (Eq. 6.2 has no bias), computed ``batch`` images at a time; with ``joints2d`` ``(N, 15, 2)``
+    (the :data:`~.estimate.DETECTOR_JOINTS`, pixels) ``(N, d + 315 + 1)``: ``[HOG, λ · J, 1]`` with
+    ``J`` the unlabelled :func:`~.joint_features.joint_features` and ``λ = joint_weight``."""
     F = torch.cat([hog(images[i:i + batch]) for i in range(0, len(images), batch)]) if len(images) \
         else torch.zeros(0, hog.feature_dim())
-    return torch.cat([F, torch.ones(len(F), 1, dtype=F.dtype)], 1)
+    parts = [F]
+    if joints2d is not None:
+        if len(joints2d) != len(F):
+            raise ShapeError(f"{len(joints2d)} joint sets for {len(F)} images")
+        parts.append(joint_weight * joint_features(torch.as_tensor(joints2d, dtype=torch.float32)))
+    parts.append(torch.ones(len(F), 1, dtype=F.dtype))
+    return torch.cat(parts, 1)
 
 
-def validation_split(motion_names: Sequence[str], categories: Sequence[str], sources: Sequence[str],
-                     seed: int = 0) -> torch.Tensor:
-    """``(N,)`` bool: the training images (``sources[i]`` = the motion name of image ``i``) held
-    out to measure the one-bit SVMs' reliabilities.
-
-    The images of the last motion of each category with at least 3 motions; if that holds out
-    none or all, a random quarter (``torch.rand(N, generator=Generator().manual_seed(seed)) < ¼``).
-
-    Raises:
-        ConfigError: the images are too few to split.
-    """
-    cats = list(categories)
-    last = {c: name for name, c in zip(motion_names, cats, strict=True)}
-    held = {last[c] for c in last if cats.count(c) >= 3}
-    val = torch.tensor([s in held for s in sources], dtype=torch.bool)
-    if not val.any() or val.all():
-        val = torch.rand(len(sources), generator=torch.Generator().manual_seed(seed)) < 0.25
-    if val.all() or not val.any():
-        raise ConfigError(f"{len(sources)} training images are too few to split off a validation part")
-    return val
-
-
-def fit_one_bit_svms(F: torch.Tensor, y: torch.Tensor, C: float, progress: str | None = None
-                     ) -> list[StructuredSVM]:
-    """One one-bit :class:`~.ssvm.StructuredSVM` (no pairwise term) per column of ``y (N, M)`` on
-    the features ``F (N, d)`` (§6.7.2); ``progress``: a tqdm label (None: no bar)."""
-    cols = range(y.shape[1])
-    if progress:
-        from tqdm import tqdm
-
-        cols = tqdm(cols, desc=progress, unit="posebit")
-    return [StructuredSVM(1, F.shape[1], C=C, pairwise=False).fit(F, y[:, [i]], progress=False)
-            for i in cols]
-
-
-@dataclass
-class PosebitRanking:
-    """Result of :func:`rank_posebits`.
-
-    Attributes:
-        svms: the one-bit SVMs, fitted without the validation images.
-        predictions: ``(V, M)`` bool, their predictions on the validation images.
-        confusion: ``(M, 2, 2)`` float64 confusion counts ``[true, predicted]`` + 1 per cell.
-        selection: the greedy selection (:class:`~.selection.SelectionResult`; ``order``: pool
-            indices, best first).
-    """
-
-    svms: list
-    predictions: torch.Tensor
-    confusion: torch.Tensor
-    selection: SelectionResult
-
-    def validation_accuracy(self, y_val: torch.Tensor) -> torch.Tensor:
-        """``(M,)`` float64 accuracy of each posebit on the validation labels ``y_val (V, M)``."""
-        return (self.predictions == y_val).double().mean(0)
-
-
-def rank_posebits(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, pool: Sequence[Posebit],
-                  database: MoCapDatabase, C: float = 10.0, n_select: int = 10, mu: float = 1.0,
-                  seed: int = 0, progress: str | None = None) -> PosebitRanking:
-    """Rank the ``pool`` by reliability-weighted information gain (§6.3.4).
-
-    One one-bit SVM per pool posebit on the images outside ``val``
-    (:func:`fit_one_bit_svms`); their confusion on the ``val`` images (+1 per cell) are the
-    reliabilities of the greedy selection ``I = I^C + µ I^R`` of ``n_select`` posebits over the
-    database poses (:func:`~.selection.select_posebits`).
-
-    Args:
-        F: ``(N, d + 1)`` features (:func:`posebit_features`); y: ``(N, M)`` bool labels of the pool.
-        val: ``(N,)`` bool validation images (:func:`validation_split`).
-    """
-    from .evaluation import stacked_margins
-
-    pool = list(pool)
-    svms = fit_one_bit_svms(F[~val], y[~val], C, progress)
-    pred = stacked_margins(svms, F[val]) > 0
-    conf = torch.ones(len(pool), 2, 2, dtype=torch.float64)  # +1 (Laplace) per cell
-    for u in (0, 1):
-        for v in (0, 1):
-            conf[:, u, v] += ((y[val] == bool(u)) & (pred == bool(v))).sum(0)
-    sel = select_posebits(database.posebits(pool), database.joints, conf, n_select=n_select, mu=mu,
-                          seed=seed, names=[p.name for p in pool])
-    return PosebitRanking(svms, pred, conf, sel)
-
-
-def fit_pairwise_ssvm(F: torch.Tensor, y: torch.Tensor, order: Sequence[int], pool: Sequence[Posebit],
-                      database: MoCapDatabase, C: float, progress: bool = True) -> StructuredSVM:
-    """The pairwise structural SVM (Eq. 6.3) over the pool posebits ``order`` (indices, in bit
-    order), with the co-occurrence prior of the database posebits, on all training images."""
-    bits = [pool[c] for c in order]
-    svm = StructuredSVM(len(bits), F.shape[1], C=C, pairwise=True, prior=database.posebits(bits))
-    return svm.fit(F, y[:, order], progress=progress)
-
-
-# ---------------------------------------------------------------------------- training
-def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
-                        pool: Sequence[Posebit] = THESIS_POOL, n_select: int = 10, per_motion: int = 40,
-                        image_size=(128, 64), cells=(8, 16, 32), C: float = 10.0,
-                        C_ssvm: float | None = None, mu: float = 1.0, db_step: int = 1,
-                        database: MoCapDatabase | None = None, seed: int = 0, progress: bool = True,
-                        out_images: str | Path | None = None, **settings) -> tuple[PosebitModel, dict]:
-    """Train a :class:`PosebitModel` on motions (§6.3.2–6.3.4, §6.7; ``scripts/eval_posebits.py``).
-
-    1. ``per_motion`` labelled images per motion (:func:`~.render.render_posebit_images`: random
-       view, colours, background; labels of every ``pool`` posebit); the MoCap database from the
-       motions (every ``db_step``-th frame) unless ``database`` is given.
-    2. Features: spatial-pyramid HOG + a constant 1.
-    3. One one-bit SVM per pool posebit (C = ``C``) on the training images without a validation
-       part (the last motion of each category with ≥ 3 motions, else a seeded random quarter of
-       the images); their confusion on the validation images (+1 per cell) are the
-       reliabilities of the greedy selection ``I^C + µ I^R`` over the database poses.
-    4. The pairwise SSVM (C = ``C_ssvm``, default ``C / n_select``; co-occurrence prior from the
-       database posebits) on all training images and the ``n_select`` selected posebits.
-
-    Args:
-        motions: thesis31 motions in metres (others are retargeted), unique names.
-        categories: one category per motion (default: the motion names).
-        out_images: keep the rendered images there (default: a temporary folder).
-        settings: ``n_mix``, ``k_codes``, ``tau``, ``n_yaw``, ``medoid_max_points`` of the model.
-
-    Returns:
-        ``(model, report)``; ``report`` (JSON-able): ``selected``, ``validation_accuracy`` and
-        ``train_label_rate`` per pool posebit, ``train_bit_accuracy`` of the SSVM, ``counts``,
-        ``timings_s`` and the settings.
-    """
-    from ..body.retarget import to_thesis31
-    from .render import render_posebit_images
-
-    pool = list(pool)
-    if not (isinstance(n_select, int) and 1 <= n_select <= min(MAX_BITS, len(pool))):
-        raise ConfigError(f"n_select must be an int in [1, {min(MAX_BITS, len(pool))}], got {n_select!r}")
-    names = [m.name for m in motions]
-    if not motions or len(set(names)) != len(names):
-        raise ConfigError(f"need motions with unique names, got {names}")
-    cats = list(categories) if categories is not None else names
-    if len(cats) != len(motions):
-        raise ConfigError(f"{len(cats)} categories for {len(motions)} motions")
-    motions = [to_thesis31(m) for m in motions]
-    tm, t0 = {}, time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        root = render_posebit_images(motions, Path(out_images or tmp) / "train", pool, per_motion,
-                                     tuple(image_size), seed)
-        ds = load_image_set(root)
-        images = ds.read_images()
-    tm["render"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    db = database or MoCapDatabase.from_motions(motions, cats, step=db_step)
-    hog = SpatialPyramidHOG(cells=tuple(cells), image_size=tuple(image_size))
-    F = posebit_features(hog, images)
-    y = ds.labels
-    tm["database_and_hog"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    val = validation_split(names, cats, ds.meta["sources"], seed)
-    rank = rank_posebits(F, y, val, pool, db, C=C, n_select=n_select, mu=mu, seed=seed)
-    sel = rank.selection
-    tm["one_bit_svms_and_selection"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    bits = [pool[c] for c in sel.order]
-    C_ssvm = C / n_select if C_ssvm is None else C_ssvm
-    svm = fit_pairwise_ssvm(F, y, sel.order, pool, db, C_ssvm, progress)
-    tm["pairwise_ssvm"] = time.perf_counter() - t0
-    report = {
-        "selected": [p.name for p in bits],
-        "validation_accuracy": {p.name: float(a) for p, a in zip(pool, rank.validation_accuracy(y[val]),
-                                                                  strict=True)},
-        "train_label_rate": {p.name: float(r) for p, r in zip(pool, y.double().mean(0), strict=True)},
-        "train_bit_accuracy": svm.score(F, y[:, sel.order]).bit_accuracy,
-        "counts": {"train_images": len(y), "validation_images": int(val.sum()), "database_poses": len(db),
-                   "motions": len(motions)},
-        "settings": {"per_motion": per_motion, "C": C, "C_ssvm": C_ssvm, "mu": mu, "seed": seed,
-                     "n_select": n_select, "db_step": db_step},
-        "timings_s": tm}
-    info = {k: report[k] for k in ("selected", "train_bit_accuracy", "counts", "settings")}
-    t0 = time.perf_counter()
-    model = PosebitModel(svm, bits, db, image_size, cells, info=info, **settings)
-    _ = model.medoids  # k-medoids of every posebyte class, stored with the model
-    tm["medoids"] = time.perf_counter() - t0
-    return model, report
-
-
-__all__ = ["FORMAT", "ImageMatches", "PosebitEstimate", "PosebitModel", "PosebitRanking",
-           "fit_one_bit_svms", "fit_pairwise_ssvm", "posebit_features", "posebit_from_dict",
-           "posebit_to_dict", "rank_posebits", "train_posebit_model", "validation_split"]
+__all__ = ["FORMAT", "JOINT_WEIGHT", "PIPELINES", "ImageMatches", "PosebitEstimate", "PosebitModel",
+           "posebit_features", "posebit_from_dict", "posebit_to_dict"]

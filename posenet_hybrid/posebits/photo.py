@@ -138,42 +138,28 @@ class PhotoEstimate:
     projected: np.ndarray
 
 
-def estimate_labelled(model, crop, joints2d):
-    """The posebit estimate of one person crop from *labelled* 2D joints (module docstring, step 3).
+def estimate_labelled(model, crop, joints2d, pipeline: str | None = None):
+    """The posebit estimate of one person crop from *labelled* 2D joints (module docstring, step 3):
+    :meth:`~.model.PosebitModel.estimate` with ``labelled=True`` (``Σ_i ‖m_i − P_i‖²`` joint by
+    joint; the classifiers' 2D-joint features stay unlabelled).
 
     Args:
         model: a :class:`~.model.PosebitModel`.
         crop: ``(H, W, 3)`` uint8 RGB person crop of ``model.image_size``.
         joints2d: ``(15, 2)`` pixels of the crop, the :data:`~.estimate.DETECTOR_JOINTS` in order.
+        pipeline: ``"soft"`` or ``"gated"`` (default: the model's).
 
     Returns:
-        a :class:`~.model.PosebitEstimate` of one image (``B = 1``), as
-        :meth:`~.model.PosebitModel.estimate` returns.
+        a :class:`~.model.PosebitEstimate` of one image (``B = 1``).
     """
-    from .estimate import project_hypotheses, rotate_yaw, yaw_angles
-    from .model import PosebitEstimate
-
     j = torch.as_tensor(np.asarray(joints2d), dtype=torch.float32)
     if j.shape != (len(DETECTOR_JOINTS), 2) or not bool(torch.isfinite(j).all()):
         raise ShapeError(f"joints2d must be {len(DETECTOR_JOINTS)} finite (u, v) pairs, got {tuple(j.shape)}")
-    j = j[None]
-    lo, hi = j.amin(1), j.amax(1)
-    if float(hi[0, 1] - lo[0, 1]) <= 0:
-        raise ShapeError("joints2d must span a positive height (all joints on one image row)")
-    lab, sc = model.top_k(torch.as_tensor(np.asarray(crop))[None])
-    pr = model.proposals(lab, sc)
-    fit = [model.database.skeleton.joint_index(n) for n in DETECTOR_JOINTS]
-    yaws = yaw_angles(model.n_yaw)
-    uv, _ = project_hypotheses(pr.joints[:, :, fit].float(), yaws, hi[:, 1] - lo[:, 1], 0.5 * (lo + hi))
-    E = (uv - j[:, None, None]).square().sum((-1, -2))  # (1, K, Y): Σ_i ‖m_i − P_i‖²
-    score = -E + torch.log(pr.weights.float())[:, :, None]
-    best = int(score.reshape(-1).argmax())
-    k, y = best // model.n_yaw, best % model.n_yaw
-    pose = rotate_yaw(pr.poses[:, k].float(), yaws[y:y + 1])
-    return PosebitEstimate(pose, yaws[y:y + 1], lab[:, 0], lab, sc, pr.index[:, k])
+    return model.estimate(torch.as_tensor(np.asarray(crop))[None], j[None], pipeline=pipeline, labelled=True)
 
 
-def estimate_photo(model, image, detector, path=None, labelled: bool = True) -> PhotoEstimate:
+def estimate_photo(model, image, detector, path=None, labelled: bool = True,
+                   pipeline: str | None = None) -> PhotoEstimate:
     """Detect, crop, estimate and project back (module docstring) for one ``(H, W, 3)`` uint8 photo.
 
     Args:
@@ -183,6 +169,7 @@ def estimate_photo(model, image, detector, path=None, labelled: bool = True) -> 
         path: named in error messages.
         labelled: fit with the detector's joint labels (:func:`estimate_labelled`); ``False``:
             the unlabelled Eq. 6.14 of :meth:`~.model.PosebitModel.estimate`.
+        pipeline: ``"soft"`` or ``"gated"`` (default: the model's).
     """
     img = np.asarray(image)
     det = detector.detect(img, path)
@@ -190,9 +177,10 @@ def estimate_photo(model, image, detector, path=None, labelled: bool = True) -> 
     j15, _ = det.select(DETECTOR_JOINTS)
     j15c = cmap.to_crop(j15)
     if labelled:
-        est = estimate_labelled(model, crop, j15c)
+        est = estimate_labelled(model, crop, j15c, pipeline)
     else:
-        est = model.estimate(torch.from_numpy(crop)[None], torch.from_numpy(j15c).float()[None])
+        est = model.estimate(torch.from_numpy(crop)[None], torch.from_numpy(j15c).float()[None],
+                             pipeline=pipeline)
     return PhotoEstimate(det, crop, cmap, est, project_estimate(model, est, j15c, cmap, det.joints))
 
 

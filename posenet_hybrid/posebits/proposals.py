@@ -159,7 +159,9 @@ def soft_proposals(prob: torch.Tensor, database: MoCapDatabase, posebits: Sequen
                    eps: float = 1e-6) -> Proposals:
     """``M`` weighted candidates from the soft prior over the whole database (see the module
     docstring): ``M`` poses drawn from ``Q(x|r)`` without replacement by the Gumbel top-``M``
-    trick (``torch.Generator().manual_seed(seed)``), weights ``Q(x|r)`` renormalised over them.
+    trick (``torch.Generator().manual_seed(seed)``; one Gumbel noise row for all images, so an
+    image's candidates depend on its probabilities and the seed only, not on its position in a
+    batch), weights ``Q(x|r)`` renormalised over them.
 
     Args:
         prob: ``(B, m)`` probability that each posebit is true (e.g. Platt-scaled SVM margins).
@@ -187,7 +189,8 @@ def soft_proposals(prob: torch.Tensor, database: MoCapDatabase, posebits: Sequen
     else:
         logq = soft_prior(prob.cpu(), b.cpu(), eps)
     g = torch.Generator().manual_seed(int(seed))
-    u = torch.rand(B, N, generator=g, dtype=torch.float64).clamp(1e-300, 1.0)
+    # one noise row shared by every image: an image's candidates do not depend on its batch
+    u = torch.rand(1, N, generator=g, dtype=torch.float64).clamp(1e-300, 1.0).expand(B, N)
     idx = (logq - torch.log(-torch.log(u))).topk(M, dim=1).indices  # Gumbel top-M
     lw = logq.gather(1, idx)
     w = torch.softmax(lw, dim=1)
