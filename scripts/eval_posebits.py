@@ -2,6 +2,7 @@
 
     python scripts/eval_posebits.py --mocap FILE... [--test-mocap FILE...] --out DIR
                                     [--write RESULTS.md] [--quick] [--procedural]
+                                    [--images EARLIER_OUT] [--save-model DIR] [--joint-weight λ]
 
 1. Motions are read (``read_mocap``), subsampled to ``--render-fps`` and retargeted to thesis31.
    Test motions are ``--test-mocap``, else the last file (by name) of every motion category
@@ -13,7 +14,12 @@
    from the training motions at ``--db-fps``, min-distance subsampled (``--db-min-distance``),
    with mirrored copies (``--no-mirrors``), optionally with every other shared motion
    (``--db-mocap-dir``).
-3. Spatial-pyramid HOG (8, 16, 32 px cells) plus a constant feature (the SSVM has no bias).
+   ``--images`` reuses the images of an earlier run's output folder after checking that they are
+   the images these motions and settings would render.
+3. Features of the one-bit SVMs: spatial-pyramid HOG (8, 16, 32 px cells), ``λ`` × the unlabelled
+   2D-joint features (:mod:`posenet_hybrid.posebits.joint_features`, ``--joint-weight``, default
+   the model's ``JOINT_WEIGHT``; 0: HOG only) and a constant (the SVM has no bias); the thesis
+   arms' SSVM reads HOG + constant. The HOG-only one-bit SVMs are trained too, as the peer.
 4. One one-bit structural SVM per pool posebit (§6.7.2) on the training images without the
    validation motions (the last training file of each category with ≥ 3); on the validation
    images their margins are Platt-scaled into probabilities, the thesis' criterion ranks the 30
@@ -22,7 +28,11 @@
    validation frames most (database without the validation motions; after the first step a
    shortlist of 12 is re-scored); the likelihood's σ is chosen there too. Then the one-bit SVMs
    are retrained on all training images; the pairwise SSVM (Eq. 6.3) is trained on the thesis
-   criterion's 10 (the thesis arm).
+   criterion's 10 (the thesis arm). Steps 4's default part is
+   :func:`~posenet_hybrid.posebits.fitting.fit_soft_classifiers`, as ``posenet-hybrid
+   posebit-model`` runs it; the evaluated model (both pipelines) is a
+   :class:`~posenet_hybrid.posebits.model.PosebitModel` (``--save-model``), and its
+   ``estimate`` on the test images is checked against the default arm (``model_check``).
 5. 3D pose from the unlabelled 2D joints of the image (15 HumanEva-like joints, §6.7.3), 40
    candidates per image and 32 yaws in every arm. Default: the soft prior Q(x|r) ∝ Π p(a_i(x)|r)
    of the body posebits over the whole database (40 poses drawn from Q), the camera posebits

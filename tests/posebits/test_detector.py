@@ -296,7 +296,7 @@ def test_missing_mediapipe_says_how_to_install(monkeypatch):
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     from posenet_hybrid.data.procedural import procedural_motion
-    from posenet_hybrid.posebits.model import train_posebit_model
+    from posenet_hybrid.posebits.fitting import train_posebit_model
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("photo_model")
@@ -341,7 +341,8 @@ def test_cli_estimate_from_a_photo(scene, tiny_model, tmp_path, capsys):
     path = tmp_path / "photo.png"
     cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     out = tmp_path / "est"
-    assert main(["estimate", "--model", str(mdir), "--image", str(path), "--out", str(out)]) == 0
+    assert main(["estimate", "--model", str(mdir), "--image", str(path), "--out", str(out),
+                 "--pipeline", "gated"]) == 0
     assert "joints2d.json" in capsys.readouterr().out
     J = json.loads((out / "joints2d.json").read_text())
     pose = json.loads((out / "pose.json").read_text())["pose"]
@@ -363,6 +364,12 @@ def test_cli_estimate_from_a_photo(scene, tiny_model, tmp_path, capsys):
     for n in LIMB_JOINTS:
         i = names.index(n)
         assert J["detected"][i] == pytest.approx(list(det.uv[i]), abs=0.01) and J["visibility"][i] > 0.5
+    # the default (soft) pipeline: the model's labelled estimate of the same crop and joints
+    assert main(["estimate", "--model", str(mdir), "--image", str(path), "--out", str(tmp_path / "s")]) == 0
+    soft = json.loads((tmp_path / "s" / "pose.json").read_text())
+    est = model.estimate(torch.from_numpy(crop)[None], torch.from_numpy(j15).float()[None], labelled=True)
+    assert soft["pipeline"] == "soft" and soft["database_index"] == int(est.index[0])
+    np.testing.assert_allclose(soft["pose"], est.pose[0].double().numpy(), atol=1e-5)
 
 
 @needs_mp
@@ -373,10 +380,10 @@ def test_unlabelled_photo_fit_is_the_models_estimate(scene, tiny_model, detector
 
     model, _ = tiny_model
     img = scene["photos"][0][0]
-    res = estimate_photo(model, img, detector, labelled=False)
+    res = estimate_photo(model, img, detector, labelled=False, pipeline="gated")
     j15 = res.crop_map.to_crop(res.detection.select(DETECTOR_JOINTS)[0])
     j15 = torch.from_numpy(j15).float()[None]
-    est = model.estimate(torch.from_numpy(res.crop)[None], j15)
+    est = model.estimate(torch.from_numpy(res.crop)[None], j15, pipeline="gated")
     torch.testing.assert_close(res.estimate.pose, est.pose)
     lab, sc = model.top_k(torch.from_numpy(res.crop)[None])
     pr = model.proposals(lab, sc)

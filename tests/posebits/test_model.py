@@ -15,12 +15,14 @@ from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.cli import build_parser, main
 from posenet_hybrid.data.procedural import MOTIONS, procedural_motion
 from posenet_hybrid.errors import FormatError, ShapeError
-from posenet_hybrid.posebits.database import pack_bits
+from posenet_hybrid.posebits.database import MoCapDatabase, pack_bits
+from posenet_hybrid.posebits.definitions import FULL_POOL
 from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS, estimate_pose, rotate_yaw
 from posenet_hybrid.posebits.evaluation import camera_frame_poses, joint_errors_mm
 from posenet_hybrid.posebits.files import read_joints2d, write_joints2d
+from posenet_hybrid.posebits.fitting import train_posebit_model
 from posenet_hybrid.posebits.imageset import load_image_set
-from posenet_hybrid.posebits.model import PosebitModel, train_posebit_model
+from posenet_hybrid.posebits.model import PosebitModel
 from posenet_hybrid.posebits.render import render_posebit_images
 
 
@@ -43,11 +45,16 @@ def tiny(tmp_path_factory):
 
 def test_report_and_selection(tiny):
     m, rep = tiny["model"], tiny["report"]
-    assert m.names == rep["selected"] and len(m.names) == 3 == len(set(m.names))
+    assert m.names == rep["selected_gated"] and len(m.names) == 3 == len(set(m.names))
+    assert [p.name for p in m.soft.posebits] == rep["selected"] and len(set(rep["selected"])) == 3
+    assert all(p.kind != "camera" for p in m.posebits)  # the thesis' SSVM: body posebits
     assert rep["counts"]["train_images"] == 24 == len(tiny["set"])
     assert 0 < rep["counts"]["validation_images"] < 24
     assert all(0.0 <= a <= 1.0 for a in rep["validation_accuracy"].values())
-    assert len(m.database) == 60  # 3 motions × 20 frames
+    # the database: 3 motions × 20 frames, min-distance subsampled (0.03 m), with mirrored copies
+    raw = MoCapDatabase.from_motions([procedural_motion(k, seconds=2.0, fps=10.0)
+                                      for k in ("walking", "jumping", "arm_circles")])
+    assert len(raw) == 60 and len(m.database) == 2 * len(raw.subsample(0.03))
 
 
 def test_save_load_round_trip_gives_identical_predictions(tiny, tmp_path):
@@ -59,7 +66,7 @@ def test_save_load_round_trip_gives_identical_predictions(tiny, tmp_path):
     assert torch.equal(m2.predict(imgs), m.predict(imgs))
     for a, b in zip(m2.top_k(imgs), m.top_k(imgs), strict=True):
         assert torch.equal(a, b)
-    e1, e2 = m.estimate(imgs, j2d), m2.estimate(imgs, j2d)
+    e1, e2 = m.estimate(imgs, j2d, pipeline="gated"), m2.estimate(imgs, j2d, pipeline="gated")
     for k in ("pose", "yaw", "posebits", "index"):
         assert torch.equal(getattr(e1, k), getattr(e2, k)), k
     # without the stored medoids they are recomputed: the same code poses, the same estimates
@@ -67,7 +74,7 @@ def test_save_load_round_trip_gives_identical_predictions(tiny, tmp_path):
     try:
         m3 = PosebitModel.load(tiny["dir"])
         assert torch.equal(m3.medoids.medoids, m.medoids.medoids)
-        assert torch.equal(m3.estimate(imgs, j2d).pose, e1.pose)
+        assert torch.equal(m3.estimate(imgs, j2d, pipeline="gated").pose, e1.pose)
     finally:
         (tmp_path / "medoids.pt").rename(tiny["dir"] / "medoids.pt")
 
@@ -89,7 +96,7 @@ def _brute_force_scores(m2d, P, logw, n_yaw=32):
 
 def test_estimate_is_the_best_hypothesis_of_the_top_posebytes(tiny):
     m, imgs, j2d = tiny["model"], tiny["images"][:4], tiny["j2d"][:4]
-    est = m.estimate(imgs, j2d)
+    est = m.estimate(imgs, j2d, pipeline="gated")
     S = m.svm.decision_scores(m.features(imgs))  # (4, 2^m) score of every posebyte, brute force
     top = S.argsort(1, descending=True)[:, :m.n_mix]
     assert torch.equal(pack_bits(est.labelings), top)
@@ -231,7 +238,8 @@ def test_cli_estimate(tiny, tmp_path, capsys):
     m = tiny["model"]
     est = m.estimate(tiny["images"][5:6], tiny["j2d"][5:6])
     assert answers == {p.question: "yes" if v else "no"
-                       for p, v in zip(m.posebits, est.posebits[0].tolist(), strict=True)}
+                       for p, v in zip(est.posebit_defs, est.posebits[0].tolist(), strict=True)}
+    assert est.posebit_defs == m.soft.posebits  # the default pipeline
     pose = torch.tensor(json.loads((out / "pose.json").read_text())["pose"], dtype=torch.float64)
     assert pose.shape == (31,) and torch.allclose(pose, est.pose[0].double(), atol=1e-6)
     chain = KinematicChain(m.database.skeleton, torch.float64)
@@ -284,7 +292,10 @@ def test_cli_posebit_model(tmp_path, capsys):
     assert main(["posebit-model", "--procedural", "walking", "jumping", "--per-file", "6", "--n-select", "2",
                  "--fps", "10", "--out", str(out)]) == 0
     m = PosebitModel.load(out)
-    assert len(m.posebits) == 2 and len(m.database) == 80
+    assert len(m.posebits) == 2 == len(m.soft.posebits)
+    raw = MoCapDatabase.from_motions([procedural_motion(k, seconds=4.0, fps=10.0)
+                                      for k in ("walking", "jumping")])
+    assert len(raw) == 80 and len(m.database) == 2 * len(raw.subsample(0.03))
     with pytest.raises(SystemExit):  # argparse: not a procedural motion
         main(["posebit-model", "--procedural", "flying", "--out", str(out)])
 
@@ -304,13 +315,14 @@ def test_posebits_help_on_held_out_images():
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        ds = load_image_set(render_posebit_images(test, tmp, per_motion=20, seed=1))
+        ds = load_image_set(render_posebit_images(test, tmp, posebits=FULL_POOL, per_motion=20, seed=1))
         imgs = ds.read_images()
     jn = ds.meta["joint_names"]
     j2d = ds.joints2d[:, [jn.index(j) for j in DETECTOR_JOINTS]]
-    y = ds.labels[:, [ds.names.index(n) for n in model.names]]
     est = model.estimate(imgs, j2d)
-    rate = torch.tensor([rep["train_label_rate"][n] for n in model.names])
+    names = [p.name for p in est.posebit_defs]
+    y = ds.labels[:, [ds.names.index(n) for n in names]]
+    rate = torch.tensor([rep["train_label_rate"][n] for n in names])
     const = torch.where(rate >= 0.5, y.double().mean(0), 1 - y.double().mean(0))
     assert (est.posebits == y).double().mean() > const.mean() + 0.05
     by = {m.name: m for m in test}
@@ -331,7 +343,7 @@ def test_posebits_help_on_held_out_images():
 # ------------------------------------------------------------------------------- pipeline steps
 def test_validation_split_holds_out_the_last_motion_of_large_categories():
     from posenet_hybrid.errors import ConfigError
-    from posenet_hybrid.posebits.model import validation_split
+    from posenet_hybrid.posebits.fitting import validation_split
 
     names, cats = ["w1", "w2", "w3", "j1", "j2"], ["walk", "walk", "walk", "jump", "jump"]
     sources = ["w1", "w3", "w3", "j2", "w2", "j1"]
