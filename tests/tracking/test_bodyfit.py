@@ -12,7 +12,7 @@ from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.render import render_silhouettes
 from posenet_hybrid.data.rigs import indoor_rig
 from posenet_hybrid.errors import ConfigError, ShapeError
-from posenet_hybrid.tracking.bodyfit import FitSettings, SilhouetteFitEnergy, fit_body
+from posenet_hybrid.tracking.bodyfit import FitSettings, SilhouetteFitEnergy, fit_body, masks_have_clutter
 
 CHEAP = dict(samples=500, observed=120, iterations=60, lr=0.02)
 
@@ -78,3 +78,38 @@ def test_bad_input(scene):
         SilhouetteFitEnergy(rig, masks[:, :3], 10)
     with pytest.raises(ConfigError):
         FitSettings(weights=[0.0, 0.0])
+    with pytest.raises(ConfigError, match="robust"):
+        FitSettings(robust="maybe")
+    with pytest.raises(ConfigError, match="trim"):
+        FitSettings(trim=1.0)
+
+
+def test_clutter_detection_counts_foreground_outside_the_person():
+    m = torch.zeros(2, 60, 80, dtype=torch.bool)
+    m[:, 10:50, 30:45] = True                     # one person-sized region: 600 px
+    assert not masks_have_clutter(m)
+    m[1, 2:4, 2:4] = True                         # 4 px speck: 0.7 % of the foreground
+    assert not masks_have_clutter(m)
+    m[1, 52:58, 60:70] = True                     # a 60 px blob apart from the person: 9 %
+    assert masks_have_clutter(m) and not masks_have_clutter(m, fraction=0.2)
+
+
+def test_trimmed_image_to_model_term_is_the_mean_of_the_nearest_pixels(scene):
+    # brute force: per camera, the distances of the observed pixels to the nearest projected sample,
+    # truncated, sorted, the smallest (1 − trim) share averaged
+    truth, x, rig, masks = scene
+    body = truth.body()
+    pts = body.pose_samples(body.surface_samples(300, 0), x.float())[0].double()
+    pts = pts + torch.tensor([0.03, 0.0, 0.0], dtype=torch.float64)   # off the masks a little
+    E = SilhouetteFitEnergy(rig, masks, 100, 20.0, (0.0, 1.0), 0, torch.float64, trim=0.35)
+    uv, _ = rig.project_with_depth(pts[None])                            # (1, 1, C, N, 2)
+    want = []
+    for c in range(len(rig)):
+        if not bool(masks[0, c].any()):
+            continue
+        d = torch.cdist(E.fg[0, c], uv[0, 0, c]).min(-1).values.clamp(max=20.0) / 20.0
+        want.append(d.sort().values[: round(0.65 * 100)].mean())
+    got = float(E(pts[None])[0])
+    assert abs(got - float(torch.stack(want).mean())) < 1e-9
+    plain = SilhouetteFitEnergy(rig, masks, 100, 20.0, (0.0, 1.0), 0, torch.float64)
+    assert got < float(plain(pts[None])[0])

@@ -15,6 +15,7 @@ from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
 from posenet_hybrid.errors import ConfigError, ShapeError
 from posenet_hybrid.sensors.imu import consensus_offsets, start_offsets
+from posenet_hybrid.tracking.offsets import offset_candidates
 from posenet_hybrid.tracking.registry import make_tracker
 
 LHT_CHEAP = {"per_camera": 30, "samples": 800, "icp_rounds": 1, "lm_iterations": 2}
@@ -126,3 +127,60 @@ def test_trackers_take_the_sequence_offsets(indoor, name, cfg):
     own = make_tracker(name, seq, cfg).track(seq, x0, frames=2, progress=False)
     assert own.info["R_BS_frame"] == [0] * S
     assert not torch.allclose(torch.tensor(own.info["R_BS"], dtype=torch.float64), R_true, atol=1e-3)
+
+
+def test_candidates_are_greedy_clusters_largest_first():
+    rng = np.random.default_rng(7)
+    a, b = Rotation.random(2, random_state=rng)
+    small = lambda: Rotation.from_rotvec(rng.normal(scale=np.radians(3), size=3))
+    rows = [a * small(), b * small(), a * small(), b * small(), a * small(), Rotation.random(random_state=rng)]
+    E = torch.from_numpy(np.stack([r.as_matrix() for r in rows]))[:, None]        # (6, 1, 3, 3)
+    (found,) = offset_candidates(E, 25.0, max_candidates=4)
+    assert [m for _, m in found] == [[0, 2, 4], [1, 3], [5]]
+    assert _angle_deg(found[0][0].numpy(), Rotation.from_matrix(E[[0, 2, 4], 0].numpy()).mean().as_matrix()) < 1e-6
+    (two,) = offset_candidates(E, 25.0, max_candidates=2)
+    assert [m for _, m in two] == [[0, 2, 4], [1, 3]]
+
+
+def test_video_check_prefers_the_true_offset(indoor):
+    # The refined hybrid energy over frames with the true poses: lower at the true mounting than
+    # at one turned 120° (each sensor alone), the check that picks among the clusters.
+    from posenet_hybrid.tracking.local import LHTConfig, LocalHybridTracker
+    from posenet_hybrid.tracking.offsets import _video_check
+
+    seq = indoor.observed()
+    S = len(seq.rig.names("tracking"))
+    R_true = indoor.ground_truth.R_BS[:S].double()
+    lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig, LHTConfig(**LHT_CHEAP))
+    frames = [0, 2, 4]
+    poses = [indoor.ground_truth.poses[k].double() for k in frames]
+    turn = torch.from_numpy(Rotation.from_rotvec([np.radians(120), 0, 0]).as_matrix())
+    for s in range(S):
+        right = _video_check(lht, seq, s, R_true[s], poses, frames)
+        wrong = _video_check(lht, seq, s, turn @ R_true[s], poses, frames)
+        assert right < wrong, (s, right, wrong)
+
+
+def test_offsets_over_frames_on_a_fitted_start(indoor):
+    from posenet_hybrid.tracking.bodyfit import FitSettings
+    from posenet_hybrid.tracking.init import SearchSettings
+    from posenet_hybrid.tracking.offsets import offsets_over_frames
+
+    seq = indoor.observed()
+    cheap = SearchSettings(n_particles=60, n_layers=3, samples=200, offset_frames=3, offset_window=5,
+                           start_refinement=1)
+    fit = FitSettings(samples=300, observed=80, iterations=10)
+    R, x0, info = offsets_over_frames(seq, indoor.ground_truth.poses[0].double(), cheap, fit)
+    assert info["frames"] == [0, 2, 4] and R.shape == (5, 3, 3)
+    from posenet_hybrid.geometry import so3
+
+    assert bool(so3.is_rotation(R, atol=1e-9).all()) and torch.isfinite(x0).all()
+    names = seq.rig.names("tracking")
+    assert set(info["chosen"]) == set(names)
+    for n in names:  # every chosen cluster is one of the candidates, each frame in one cluster
+        members = [f for c in info["candidates"][n] for f in c["frames"]]
+        assert sorted(members) == sorted(set(members)) and 0 <= info["chosen"][n] < len(info["candidates"][n])
+    # the truth at frame 0: the shins' offsets agree with the true mounting
+    R_true = indoor.ground_truth.R_BS[:5].double()
+    for s in (0, 1):
+        assert _angle_deg(R[s].numpy(), R_true[s].numpy()) < 15.0
