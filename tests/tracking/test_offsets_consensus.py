@@ -133,11 +133,13 @@ def test_candidates_are_greedy_clusters_largest_first():
     rng = np.random.default_rng(7)
     a, b = Rotation.random(2, random_state=rng)
     small = lambda: Rotation.from_rotvec(rng.normal(scale=np.radians(3), size=3))
-    rows = [a * small(), b * small(), a * small(), b * small(), a * small(), Rotation.random(random_state=rng)]
+    rows = [a * small(), b * small(), a * small(), b * small(), a * small(),
+            Rotation.random(random_state=rng)]
     E = torch.from_numpy(np.stack([r.as_matrix() for r in rows]))[:, None]        # (6, 1, 3, 3)
     (found,) = offset_candidates(E, 25.0, max_candidates=4)
     assert [m for _, m in found] == [[0, 2, 4], [1, 3], [5]]
-    assert _angle_deg(found[0][0].numpy(), Rotation.from_matrix(E[[0, 2, 4], 0].numpy()).mean().as_matrix()) < 1e-6
+    mean = Rotation.from_matrix(E[[0, 2, 4], 0].numpy()).mean().as_matrix()
+    assert _angle_deg(found[0][0].numpy(), mean) < 1e-6
     (two,) = offset_candidates(E, 25.0, max_candidates=2)
     assert [m for _, m in two] == [[0, 2, 4], [1, 3]]
 
