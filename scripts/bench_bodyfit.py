@@ -1,4 +1,4 @@
-"""Speed of the start without the truth: locate, start-pose search, pose fit, body fit (8 cameras).
+"""Speed of the start without the truth: locate, start-pose search, pose fit, body fit, offsets (8 cameras).
 
     python scripts/bench_bodyfit.py [--cameras 8] [--repeats 3] [--threads 2] [--write BENCHMARKS.md]
 
@@ -44,13 +44,16 @@ def main(argv=None):
     trk = make_tracker("lht", p.sequence)
     res = trk.track(p.sequence, frames=6, progress=False)
     frame_s = float(res.seconds[1:].median())
-    search = total - rep.get("fit_seconds", 0.0)
+    offsets = rep.get("sensor_offsets", {}).get("seconds", 0.0)
+    search = total - rep.get("fit_seconds", 0.0) - offsets
     md = (f"Command: `{command_line('bench_bodyfit.py', argv)}`\n\n"
           f"Benchmark v2 indoor, procedural walk, {seq.n_cameras} cameras 320×240, default settings, "
           f"{args.threads} torch thread(s), median of {args.repeats}.\n\n"
           "| stage | seconds |\n|---|---:|\n"
           f"| locate + start-pose search + pose fit | {search:.2f} |\n"
           f"| body + pose fit of the first frames | {rep.get('fit_seconds', 0.0):.2f} |\n"
+          f"| sensor offsets: {len(rep.get('sensor_offsets', {}).get('frames', []))} frames fitted, "
+          f"candidates checked (`tracking.offsets`) | {offsets:.2f} |\n"
           f"| **prepare in all** | **{total:.2f}** |\n"
           f"| peer: one lht frame (default settings) | {frame_s:.3f} |\n\n"
           f"The initialisation costs {total / frame_s:.0f} tracked lht frames; goal 10 s "

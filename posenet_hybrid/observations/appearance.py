@@ -232,6 +232,7 @@ class AppearanceCost(nn.Module):
         ``(B, C, N, 2)`` and visibility ``(B, C, N)``, through :meth:`BodyMesh.pose_samples`
         and :meth:`CameraRig.project_with_depth`."""
         p, n = self.body.pose_samples(self.samples, x, skinning=self.skinning)
+        p, n = p.to(self.rig.K.dtype), n.to(self.rig.K.dtype)  # a fitted body may be float64
         uv, z = self.rig.project_with_depth(p)                              # (B, C, N, 2)
         view = self.rig.centers[None, :, None] - p[:, None]
         vis = ((n[:, None] * view).sum(-1) > 0) & (z > 0) & self.rig.in_image(uv)

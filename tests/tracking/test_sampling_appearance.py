@@ -83,3 +83,17 @@ def test_frame_without_images_uses_silhouettes_only(seq):
     assert not trk._app_on
     x = seq.ground_truth.poses[1:2].double()
     torch.testing.assert_close(trk.image_energy(x), trk.cost(x.float()).double())
+
+
+def test_float64_cameras_with_a_float32_body(seq):
+    # A prepared (body-fitted) recording carries float64 cameras beside the float32 mesh: the
+    # reference colours are read in the cameras' dtype (this raised a dtype error in the einsum).
+    import dataclasses
+
+    dbl = dataclasses.replace(seq.observed(), cameras=seq.cameras.double())
+    assert dbl.cameras.K.dtype == torch.float64 and dbl.body().vertices.dtype == torch.float32
+    trk = make_tracker("ikst", dbl, {**SMALL, "appearance_weight": 0.3})
+    res = trk.track(dbl, frames=2, progress=False)
+    assert trk.appearance is not None and bool(torch.isfinite(res.poses).all())
+    x = seq.start_pose[None]
+    assert torch.allclose(trk.appearance(x), trk.appearance.reference(x), atol=1e-6)
