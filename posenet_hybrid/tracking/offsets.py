@@ -12,8 +12,9 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    (:func:`~posenet_hybrid.sensors.imu.consensus_offsets`, repeatedly);
 3. each cluster's mean is checked against the video of every fitted frame: the hybrid local
    tracker (Eq. 4.11) refines that frame's fit with this one sensor at the candidate offset,
-   and the candidate whose refined poses have the lowest hybrid energy (video + λ sensor,
-   summed over the frames) wins. A wrong offset either leaves the sensor term unmet or pulls
+   and the hybrid energies (video + λ sensor) of the refined poses are summed over the frames.
+   The largest cluster is kept unless another candidate's energy is lower by more than
+   ``offset_check_margin`` (relative). A wrong offset either leaves the sensor term unmet or pulls
    the limb out of the silhouettes; a cluster of frames that agree on a wrong fit (the same
    limb twisted the same way) is caught here, where a vote would keep it.
 
@@ -134,7 +135,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
             continue
         energies = [_video_check(lht, seq, s, R, poses, used) if len(found) > 1 else float("nan")
                     for R, _ in found]
-        best = 0 if len(found) == 1 else min(range(len(found)), key=lambda i: energies[i])
+        best = _choose(energies, cfg.offset_check_margin)
         R_BS[s] = found[best][0]
         info["candidates"][names[s]] = [{"frames": [used[i] for i in m], "energy": e}
                                        for (_, m), e in zip(found, energies, strict=True)]
@@ -149,6 +150,16 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         x0 = x[0].clone()
     info["seconds"] = time.perf_counter() - t0
     return R_BS, x0, info
+
+
+def _choose(energies: list[float], margin: float) -> int:
+    """The candidate to keep: the largest cluster (index 0), unless another one's checked energy is
+    lower by more than the relative ``margin`` (differences of a few percent are the noise of a
+    one-frame candidate on a small part such as a hand; a wrong offset costs far more)."""
+    if len(energies) == 1:
+        return 0
+    best = min(range(len(energies)), key=lambda i: energies[i])
+    return best if energies[best] < (1.0 - margin) * energies[0] else 0
 
 
 def _video_check(lht: LocalHybridTracker, seq, s: int, R: torch.Tensor, poses, frames) -> float:

@@ -69,9 +69,12 @@ class SearchSettings:
     offset_frames: int = 6            # frames (frame 0 included) whose fitted poses give the offsets
     offset_window: int = 50           # ... spread over the first this many frames
     offset_inlier_deg: float = 25.0   # estimates of one sensor that agree (consensus_offsets)
+    offset_check_margin: float = 0.1  # relative energy by which another candidate must beat the largest
     start_refinement: int = 3         # hybrid LM passes on frame 0 with the agreed offsets
 
     def __post_init__(self):
+        if not 0 <= self.offset_check_margin < 1:
+            raise ConfigError(f"offset_check_margin must be in [0, 1), got {self.offset_check_margin}")
         if self.offset_frames < 1 or self.offset_window < 1 or self.start_refinement < 0:
             raise ConfigError(f"offset_frames and offset_window must be >= 1 and start_refinement "
                               f">= 0, got {self.offset_frames}, {self.offset_window}, "

@@ -186,3 +186,11 @@ def test_offsets_over_frames_on_a_fitted_start(indoor):
     R_true = indoor.ground_truth.R_BS[:5].double()
     for s in (0, 1):
         assert _angle_deg(R[s].numpy(), R_true[s].numpy()) < 15.0
+
+
+def test_the_largest_cluster_stays_unless_clearly_beaten():
+    from posenet_hybrid.tracking.offsets import _choose
+
+    assert _choose([0.84, 0.89, 0.81], 0.1) == 0          # 4 % lower: noise, the largest stays
+    assert _choose([2.51, 1.96, 1.70], 0.1) == 2          # 32 % lower: that candidate
+    assert _choose([1.0], 0.1) == 0 and _choose([1.0, 0.99], 0.0) == 1
