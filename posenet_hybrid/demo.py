@@ -149,13 +149,16 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
     torch.set_num_threads(1)  # small batched ops: one thread is fastest on a shared CPU
     try:
         frames = 12 if quick else 40
-        small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10}
+        # the demo's sequences have silhouettes and IMUs only (no colour images, for speed): the
+        # appearance term of Eq. 5.36 is off here, as it would be (with a warning) for any such sequence
+        small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10, "appearance_weight": 0.0}
         lines = ["## Tracking: two synthetic suites, each tracker against its video-only baseline", "",
                  f"Each suite renders the built-in procedural walk ({frames} frames at 40 fps, "
                  f"{frames / 40:g} s) as the synthetic benchmark does; every tracker gets the true "
                  "pose of frame 0 and the exact body. The global trackers run with "
                  f"{small['n_particles']} particles × {small['n_layers']} annealing layers "
-                 "(the benchmark runs use 200 × 15), the local ones with their defaults.", ""]
+                 "(the benchmark runs use 200 × 15; no colour images, so no appearance term), the "
+                 "local ones with their defaults.", ""]
         rows, runs = {}, []
         for suite, (seed, *trackers) in _SUITES.items():
             seq = make_sequence(procedural_motion("walking", frames / 40 + 0.2), suite, seed=seed)
