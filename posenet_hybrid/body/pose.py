@@ -10,10 +10,24 @@ from __future__ import annotations
 
 import torch
 
+from ..errors import ShapeError
 from ..geometry import se3, so3
 from .skeleton import Skeleton
 
-__all__ = ["heading", "upright_pose"]
+__all__ = ["heading", "pose_batch", "upright_pose"]
+
+
+def pose_batch(x, pose_dim: int, dtype: torch.dtype) -> torch.Tensor:
+    """Poses ``x`` (``(B, D)`` or ``(D,)``, ``D = pose_dim``) as a ``(B, D)`` tensor of ``dtype``
+    for the batched costs; a :class:`~posenet_hybrid.errors.ShapeError` for another shape or a
+    non-finite entry."""
+    x = torch.as_tensor(x)
+    D = int(pose_dim)
+    if x.shape[-1:] != (D,) or x.dim() > 2:
+        raise ShapeError(f"x must have shape (B, {D}) or ({D},), got {tuple(x.shape)}")
+    if not bool(torch.isfinite(x.detach()).all()):
+        raise ShapeError("x has non-finite entries")
+    return x.reshape(-1, D).to(dtype)
 
 
 def upright_pose(skeleton: Skeleton, root_position, yaw: float, angles=None) -> torch.Tensor:

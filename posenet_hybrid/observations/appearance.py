@@ -44,6 +44,7 @@ from torch import nn
 
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
+from ..body.pose import pose_batch
 from ..errors import ShapeError
 from ..geometry.camera import CameraRig
 
@@ -182,13 +183,7 @@ class AppearanceCost(nn.Module):
         return out.clamp_min_(lb).sigmoid_()
 
     def _poses(self, x) -> torch.Tensor:
-        x = torch.as_tensor(x)
-        D = self.body.skeleton.pose_dim
-        if x.shape[-1:] != (D,) or x.dim() > 2:
-            raise ShapeError(f"x must have shape (B, {D}) or ({D},), got {tuple(x.shape)}")
-        if not bool(torch.isfinite(x.detach()).all()):
-            raise ShapeError("x has non-finite entries")
-        return x.reshape(-1, D).to(self.proj.dtype)
+        return pose_batch(x, self.body.skeleton.pose_dim, self.proj.dtype)
 
     # ------------------------------------------------------------------ batched path
     def _chunk(self, x: torch.Tensor) -> torch.Tensor:

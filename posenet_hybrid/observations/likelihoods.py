@@ -66,6 +66,7 @@ from torch import nn
 from .. import _ext
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh, SurfaceSamples
+from ..body.pose import pose_batch
 from ..body.skeleton import Skeleton
 from ..errors import ConfigError, PosenetWarning, ShapeError
 from ..geometry.camera import CameraRig
@@ -395,13 +396,7 @@ class SilhouetteCost(nn.Module):
         return (2 * torch.matmul(w, torch.frac(code))).clamp_(0, 1), self._coverage(code)
 
     def _poses(self, x) -> torch.Tensor:
-        x = torch.as_tensor(x)
-        D = self.skeleton.pose_dim
-        if x.shape[-1:] != (D,) or x.dim() > 2:
-            raise ShapeError(f"x must have shape (B, {D}) or ({D},), got {tuple(x.shape)}")
-        if not bool(torch.isfinite(x.detach()).all()):
-            raise ShapeError("x has non-finite entries")
-        return x.reshape(-1, D).to(self.proj.dtype)
+        return pose_batch(x, self.skeleton.pose_dim, self.proj.dtype)
 
     def project(self, x: torch.Tensor) -> torch.Tensor:
         """Pixels ``(B, C, S, 2)`` of all surface samples as the cost sees them (linearised
