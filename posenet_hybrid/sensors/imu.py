@@ -270,18 +270,13 @@ def start_offsets(given: torch.Tensor | None, R_TS0: torch.Tensor, R_TB0: torch.
         if G.shape != (S, 3, 3):
             raise ShapeError(f"given sensor offsets must be ({S}, 3, 3), got {tuple(G.shape)}")
         have = torch.isfinite(G.flatten(1)).all(-1)
-        if not bool(is_rotation_or_nan(G, have)):
+        if bool(have.any()) and not bool(so3.is_rotation(G[have], atol=1e-6).all()):
             raise ConfigError("given sensor offsets must be rotation matrices (or NaN for unknown)")
         eye = torch.eye(3, dtype=R_TB0.dtype, device=R_TB0.device)
         R_BS, known = torch.where(have[:, None, None], G, eye), have.clone()
     R_BS, known, new = update_offsets(R_BS, known, R_TS0, R_TB0)
     source = ["given" if bool(h) else (0 if bool(n) else None) for h, n in zip(have, new, strict=True)]
     return R_BS, known, source
-
-
-def is_rotation_or_nan(R: torch.Tensor, have: torch.Tensor) -> bool:
-    """Whether every block of ``R (S, 3, 3)`` marked in ``have (S,)`` is a rotation."""
-    return bool(so3.is_rotation(R[have], atol=1e-6).all()) if bool(have.any()) else True
 
 
 def consensus_offsets(estimates: torch.Tensor, inlier_deg: float = 25.0

@@ -28,7 +28,6 @@ import time
 
 import torch
 
-from ..body.mesh import BodyMesh
 from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
 from ..sensors.imu import consensus_offsets, estimate_offsets
@@ -97,7 +96,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     W = min(cfg.offset_window, seq.n_frames)
     K = max(1, min(cfg.offset_frames, W))
     frames = sorted({round(i * (W - 1) / max(K - 1, 1)) for i in range(K)})
-    body = BodyMesh(seq.skeleton, shape=seq.radius_scale)
+    body = seq.body()
     chain = body.chain.double()
     bones = seq.rig.bone_index(seq.skeleton, "tracking")
     S = len(bones)
