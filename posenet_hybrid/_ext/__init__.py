@@ -72,12 +72,14 @@ class Kernel:
 #: step (the same rounding up to association): -O3, no -ffast-math, generic ISA. The vMF
 #: sampler's block loops need glibc's vector math (libmvec), which GCC only uses under
 #: -ffast-math; it is given at compile time only (not at link time, so crtfastmath's
-#: flush-to-zero is not switched on for the process). The silhouette cost's gathers want AVX2.
+#: flush-to-zero is not switched on for the process). The silhouette cost's gathers and the
+#: posebit fit's yaw lanes want AVX2.
 KERNELS: dict[str, Kernel] = {
     "silhouette_cost": Kernel("silhouette_terms", isa="avx2"),
     "kinematics": Kernel("fk"),
     "manifold": Kernel("g_inv"),
     "vmf": Kernel("sample", ("-ffast-math",), isa="avx512"),
+    "posebit_fit": Kernel("fit_energy", isa="avx2"),
 }
 _CFLAGS = ("-O3", "-fno-math-errno")
 _STALE_LOCK_S = 900.0            # a build lock older than this was left by a killed build

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import torch
 
+from .. import _ext
 from ..body.kinematics import KinematicChain
 from ..body.presets import thesis31
 from ..body.skeleton import Skeleton
@@ -129,6 +130,49 @@ def chamfer_energy(points2d: torch.Tensor, projected: torch.Tensor,
     q = torch.baddbmm(P.square().sum(-1)[:, None, :], m, P.transpose(1, 2), alpha=-2)
     q = q.reshape(B, J2, Jm, -1).amin(2) + m.square().sum(-1)[:, :, None]  # (B, J2, H)
     return q.clamp_min(0).sum(1).reshape(B, *lead)
+
+
+def fit_energies(P3: torch.Tensor, yaws: torch.Tensor, image_height: torch.Tensor,
+                 image_center: torch.Tensor, joints2d: torch.Tensor, image_y_down: bool = True,
+                 labelled: bool = False, max_elements: int = 2 ** 20
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Energy of every (candidate, yaw) hypothesis: :func:`project_hypotheses` then
+    :func:`chamfer_energy` (Eq. 6.14; ``labelled``: ``Σ_i ‖m_i − P_i‖²`` joint by joint).
+
+    Args:
+        P3: ``(B, K, Jm, 3)`` model joints (m, yaw-free frame).
+        yaws: ``(Y,)`` angles (rad).
+        image_height, image_center: ``(B,)``, ``(B, 2)`` of the detections' bounding box.
+        joints2d: ``(B, J2, 2)`` detections (image units).
+        max_elements: the eager path's ``(b, J2, Jm, K·Y)`` distance tensor is evaluated in
+            chunks of frames of at most this many elements (small chunks stay in the CPU cache).
+
+    Returns:
+        ``(B, K, Y)`` energies (squared image units) and ``(B, K)`` scales. On the CPU without
+        autograd the compiled op (``posenet_hybrid/_ext/posebit_fit.cpp``, one pass per
+        candidate) computes them; the eager torch path, which it is tested equal to, runs
+        everywhere else (and when :func:`posenet_hybrid._ext.load` gives ``None``).
+    """
+    needs_grad = torch.is_grad_enabled() and (P3.requires_grad or joints2d.requires_grad)
+    ops = (_ext.load("posebit_fit") if P3.device.type == "cpu" and not needs_grad
+           and P3.dtype in (torch.float32, torch.float64) and P3.shape[2] <= 64 else None)
+    if ops is not None:
+        dt = P3.dtype
+        E, scale = ops.fit_energy(P3, yaws.to(dt), image_height.to(dt), image_center.to(dt),
+                                  joints2d.to(dt), image_y_down, labelled)
+        return E, scale
+    B, K, Jm, _ = P3.shape
+    chunk = max(1, max_elements // max(1, K * len(yaws) * joints2d.shape[1] * Jm))
+    E_all, s_all = [], []
+    for b0 in range(0, B, chunk):
+        sl = slice(b0, b0 + chunk)
+        uv, scale = project_hypotheses(P3[sl], yaws, image_height[sl], image_center[sl], image_y_down)
+        if labelled:
+            E_all.append((uv - joints2d[sl, None, None]).square().sum((-1, -2)))
+        else:
+            E_all.append(chamfer_energy(joints2d[sl], uv, image_center[sl]))
+        s_all.append(scale)
+    return torch.cat(E_all), torch.cat(s_all)
 
 
 def camera_log_prior(vectors: torch.Tensor, posebits: Sequence, prob: torch.Tensor,
@@ -261,19 +305,8 @@ def estimate_pose(joints2d: torch.Tensor, candidates: torch.Tensor, weights: tor
     h_img = hi[:, 1] - lo[:, 1]
     center = 0.5 * (lo + hi)
     logw = torch.log(weights.to(dtype))
-    per_frame = max(1, K * n_yaw * J2 * Jm)
-    chunk = max(1, max_elements // per_frame)
-    E_all, s_all = [], []
-    for b0 in range(0, B, chunk):
-        sl = slice(b0, b0 + chunk)
-        uv, scale = project_hypotheses(P3[sl], yaws, h_img[sl], center[sl], image_y_down)
-        if labelled:
-            E_all.append((uv - joints2d[sl, None, None]).square().sum((-1, -2)))  # (b, K, Y)
-        else:
-            E_all.append(chamfer_energy(joints2d[sl], uv, center[sl]))  # (b, K, Y)
-        s_all.append(scale)
-    E = torch.cat(E_all)  # (B, K, Y)
-    scale = torch.cat(s_all)
+    E, scale = fit_energies(P3, yaws, h_img, center, joints2d, image_y_down, labelled,
+                            max_elements)  # (B, K, Y), (B, K)
     score = -beta_t[:, None, None] * E + logw[:, :, None]
     if use_cam:
         score = score + camera_log_prior(camera_vectors.to(dtype), camera_posebits, camera_prob,

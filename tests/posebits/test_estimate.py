@@ -174,3 +174,43 @@ def test_bad_input():
         estimate_pose(m, poses[None], w[:, :2])
     with pytest.raises(ShapeError):
         estimate_pose(m, poses[None], torch.zeros(1, 3, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("labelled", [False, True])
+def test_compiled_fit_energies_equal_the_eager_path(dtype, labelled):
+    """The compiled op (_ext/posebit_fit.cpp) against the eager projection + chamfer energy, with a
+    yaw count that is no multiple of the kernel's 8 lanes and more model joints than detections."""
+    from posenet_hybrid import _ext
+    from posenet_hybrid.posebits.estimate import fit_energies, yaw_angles
+
+    if _ext.load("posebit_fit") is None:
+        pytest.skip(f"compiled op unavailable: {_ext.load_error('posebit_fit')}")
+    g = torch.Generator().manual_seed(11)
+    B, K, Jm, J2, Y = 5, 7, 15, 15 if labelled else 9, 13
+    P3 = (0.5 * torch.randn(B, K, Jm, 3, generator=g, dtype=torch.float64)).to(dtype)
+    m = (200 * torch.rand(B, J2, 2, generator=g, dtype=torch.float64) + 50).to(dtype)
+    lo, hi = m.amin(1), m.amax(1)
+    args = (P3, yaw_angles(Y, dtype), hi[:, 1] - lo[:, 1], 0.5 * (lo + hi), m)
+    for y_down in (True, False):
+        E, s = fit_energies(*args, y_down, labelled)
+        with _ext.disabled():
+            E0, s0 = fit_energies(*args, y_down, labelled)
+        assert E.shape == (B, K, Y) and E.dtype == dtype
+        tol = dict(rtol=1e-4, atol=1e-2) if dtype == torch.float32 else dict(rtol=1e-10, atol=1e-8)
+        torch.testing.assert_close(E, E0, **tol)
+        torch.testing.assert_close(s, s0, rtol=1e-6 if dtype == torch.float32 else 1e-14, atol=0)
+
+
+def test_eager_path_equals_the_brute_force_loop_too():
+    """The eager reference (compiled ops off) picks the brute force's candidate and yaw as well."""
+    from posenet_hybrid import _ext
+
+    poses, joints = candidate_set(5, seed=6)
+    m = torch.from_numpy(observe(joints[3].numpy(), 1.1, noise=3.0, seed=2))[None]
+    w = torch.full((1, 5), 0.2, dtype=torch.float64)
+    with _ext.disabled():
+        est = estimate_pose(m, poses[None], w, n_yaw=12, beta=0.01)
+    score, k, y, E = brute_force(m[0].numpy(), joints.numpy(), w[0].numpy(), 12, beta=0.01)
+    assert (int(est.candidate[0]), int(est.yaw_index[0])) == (k, y)
+    assert float(est.error[0]) == pytest.approx(E, rel=1e-9)
