@@ -74,7 +74,7 @@ from tqdm import tqdm
 from posenet_hybrid.body.presets import thesis31
 from posenet_hybrid.errors import ConfigError
 from posenet_hybrid.evaluation.benchmarks import cpu_model, update_benchmarks_section
-from posenet_hybrid.evaluation.posebits_report import markdown, plots
+from posenet_hybrid.evaluation.posebits_report import ARM_NAMES, markdown, plots
 from posenet_hybrid.posebits.database import MoCapDatabase
 from posenet_hybrid.posebits.definitions import THESIS_POOL
 from posenet_hybrid.posebits.estimate import DETECTOR_JOINTS
@@ -410,12 +410,16 @@ def main(argv=None) -> dict:
     ev = Evaluator(db, j2d, gt_te, yaw_rel, det, sigma=sigma, seed=args.seed)
     B = j2d.shape[0]
     yb = y_te.double()
-    e_sel = ev.soft(sel10, prob_te[:, sel10], name="10 selected by 3D error: soft prior + camera posebits")
-    sel_pose, sel_index = ev.last_pose, ev.last_index  # the default arm's estimates
+    # the default arm: the one-bit classifiers with the proposals chosen on validation (soft.proposals)
+    e_soft = ev.soft(sel10, prob_te[:, sel10], name=ARM_NAMES["soft"])
+    est_soft = ev.last_pose, ev.last_index
+    e_gated = ev.gated_independent(sel10, margins, prob_te, name=ARM_NAMES["gated"])
+    est_gated = ev.last_pose, ev.last_index
+    sel_pose, sel_index = est_soft if soft.proposals == "soft" else est_gated  # the default arm's estimates
     err = {
-        "selected10": e_sel,
-        "selected10_gated": ev.gated_independent(sel10, margins, prob_te,
-                                                 name="10 selected by 3D error: gated K-medoids (option)"),
+        "selected10": e_soft if soft.proposals == "soft" else e_gated,
+        "selected10_soft": e_soft,
+        "selected10_gated": e_gated,
         "selected10_thesis": ev.gated(sel_thesis, lab10, sc10, N_MIX,
                                       name="thesis: 10 selected by Eq. 6.7, SSVM, gated K-medoids"),
         "selected10_one_bit": ev.gated_independent(
@@ -515,6 +519,9 @@ def main(argv=None) -> dict:
         "selection_validation_error_mm": selection.error.tolist(),
         "selection_validation_error_mm_thesis_criterion": val_thesis_soft,
         "sigma_validation_error_mm": {str(k): v for k, v in soft.sigma_error.items()},
+        "default_proposals": soft.proposals,
+        "proposals_validation_error_mm": {k: {str(sg): v for sg, v in e.items()}
+                                          for k, e in soft.proposals_error.items()},
         "sigma": sigma,
         "error_mm_by_num_posebits": [cam_mean(e) for e in curve],
         "error_mm_gt_by_num_posebits": [cam_mean(e) for e in curve_gt],

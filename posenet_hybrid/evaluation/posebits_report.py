@@ -25,7 +25,8 @@ def plots(summary: dict, out: Path) -> None:
     plt = pyplot()
     cat = summary["error_mm_by_category"]
     groups = list(cat["selected10"])
-    series = [("selected10", "10 selected (SSVM)", "tab:red"),
+    series = [("selected10", f"10 selected (default: {summary.get('default_proposals', 'soft')} proposals)",
+               "tab:red"),
               ("selected10_one_bit", "10 selected (one-bit SVMs)", "salmon"),
               ("random10_mean", f"random 10 (one-bit SVMs, mean of {len(summary['random_subsets'])})",
                "tab:green"),
@@ -92,6 +93,11 @@ def plots(summary: dict, out: Path) -> None:
     save_figure(fig, out / "fig6_12.png")
 
 
+#: diagnostics names of the two proposal kinds of the default pipeline (``default_proposals``)
+ARM_NAMES = {"soft": "10 selected by 3D error: soft prior + camera posebits",
+             "gated": "10 selected by 3D error: gated K-medoids + camera posebits"}
+
+
 def _verdict(ok: bool) -> str:
     return "**met**" if ok else "**not met**"
 
@@ -102,7 +108,7 @@ def _reading(s: dict) -> list[str]:
     whole = [k for k in d if k.startswith("no posebits, whole database")]
     if whole:
         d["no posebits, whole database"] = d[whole[0]]
-    keys = ("10 selected by 3D error: soft prior + camera posebits",
+    keys = (ARM_NAMES[s.get("default_proposals", "soft")],
             "true posebits of the 10 selected (soft prior, p = 0/1)", "no posebits, whole database",
             f"no posebits, {s['settings']['k_codes']} code poses of the whole database",
             "ideal orthographic 2D joints: 10 selected",
@@ -172,10 +178,12 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     n_rand = len(s["random_subsets"])
     cat = s["error_mm_by_category"]
     f0 = lambda v: f"{v:.0f}"
-    cols = ("selected10", "selected10_gated", "selected10_thesis", "selected10_thesis_soft",
-            "random10_mean", "gt10", "no_posebits", "same_budget")
-    head = ("10 selected by 3D error (default: soft prior + camera posebits)",
-            "10 selected by 3D error, gated K-medoids", "thesis: Eq. 6.7 selection, SSVM, gated",
+    dflt = s.get("default_proposals", "soft")
+    mark = {k: " (default)" if k == dflt else "" for k in ("soft", "gated")}
+    cols = ("selected10_soft" if "selected10_soft" in cat else "selected10", "selected10_gated",
+            "selected10_thesis", "selected10_thesis_soft", "random10_mean", "gt10", "no_posebits", "same_budget")
+    head = (f"10 selected by 3D error, soft prior{mark['soft']}",
+            f"10 selected by 3D error, gated K-medoids{mark['gated']}", "thesis: Eq. 6.7 selection, SSVM, gated",
             "Eq. 6.7 selection, soft prior", f"random 10 of the pool (mean of {n_rand})",
             "true posebits of the 10 selected", f"no posebits ({k_codes} code poses)",
             f"no posebits ({budget} k-medoids, same budget)")
@@ -208,6 +216,14 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     cmd = "python scripts/eval_posebits.py " + " ".join(str(a) for a in argv)
     sv = s["selection_validation_error_mm"]
     sig = ", ".join(f"σ = {k} → {v:.0f} mm" for k, v in s["sigma_validation_error_mm"].items())
+    pe = s.get("proposals_validation_error_mm")
+    if pe:
+        sig = "; ".join(f"{k}: " + ", ".join(f"σ = {sg} → {v:.0f} mm" for sg, v in e.items())
+                        for k, e in pe.items())
+    dflt_text = (f"soft prior Q(x|r) ∝ Π p(a_i(x)|r) over the whole database ({budget} poses drawn from Q, "
+                 "weights Q)" if dflt == "soft" else
+                 f"the one-bit SVMs' margins gate the database (top {n_mix} posebytes of the additive "
+                 f"margins × K = {k_codes} class k-medoids, τ = {st['tau']}; Eq. 6.4–6.6)")
     n_pool = len(s["accuracy_per_posebit"])
     return "\n".join([
         f"Command: `{cmd}`",
@@ -230,11 +246,10 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"selection). Features of the one-bit SVMs: {_features(st)}; the thesis arms' SSVM: "
         f"spatial-pyramid HOG 8/16/32 px + constant; one-bit SVMs C = {st['C']:g} "
         f"(Platt-scaled on the validation images), 10-bit SSVM C = {st['C_ssvm']:g}. Every arm has "
-        f"{budget} candidates per image and {st['n_yaw']} yaws. Default pipeline: soft prior "
-        f"Q(x|r) ∝ Π p(a_i(x)|r) over the whole database ({budget} poses drawn from Q, weights Q), "
+        f"{budget} candidates per image and {st['n_yaw']} yaws. Default pipeline: {dflt_text}, "
         "camera posebits weighing every (candidate, yaw) hypothesis, likelihood "
-        f"exp(−Σe² / 2(σh)²) with σ = {s['sigma']} of the person's height h (chosen on validation: "
-        f"{sig}). Thesis arms: N = {n_mix} posebytes × K = {k_codes} k-medoids, τ = {st['tau']}. 15 "
+        f"exp(−Σe² / 2(σh)²) with σ = {s['sigma']} of the person's height h (the proposals and σ "
+        f"chosen together on the validation frames: {sig}). Thesis arms: N = {n_mix} posebytes × K = {k_codes} k-medoids, τ = {st['tau']}. 15 "
         "unlabelled 2D joints from the renderer (perspective camera; the estimator is orthographic). "
         f"Total run time {s['timings_s']['total']:.0f} s on {st['threads']} thread(s).",
         "",
@@ -308,12 +323,13 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         "",
         "### Speed",
         "",
-        f"`PosebitModel.estimate`'s default pipeline: features + {n_sel} one-bit SVMs with Platt scaling "
-        f"+ soft proposals over the whole database + 2D-joint fit with the camera posebits ({budget} "
+        f"`PosebitModel.estimate`'s default pipeline: features + {n_sel} one-bit SVMs with Platt scaling + "
+        + ("soft proposals over the whole database" if dflt == "soft" else "gated k-medoid proposals")
+        + f" + 2D-joint fit with the camera posebits ({budget} "
         f"candidates, {st['n_yaw']} yaws; decoded images and 2D joints given): **{s['fps']:.0f} "
         f"frames/s** with 64 frames per call (steps alone: {_steps(fs)} frames/s), "
         f"{s['fps_single_frame']:.0f} frames/s one frame "
-        f"per call ({cpu}, {st['threads']} thread(s), shared machine, measured under load). Thesis: "
+        f"per call ({cpu}, {st['threads']} thread(s), shared 2-core machine). Thesis: "
         "22 frames/s (Matlab)." + (
             f" Peer in the same run, interleaved: the thesis pipeline (HOG + 10-bit SSVM top-{n_mix} + "
             f"gated proposals + 2D-joint fit) {s['fps_thesis_pipeline']:.0f} frames/s; ratio default / "

@@ -20,7 +20,7 @@ from .definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, camera_vectors
 from .estimate import project_hypotheses
 from .evaluation import (
     estimate_in_chunks,
-    independent_top_k,
+    platt_prob,
     joint_errors_mm,
     oracle_errors_mm,
     procrustes_errors_mm,
@@ -28,7 +28,7 @@ from .evaluation import (
 )
 from .hog import SpatialPyramidHOG
 from .model import posebit_features
-from .pipeline import likelihood_beta, soft_estimate
+from .pipeline import gated_estimate, likelihood_beta, soft_estimate
 from .proposals import proposals
 
 N_MIX, K_CODES, TAU, N_YAW, N_SEL = 4, 10, 0.5, 32, 10
@@ -145,14 +145,21 @@ class Evaluator:
         return self.run(pr.index, pr.weights, cam_prob, cam_cols, name)
 
     def gated_independent(self, cols, margins, prob=None, name=None):
-        """Gated proposals from one-bit SVM margins ``(B, 39)``; camera posebits of ``cols`` (if any)
+        """The one-bit classifiers' gated pipeline (:func:`~.pipeline.gated_estimate`) on pool posebits
+        ``cols``: margins ``(B, 39)`` gate the body posebits; camera posebits of ``cols`` (if any)
         weigh the hypotheses with ``prob`` ``(B, 39)``."""
+        cols = list(cols)
+        bits = [POOL[c] for c in cols]
         body = [c for c in cols if c < N_THESIS]
         cam = [c - N_THESIS for c in cols if c >= N_THESIS]
-        n = min(N_MIX, 2 ** len(body))
-        lab, sc = independent_top_k(margins[:, body], n)
-        cp = prob[:, [c + N_THESIS for c in cam]] if cam else None
-        return self.gated(body, lab, sc, n, cp, cam, name)
+        if cam and prob is None:
+            raise ValueError("camera posebits need their probabilities")
+        med = self.db.class_medoids([POOL[c] for c in body], K=K_CODES, max_points=self.max_points)
+        p = prob[:, cols] if prob is not None else torch.full(margins[:, cols].shape, 0.5, dtype=torch.float64)
+        est, pr = gated_estimate(self.j2d, margins[:, cols], p, bits, self.db, self.det, self.sigma, med,
+                                 n_mix=N_MIX, tau=TAU, n_yaw=N_YAW, db_camera=self.db_cam[:, cam])
+        cj = self.db.joints[pr.index][:, :, self.det]
+        return self._finish(name, est, pr.poses, cj, pr.weights > 0, pr.index)
 
     def medoids(self, n: int, name=None) -> dict[str, torch.Tensor]:
         """No posebits: the ``n`` k-medoids of the whole database, equal weights (``n = K``: the
@@ -186,13 +193,10 @@ def time_pipeline(images, model, batch: int) -> dict[str, float]:
     """Frames/s of the default pipeline as :meth:`~.model.PosebitModel.estimate` runs it, and of
     each step (median of 3 runs after a warm-up, ``batch`` frames per call, decoded images and 2D
     joints given): features (HOG + 2D-joint features), classifiers (one-bit SVMs + Platt scaling),
-    soft proposals over the whole database + the 2D-joint fit with the camera posebits."""
-    from .pipeline import soft_estimate, split_kinds
-
+    the model's proposals (soft prior or gate) + the 2D-joint fit with the camera posebits."""
     imgs, j2d = images
     s = model.soft
-    _, cam = split_kinds(s.posebits)
-    model.estimate(imgs[:1], j2d[:1])  # builds the database's camera vectors once
+    model.estimate(imgs[:1], j2d[:1])  # builds the database's camera vectors and posebits once
     steps = {k: 0.0 for k in ("features", "classifiers", "proposals_and_fit")}
 
     def run():
@@ -200,10 +204,10 @@ def time_pipeline(images, model, batch: int) -> dict[str, float]:
             t = [time.perf_counter()]
             F = model.features(imgs[b:b + batch], joints2d=j2d[b:b + batch])
             t.append(time.perf_counter())
-            prob = s.probabilities(F)
+            margins = s.margins(F)
+            prob = platt_prob(margins, s.platt)
             t.append(time.perf_counter())
-            soft_estimate(j2d[b:b + batch], prob, s.posebits, model.database, model._det, s.sigma, M=s.budget,
-                          n_yaw=model.n_yaw, seed=s.seed, db_camera=model._db_cam)
+            model.fit_probabilities(j2d[b:b + batch], margins, prob)
             t.append(time.perf_counter())
             for k, a, c in zip(steps, t[:-1], t[1:], strict=True):
                 steps[k] += c - a

@@ -149,7 +149,10 @@ class SoftFit:
         margins_val: ``(V, M)`` their margins on the validation images.
         platt: ``(M, 2)`` Platt parameters fitted on those.
         selection: the greedy selection by the pipeline's 3D error (``order``: pool indices).
-        sigma: the likelihood's σ chosen on the validation frames; ``sigma_error`` its errors (mm).
+        sigma: the likelihood's σ chosen on the validation frames; ``sigma_error`` the soft prior's
+            errors (mm) by σ.
+        proposals: ``"soft"`` or ``"gated"``, whichever (with its σ) had the lower validation
+            error; ``proposals_error`` the errors (mm) of both by σ.
         svms: the one-bit SVMs retrained on all training images.
         weights: ``(M, d)`` float64 hyperplanes of ``svms``.
     """
@@ -162,15 +165,18 @@ class SoftFit:
     sigma_error: dict
     svms: list
     weights: torch.Tensor
+    proposals: str = "soft"
+    proposals_error: dict | None = None
 
     def classifiers(self, pool: Sequence[Posebit], n: int, joint_weight: float, budget: int = 40,
-                    seed: int = 0):
-        """:class:`~.pipeline.SoftClassifiers` of the first ``n`` selected posebits."""
+                    seed: int = 0, proposals: str | None = None):
+        """:class:`~.pipeline.SoftClassifiers` of the first ``n`` selected posebits (``proposals``:
+        ``"soft"`` or ``"gated"``, default the validation's choice :attr:`proposals`)."""
         from .pipeline import SoftClassifiers
 
         cols = self.selection.order[:n]
         return SoftClassifiers(tuple(pool[c] for c in cols), self.weights[cols], self.platt[cols],
-                               self.sigma, budget, seed, joint_weight)
+                               self.sigma, budget, seed, joint_weight, proposals or self.proposals)
 
 
 def fit_soft_classifiers(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, frames_val,
@@ -188,7 +194,8 @@ def fit_soft_classifiers(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, fr
        error of :func:`~.pipeline.soft_estimate` on the validation frames most (the
        classifiers' real probabilities, database ``db_fit`` without the validation motions;
        after the first step a ``shortlist`` is re-scored); σ = 0.03 during the selection,
-       then the σ of ``sigmas`` with the least error of the first ``n_select``.
+       then, for the first ``n_select``, the proposals (the soft prior or the gate of
+       :func:`~.pipeline.gated_estimate`) and the σ of ``sigmas`` with the least error.
     3. The one-bit SVMs retrained on all images.
 
     Args:
@@ -216,14 +223,15 @@ def fit_soft_classifiers(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, fr
                           n_rank, progress="selection by 3D error (validation)" if progress else None,
                           shortlist=shortlist)
     cols = sel.order[:n_select]
-    err = {}
+    err = {"soft": {}, "gated": {}}
     for sg in sigmas:
         ev.sigma = sg
-        err[sg] = float(ev.soft(cols, prob_v[:, cols])["camera"].mean())
-    sigma = min(err, key=err.get)
+        err["soft"][sg] = float(ev.soft(cols, prob_v[:, cols])["camera"].mean())
+        err["gated"][sg] = float(ev.gated_independent(cols, m_val[rows], prob_v)["camera"].mean())
+    kind, sigma = min(((k, sg) for k in err for sg in sigmas), key=lambda t: err[t[0]][t[1]])
     ev.sigma = sigma
     svms = fit_one_bit_svms(F, y, C, "one-bit SVMs (all training)" if progress else None)
-    return SoftFit(fit_svms, m_val, platt, sel, sigma, err, svms, one_bit_weights(svms))
+    return SoftFit(fit_svms, m_val, platt, sel, sigma, err["soft"], svms, one_bit_weights(svms), kind, err)
 
 
 def build_database(motions, categories, template=None, step: int = 1, min_distance: float = 0.03,
@@ -336,6 +344,8 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
         "selected": [p.name for p in soft.posebits],
         "selected_gated": [p.name for p in bits],
         "sigma": fit.sigma,
+        "proposals": fit.proposals,
+        "proposals_validation_error_mm": fit.proposals_error,
         "validation_accuracy": {p.name: float(a) for p, a in zip(pool, val_acc, strict=True)},
         "train_label_rate": {p.name: float(r) for p, r in zip(pool, y.double().mean(0), strict=True)},
         "train_bit_accuracy": svm.score(F_hog, y[:, body][:, rank.selection.order]).bit_accuracy,
@@ -344,8 +354,8 @@ def train_posebit_model(motions, categories: Sequence[str] | None = None, *,
         "settings": {"per_motion": per_motion, "C": C, "C_ssvm": C_ssvm, "mu": mu, "seed": seed,
                      "n_select": n_select, "db_step": db_step, "joint_weight": joint_weight},
         "timings_s": tm}
-    info = {k: report[k] for k in ("selected", "selected_gated", "sigma", "train_bit_accuracy", "counts",
-                                   "settings")}
+    info = {k: report[k] for k in ("selected", "selected_gated", "sigma", "proposals", "train_bit_accuracy",
+                                   "counts", "settings")}
     t0 = time.perf_counter()
     model = PosebitModel(svm, bits, db, image_size, cells, info=info, soft=soft, **settings)
     _ = model.medoids  # k-medoids of every posebyte class, stored with the model

@@ -126,13 +126,14 @@ class PosebitModel:
         medoids: precomputed :class:`~.database.ClassMedoids` (default: computed on first use).
         info: JSON-able training summary kept in ``model.json``.
         soft: the default pipeline's classifiers (None: the model runs the gated pipeline only).
+        one_bit_medoids: precomputed :attr:`one_bit_medoids` (default: computed on first use).
     """
 
     def __init__(self, svm: StructuredSVM, posebits: Sequence[Posebit], database: MoCapDatabase,
                  image_size=(128, 64), cells=(8, 16, 32), n_mix: int = 4, k_codes: int = 10,
                  tau: float = 0.5, n_yaw: int = 32, medoid_max_points: int = 1000,
                  medoids: ClassMedoids | None = None, info: dict | None = None,
-                 soft: SoftClassifiers | None = None):
+                 soft: SoftClassifiers | None = None, one_bit_medoids: ClassMedoids | None = None):
         self.svm, self.posebits, self.database = svm, tuple(posebits), database
         self.image_size, self.cells = (int(image_size[0]), int(image_size[1])), tuple(int(c) for c in cells)
         self.n_mix, self.k_codes, self.tau, self.n_yaw = int(n_mix), int(k_codes), float(tau), int(n_yaw)
@@ -152,8 +153,9 @@ class PosebitModel:
                 raise ConfigError(f"the soft classifiers read {soft.feature_dim} features, HOG"
                                   f"{' + joints' if soft.joint_weight > 0 else ''} + 1 = {want}")
             evaluate(list(soft.posebits), database.joints[:1], database.skeleton)
-            self._db_cam = None
+        self._db_cam = self._db_bits = None  # the database's camera vectors / body posebits
         self._medoids = medoids
+        self._one_bit_medoids = one_bit_medoids
         self._det = [database.skeleton.joint_index(j) for j in DETECTOR_JOINTS]
 
     def __repr__(self) -> str:
@@ -178,6 +180,18 @@ class PosebitModel:
             self._medoids = self.database.class_medoids(self.posebits, K=self.k_codes,
                                                         max_points=self.medoid_max_points)
         return self._medoids
+
+    @property
+    def one_bit_medoids(self) -> ClassMedoids:
+        """The ``K`` code poses of every class of the soft classifiers' body posebits (the gate of
+        ``proposals="gated"``)."""
+        if self._one_bit_medoids is None:
+            from .pipeline import split_kinds
+
+            body, _ = split_kinds(self.soft.posebits)
+            self._one_bit_medoids = self.database.class_medoids(
+                [self.soft.posebits[i] for i in body], K=self.k_codes, max_points=self.medoid_max_points)
+        return self._one_bit_medoids
 
     # ------------------------------------------------------------------ inference
     def _check_images(self, images) -> torch.Tensor:
@@ -261,26 +275,46 @@ class PosebitModel:
                                posebit_defs=self.posebits, pipeline="gated")
 
     def _estimate_soft(self, images, j, labelled: bool) -> PosebitEstimate:
-        from .definitions import camera_vectors
         from .evaluation import platt_prob
-        from .pipeline import soft_estimate, split_kinds
 
         s = self.soft
         with torch.no_grad():
             margins = s.margins(self.features(images, joints2d=j))
         prob = platt_prob(margins, s.platt)
-        body, cam = split_kinds(s.posebits)
-        if cam and self._db_cam is None:
-            self._db_cam = camera_vectors([s.posebits[i] for i in cam], self.database.joints.double(),
-                                          self.database.skeleton).float()
-        (pose, yaw, k), pr = soft_estimate(j, prob, s.posebits, self.database, self._det, s.sigma,
-                                           M=min(s.budget, len(self.database)), n_yaw=self.n_yaw,
-                                           seed=s.seed, db_camera=self._db_cam, labelled=labelled)
+        (pose, yaw, k), pr = self.fit_probabilities(j, margins, prob, labelled)
         bits = margins > 0  # the SVMs' decisions (what the accuracies of eval_posebits measure)
         logp = torch.where(bits, prob, 1 - prob).clamp_min(1e-12).log().sum(1, keepdim=True)
         ar = torch.arange(len(j))
         return PosebitEstimate(pose, yaw, bits, bits[:, None], logp, pr.index[ar, k], prob, s.posebits,
                                "soft")
+
+    def fit_probabilities(self, joints2d: torch.Tensor, margins: torch.Tensor, prob: torch.Tensor,
+                          labelled: bool = False):
+        """Steps 3–4 of the ``"soft"`` pipeline (:mod:`.pipeline`) from the one-bit classifiers'
+        margins and probabilities ``(B, m)``: the proposals of :attr:`SoftClassifiers.proposals
+        <.pipeline.SoftClassifiers.proposals>` (soft prior or gate) and the 2D-joint fit.
+
+        Returns:
+            ``((pose (B, D), yaw (B,), candidate (B,)), proposals)`` as
+            :func:`~.pipeline.soft_estimate`.
+        """
+        from .definitions import camera_vectors
+        from .pipeline import gated_estimate, soft_estimate, split_kinds
+
+        s = self.soft
+        body, cam = split_kinds(s.posebits)
+        if cam and self._db_cam is None:
+            self._db_cam = camera_vectors([s.posebits[i] for i in cam], self.database.joints.double(),
+                                          self.database.skeleton).float()
+        if s.proposals == "gated":
+            return gated_estimate(joints2d, margins, prob, s.posebits, self.database, self._det, s.sigma,
+                                  self.one_bit_medoids, n_mix=self.n_mix, tau=self.tau, n_yaw=self.n_yaw,
+                                  db_camera=self._db_cam, labelled=labelled)
+        if self._db_bits is None:  # the database's body posebits, once per model
+            self._db_bits = self.database.posebits([s.posebits[i] for i in body])
+        return soft_estimate(joints2d, prob, s.posebits, self.database, self._det, s.sigma,
+                             M=min(s.budget, len(self.database)), n_yaw=self.n_yaw, seed=s.seed,
+                             db_bits=self._db_bits, db_camera=self._db_cam, labelled=labelled)
 
     def estimate_without_posebits(self, joints2d, chunk: int = 8, block: int = 64
                                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -345,11 +379,11 @@ class PosebitModel:
         path.mkdir(parents=True, exist_ok=True)
         self.svm.save(path / "ssvm.pt")
         self.database.save(path / "database")
-        m = self.medoids
-        torch.save({"classes": m.classes, "medoids": m.medoids, "counts": m.counts, "sizes": m.sizes},
-                   path / "medoids.pt")
+        _save_medoids(self.medoids, path / "medoids.pt")
         if self.soft is not None:
             torch.save(self.soft.state(), path / "soft.pt")
+            if self.soft.proposals == "gated":
+                _save_medoids(self.one_bit_medoids, path / "medoids_one_bit.pt")
         meta = {"format": FORMAT, "version": VERSION, "settings": self.settings(),
                 "posebits": [posebit_to_dict(p) for p in self.posebits], "soft": self._soft_meta(),
                 "info": self.info}
@@ -387,8 +421,15 @@ class PosebitModel:
         db = MoCapDatabase.load(path / "database")
         med = _load_medoids(path / "medoids.pt", bits, len(db))
         soft = _load_soft(path, meta.get("soft"))
+        med1 = None
+        if soft is not None and soft.proposals == "gated":
+            from .pipeline import split_kinds
+
+            body, _ = split_kinds(soft.posebits)
+            med1 = _load_medoids(path / "medoids_one_bit.pt", [soft.posebits[i] for i in body], len(db))
         try:
-            return cls(svm, bits, db, medoids=med, info=meta.get("info"), soft=soft, **kw)
+            return cls(svm, bits, db, medoids=med, info=meta.get("info"), soft=soft, one_bit_medoids=med1,
+                       **kw)
         except (KeyError, TypeError, ValueError) as e:  # ConfigError, ShapeError: ValueErrors
             raise FormatError(mj, f"the parts do not fit together: {e}") from None
 
@@ -402,11 +443,15 @@ def _load_soft(path: Path, meta) -> SoftClassifiers | None:
         t = torch.load(f, weights_only=True)
         return SoftClassifiers(tuple(posebit_from_dict(d) for d in meta["posebits"]), t["weights"],
                                t["platt"], float(meta["sigma"]), int(meta["budget"]), int(meta["seed"]),
-                               float(meta["joint_weight"]))
+                               float(meta["joint_weight"]), str(meta.get("proposals", "soft")))
     except FileNotFoundError:
         raise FormatError(f, "missing: model.json names soft classifiers") from None
     except Exception as e:  # noqa: BLE001 - any unpickling, key or layout problem is a format error
         raise FormatError(f, f"cannot read the soft classifiers: {e}") from None
+
+
+def _save_medoids(m: ClassMedoids, path: Path) -> None:
+    torch.save({"classes": m.classes, "medoids": m.medoids, "counts": m.counts, "sizes": m.sizes}, path)
 
 
 def _load_medoids(path: Path, bits, n_db: int) -> ClassMedoids | None:

@@ -7,14 +7,16 @@ camera posebits per (candidate, yaw) hypothesis → 2D-joint fit.
    into ``p_i = σ(a_i s_i + c_i)``, the probability that posebit ``i`` is true.
 3. Body posebits: ``M`` candidates drawn from the soft prior ``Q(x|r) ∝ Π p(a_i(x)|r)`` over
    the whole database (:func:`~.proposals.soft_proposals`, the thesis' Eq. 6.4 without the
-   hard gate). Camera posebits weigh every (candidate, yaw) hypothesis of the fit
-   (:func:`~.estimate.camera_log_prior`).
+   hard gate; ``proposals="soft"``), or the thesis' gate from the same classifiers
+   (``proposals="gated"``, :func:`gated_estimate`: the ``N`` best posebytes of the additive
+   margins × the ``K`` k-medoids of each class, Eq. 6.4–6.6). Camera posebits weigh every
+   (candidate, yaw) hypothesis of the fit (:func:`~.estimate.camera_log_prior`).
 4. The fit of the unlabelled 2D joints (Eq. 6.13–6.14) with ``β = 1 / (2 (σ h)²)``, ``h`` the
    2D joints' height (pixels), over ``n_yaw`` yaws.
 
 :func:`soft_estimate` is steps 3–4 from given probabilities: ``scripts/eval_posebits.py``
-(through :class:`~.eval_arms.Evaluator`) and :meth:`~.model.PosebitModel.estimate` both run it,
-so the model file reproduces the evaluated pipeline. :class:`SoftClassifiers` is what a model
+(through :class:`~.eval_arms.Evaluator`) and :meth:`~.model.PosebitModel.estimate` both run it
+(and :func:`gated_estimate`, its gated twin), so the model file reproduces the evaluated pipeline. :class:`SoftClassifiers` is what a model
 keeps of steps 1–2.
 """
 
@@ -26,10 +28,10 @@ from dataclasses import dataclass
 import torch
 
 from ..errors import ConfigError, ShapeError
-from .database import MoCapDatabase
+from .database import ClassMedoids, MoCapDatabase
 from .definitions import Posebit
-from .evaluation import estimate_in_chunks, platt_prob
-from .proposals import Proposals, soft_proposals
+from .evaluation import estimate_in_chunks, independent_top_k, platt_prob
+from .proposals import Proposals, proposals, soft_proposals
 
 
 def one_bit_weights(svms: Sequence) -> torch.Tensor:
@@ -83,13 +85,55 @@ def soft_estimate(joints2d: torch.Tensor, prob: torch.Tensor, posebits: Sequence
         ``((pose (B, D), yaw (B,), candidate (B,)), proposals)``; ``candidate`` indexes
         ``proposals.index``.
     """
-    from .definitions import camera_vectors
-
     posebits = list(posebits)
     if prob.dim() != 2 or prob.shape != (joints2d.shape[0], len(posebits)):
         raise ShapeError(f"prob must be ({joints2d.shape[0]}, {len(posebits)}), got {tuple(prob.shape)}")
-    body, cam = split_kinds(posebits)
+    body, _ = split_kinds(posebits)
     pr = soft_proposals(prob[:, body], database, [posebits[i] for i in body], M=M, seed=seed, bits=db_bits)
+    return _fit(joints2d, prob, posebits, database, det, sigma, pr, n_yaw, db_camera, chunk, labelled), pr
+
+
+def gated_estimate(joints2d: torch.Tensor, margins: torch.Tensor, prob: torch.Tensor,
+                   posebits: Sequence[Posebit], database: MoCapDatabase, det: Sequence[int], sigma: float,
+                   medoids: ClassMedoids, n_mix: int = 4, tau: float = 0.5, n_yaw: int = 32,
+                   db_camera: torch.Tensor | None = None, chunk: int = 64, labelled: bool = False
+                   ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], Proposals]:
+    """Steps 3–4 with the thesis' gate (``proposals="gated"``): the ``min(n_mix, 2^m_body)`` best
+    posebytes of the body posebits' additive margins (:func:`~.evaluation.independent_top_k`)
+    × the ``K`` k-medoids of each class (:func:`~.proposals.proposals`, Eq. 6.4–6.6, softmax
+    temperature ``tau`` over the posebyte scores); camera posebits weigh the hypotheses as in
+    :func:`soft_estimate`.
+
+    Args:
+        margins: ``(B, m)`` one-bit SVM margins of ``posebits`` (``> 0``: true).
+        prob: ``(B, m)`` their Platt probabilities (the camera posebits' are used).
+        medoids: :class:`~.database.ClassMedoids` of the body posebits (in ``posebits`` order).
+        joints2d, posebits, database, det, sigma, n_yaw, db_camera, labelled: as
+            :func:`soft_estimate` takes them.
+
+    Returns:
+        As :func:`soft_estimate`.
+    """
+    posebits = list(posebits)
+    B = joints2d.shape[0]
+    if margins.shape != (B, len(posebits)) or prob.shape != margins.shape:
+        raise ShapeError(f"margins and prob must be ({B}, {len(posebits)}), got {tuple(margins.shape)} "
+                         f"and {tuple(prob.shape)}")
+    body, _ = split_kinds(posebits)
+    bits = [posebits[i] for i in body]
+    if tuple(medoids.posebits) != tuple(bits):
+        raise ShapeError("medoids were computed for other posebits than the body posebits")
+    n = min(n_mix, 2 ** len(body))
+    lab, sc = independent_top_k(margins[:, body], n)
+    pr = proposals(lab, sc, database, bits, N=n, K=medoids.K, tau=tau, medoids=medoids)
+    return _fit(joints2d, prob, posebits, database, det, sigma, pr, n_yaw, db_camera, chunk, labelled), pr
+
+
+def _fit(joints2d, prob, posebits, database, det, sigma, pr: Proposals, n_yaw, db_camera, chunk, labelled):
+    """Step 4 on the proposals ``pr``, with the camera posebits of ``posebits`` (if any)."""
+    from .definitions import camera_vectors
+
+    _, cam = split_kinds(posebits)
     extra = {}
     if cam:
         cb = [posebits[i] for i in cam]
@@ -97,9 +141,12 @@ def soft_estimate(joints2d: torch.Tensor, prob: torch.Tensor, posebits: Sequence
             cb, database.joints.double(), database.skeleton).float()
         extra = dict(camera_posebits=cb, camera_vectors=V[pr.index], camera_prob=prob[:, cam])
     cj = database.joints[pr.index][:, :, list(det)]
-    est = estimate_in_chunks(joints2d, pr.poses, pr.weights, cj, n_yaw, chunk=chunk,
-                             beta=likelihood_beta(joints2d, sigma), labelled=labelled, **extra)
-    return est, pr
+    return estimate_in_chunks(joints2d, pr.poses, pr.weights, cj, n_yaw, chunk=chunk,
+                              beta=likelihood_beta(joints2d, sigma), labelled=labelled, **extra)
+
+
+#: the proposals of the one-bit-classifier pipeline (:attr:`SoftClassifiers.proposals`)
+PROPOSALS = ("soft", "gated")
 
 
 @dataclass
@@ -114,6 +161,9 @@ class SoftClassifiers:
         budget: candidates drawn from the soft prior per image.
         seed: seed of the draws.
         joint_weight: weight ``λ`` of the 2D-joint features (0: HOG only).
+        proposals: ``"soft"`` (the soft prior, :func:`soft_estimate`) or ``"gated"`` (the thesis'
+            gate from the same classifiers, :func:`gated_estimate`); ``scripts/eval_posebits.py``
+            chooses it on the validation motions.
     """
 
     posebits: tuple[Posebit, ...]
@@ -123,6 +173,7 @@ class SoftClassifiers:
     budget: int = 40
     seed: int = 0
     joint_weight: float = 0.0
+    proposals: str = "soft"
 
     def __post_init__(self):
         m = len(self.posebits)
@@ -135,6 +186,8 @@ class SoftClassifiers:
         if not (self.sigma > 0 and self.budget >= 1 and self.joint_weight >= 0):
             raise ConfigError(f"need sigma > 0, budget ≥ 1, joint_weight ≥ 0, got {self.sigma}, "
                               f"{self.budget}, {self.joint_weight}")
+        if self.proposals not in PROPOSALS:
+            raise ConfigError(f"proposals must be one of {PROPOSALS}, got {self.proposals!r}")
 
     @property
     def feature_dim(self) -> int:
@@ -154,8 +207,8 @@ class SoftClassifiers:
 
     def settings(self) -> dict:
         return {"sigma": self.sigma, "budget": self.budget, "seed": self.seed,
-                "joint_weight": self.joint_weight}
+                "joint_weight": self.joint_weight, "proposals": self.proposals}
 
 
-__all__ = ["SoftClassifiers", "likelihood_beta", "margins_of", "one_bit_weights", "soft_estimate",
-           "split_kinds"]
+__all__ = ["PROPOSALS", "SoftClassifiers", "gated_estimate", "likelihood_beta", "margins_of",
+           "one_bit_weights", "soft_estimate", "split_kinds"]

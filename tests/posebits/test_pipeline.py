@@ -35,13 +35,16 @@ def soft(tmp_path_factory):
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("soft_model")
     motions = [procedural_motion(k, seconds=2.0, fps=10.0) for k in ("walking", "jumping", "arm_circles")]
-    model, report = train_posebit_model(motions, n_select=4, per_motion=10, seed=0, progress=False,
-                                        out_images=root / "images", selection_frames=6)
+    trained, report = train_posebit_model(motions, n_select=4, per_motion=10, seed=0, progress=False,
+                                          out_images=root / "images", selection_frames=6)
+    # the soft-prior tests below need the soft proposals whichever the validation chose here
+    model = _with_proposals(trained, "soft")
     ds = load_image_set(root / "images" / "train")
     jn = ds.meta["joint_names"]
     j2d = ds.joints2d[:, [jn.index(j) for j in DETECTOR_JOINTS]].float()
     model.save(root / "model")
-    return {"model": model, "report": report, "images": ds.read_images(), "j2d": j2d, "dir": root / "model"}
+    return {"model": model, "trained": trained, "report": report, "images": ds.read_images(), "j2d": j2d,
+            "dir": root / "model"}
 
 
 def test_model_runs_the_soft_pipeline_by_default(soft):
@@ -190,3 +193,65 @@ def test_labelled_fit_is_the_brute_force_joint_by_joint_optimum():
     with pytest.raises(ValueError, match="one model joint per detection"):
         estimate_pose(m2d, torch.zeros(B, K, 31, dtype=torch.float64), w, n_yaw=Y,
                       candidate_joints=P[:, :, :14], labelled=True)
+
+
+def _with_proposals(m: PosebitModel, proposals: str) -> PosebitModel:
+    import dataclasses
+
+    return PosebitModel(m.svm, m.posebits, m.database, m.image_size, m.cells, m.n_mix, m.k_codes, m.tau,
+                        m.n_yaw, m.medoid_max_points, soft=dataclasses.replace(m.soft, proposals=proposals))
+
+
+def test_gated_proposals_equal_the_evaluations_gated_arm_and_survive_save_load(soft, tmp_path):
+    """proposals="gated" (the thesis' gate from the one-bit classifiers): PosebitModel.estimate and
+    the evaluation's arm (Evaluator.gated_independent) choose the same database pose and pose; the
+    candidates are class k-medoids of the N best posebytes; save/load keeps the choice."""
+    from posenet_hybrid.posebits.evaluation import independent_top_k
+    from posenet_hybrid.posebits.pipeline import split_kinds
+
+    m = _with_proposals(soft["model"], "gated")
+    imgs, j = soft["images"], soft["j2d"]
+    s = m.soft
+    cols = [FULL_POOL.index(p) for p in s.posebits]
+    margins = margins_of(m.features(imgs, joints2d=j), s.weights)
+    full_m = torch.zeros(len(j), len(FULL_POOL), dtype=torch.float64)
+    full_m[:, cols] = margins
+    full_p = torch.full_like(full_m, 0.5)
+    full_p[:, cols] = platt_prob(margins, s.platt)
+    dummy = torch.zeros(len(j), m.database.poses.shape[1], dtype=torch.float64)
+    ev = Evaluator(m.database, j, dummy, torch.zeros(len(j)), m._det, sigma=s.sigma, seed=s.seed)
+    ev.gated_independent(cols, full_m, full_p)
+    est = m.estimate(imgs, j)
+    assert torch.equal(est.index, ev.last_index)
+    torch.testing.assert_close(est.pose, ev.last_pose, rtol=0, atol=0)
+    # every chosen pose is a k-medoid of one of the top-N posebyte classes (brute force over classes)
+    body, _ = split_kinds(s.posebits)
+    lab, _ = independent_top_k(margins[:, body], min(m.n_mix, 2 ** len(body)))
+    med = m.one_bit_medoids
+    for b in range(len(j)):
+        allowed = set()
+        for a in lab[b]:
+            code = int(sum(int(v) << i for i, v in enumerate(a.tolist())))
+            rows = (med.classes == code).nonzero().flatten()
+            if len(rows) == 0:  # an empty class falls back to the nearest present one
+                allowed = None
+                break
+            allowed |= {int(i) for i in med.medoids[rows[0]] if i >= 0}
+        assert allowed is None or int(est.index[b]) in allowed
+    m.save(tmp_path / "gated")
+    assert (tmp_path / "gated" / "medoids_one_bit.pt").is_file()
+    m2 = PosebitModel.load(tmp_path / "gated")
+    assert m2.soft.proposals == "gated"
+    assert torch.equal(m2.one_bit_medoids.medoids, med.medoids)
+    e2 = m2.estimate(imgs, j)
+    assert torch.equal(e2.index, est.index) and torch.equal(e2.pose, est.pose)
+    with pytest.raises(ConfigError, match="proposals"):
+        _with_proposals(soft["model"], "hard")
+
+
+def test_training_chooses_the_proposals_with_the_lower_validation_error(soft):
+    rep = soft["report"]
+    err = rep["proposals_validation_error_mm"]
+    best = min(((k, sg) for k in err for sg in err[k]), key=lambda t: err[t[0]][t[1]])
+    assert (rep["proposals"], rep["sigma"]) == best
+    assert soft["trained"].soft.proposals == rep["proposals"]
