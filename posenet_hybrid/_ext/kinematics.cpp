@@ -16,6 +16,7 @@
 //   mode 0: [R (B, Jo, 3, 3), p (B, Jo, 3)] (+ axes (B, n, 3) if want_axes)
 //   mode 1: [G (B, Jo, 4, 4)] with t = p − R · out_rest
 //   mode 2: [R (Jo, 3, 3, B), p (Jo, 3, B)] (particles last)
+//   retract(x (B, D), dx (B, D)) -> (B, D): KinematicChain.retract (see below)
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -203,11 +204,137 @@ std::vector<at::Tensor> fk(const at::Tensor& x, const at::Tensor& parent, const 
   return outs;
 }
 
+// ---------------------------------------------------------------------------------------------
+// retract(x, dx): the pose step of KinematicChain.retract, root G ← se3.exp(dx[:6]) · se3.exp(x[:6])
+// re-expressed by se3.log, angles x[6:] + dx[6:]. The formulas of geometry/se3.py and so3.py:
+// Rodrigues R = I + A ŵ + B ŵ², t = (I + B ŵ + C ŵ²) v, the series of so3.theta_coefficients
+// below θ² < 1e-6 (float64) / 1e-3 (float32); the log through the largest-pivot quaternion
+// (quaternion.from_matrix) and 2·atan2(|q_xyz|, q_w) (quaternion.to_axis_angle), v = V⁻¹ t with
+// V⁻¹ = I − ŵ/2 + D ŵ² (so3.left_jacobian_inverse). One pass per pose instead of ~150 torch ops.
+template <typename T>
+inline T small_theta2() { return sizeof(T) == 8 ? T(1e-6) : T(1e-3); }
+
+template <typename T>
+inline void hat3(const T* w, T* W) {
+  W[0] = 0, W[1] = -w[2], W[2] = w[1];
+  W[3] = w[2], W[4] = 0, W[5] = -w[0];
+  W[6] = -w[1], W[7] = w[0], W[8] = 0;
+}
+
+template <typename T>
+void se3_exp(const T* xi, T* R, T* t) {  // xi = (v, w)
+  const T* v = xi;
+  const T* w = xi + 3;
+  const T th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  T A, Bc, C;
+  if (th2 < small_theta2<T>()) {
+    A = T(1) - th2 / T(6) + th2 * th2 / T(120);
+    Bc = T(0.5) - th2 / T(24) + th2 * th2 / T(720);
+    C = T(1.0 / 6.0) - th2 / T(120) + th2 * th2 / T(5040);
+  } else {
+    const T th = std::sqrt(th2), s = std::sin(th), c = std::cos(th);
+    A = s / th, Bc = (T(1) - c) / th2, C = (th - s) / (th2 * th);
+  }
+  T W[9], W2[9], V[9];
+  hat3(w, W);
+  mm3(W, W, W2);
+  for (int e = 0; e < 9; ++e) {
+    const T I = (e % 4 == 0) ? T(1) : T(0);
+    R[e] = I + A * W[e] + Bc * W2[e];
+    V[e] = I + Bc * W[e] + C * W2[e];
+  }
+  mv3(V, v, t);
+}
+
+template <typename T>
+void se3_log(const T* R, const T* t, T* xi) {
+  const T r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5], r20 = R[6],
+          r21 = R[7], r22 = R[8];
+  const T piv[4] = {1 + r00 + r11 + r22, 1 + r00 - r11 - r22, 1 - r00 + r11 - r22,
+                    1 - r00 - r11 + r22};
+  int k = 0;
+  for (int i = 1; i < 4; ++i)
+    if (piv[i] > piv[k]) k = i;
+  T q[4];
+  switch (k) {
+    case 0: q[0] = piv[0], q[1] = r21 - r12, q[2] = r02 - r20, q[3] = r10 - r01; break;
+    case 1: q[0] = r21 - r12, q[1] = piv[1], q[2] = r01 + r10, q[3] = r02 + r20; break;
+    case 2: q[0] = r02 - r20, q[1] = r01 + r10, q[2] = piv[2], q[3] = r12 + r21; break;
+    default: q[0] = r10 - r01, q[1] = r02 + r20, q[2] = r12 + r21, q[3] = piv[3];
+  }
+  const T den = T(2) * std::sqrt(std::max(piv[k], T(0.1)));
+  T n = 0;
+  for (int i = 0; i < 4; ++i) q[i] /= den, n += q[i] * q[i];
+  n = std::sqrt(n);  // ≈ 1: a rotation's quaternion is never near zero
+  const T sg = q[0] < 0 ? T(-1) : T(1);
+  for (int i = 0; i < 4; ++i) q[i] = sg * q[i] / n;
+  const T n2 = q[1] * q[1] + q[2] * q[2] + q[3] * q[3];
+  T factor;
+  if (n2 < (sizeof(T) == 8 ? T(1e-8) : T(1e-4))) {
+    factor = T(2) / q[0] - T(2.0 / 3.0) * n2 / (q[0] * q[0] * q[0]);
+  } else {
+    const T nv = std::sqrt(n2);
+    factor = T(2) * std::atan2(nv, q[0]) / nv;
+  }
+  T w[3] = {factor * q[1], factor * q[2], factor * q[3]};
+  const T th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  T D;
+  if (th2 < small_theta2<T>()) {
+    D = T(1.0 / 12.0) + th2 / T(720) + th2 * th2 / T(30240);
+  } else {
+    const T half = T(0.5) * std::sqrt(th2);
+    D = (T(1) - half * std::cos(half) / std::sin(half)) / th2;
+  }
+  T W[9], W2[9], Vi[9];
+  hat3(w, W);
+  mm3(W, W, W2);
+  for (int e = 0; e < 9; ++e) Vi[e] = ((e % 4 == 0) ? T(1) : T(0)) - T(0.5) * W[e] + D * W2[e];
+  mv3(Vi, t, xi);
+  xi[3] = w[0], xi[4] = w[1], xi[5] = w[2];
+}
+
+template <typename T>
+void retract_kernel(const at::Tensor& x, const at::Tensor& dx, at::Tensor& out) {
+  const int64_t B = x.size(0), D = x.size(1);
+  const T* X = x.data_ptr<T>();
+  const T* DX = dx.data_ptr<T>();
+  T* O = out.data_ptr<T>();
+  at::parallel_for(0, B, 256, [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b) {
+      const T* xb = X + b * D;
+      const T* db = DX + b * D;
+      T* ob = O + b * D;
+      T R1[9], t1[3], R2[9], t2[3], R[9], t[3];
+      se3_exp(db, R1, t1);
+      se3_exp(xb, R2, t2);
+      mm3(R1, R2, R);
+      mv3(R1, t2, t);
+      for (int i = 0; i < 3; ++i) t[i] += t1[i];
+      se3_log(R, t, ob);
+      for (int64_t d = 6; d < D; ++d) ob[d] = xb[d] + db[d];
+    }
+  });
+}
+
+at::Tensor retract(const at::Tensor& x, const at::Tensor& dx) {
+  TORCH_CHECK(x.dim() == 2 && x.size(1) >= 6 && x.device().is_cpu(), "retract: x must be (B, D ≥ 6) on the CPU");
+  TORCH_CHECK(dx.sizes() == x.sizes() && dx.scalar_type() == x.scalar_type(),
+              "retract: dx must have x's shape and dtype");
+  TORCH_CHECK(x.scalar_type() == at::kFloat || x.scalar_type() == at::kDouble,
+              "retract: float32 or float64");
+  auto xc = x.contiguous(), dc = dx.contiguous();
+  auto out = at::empty_like(xc);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "retract", [&] { retract_kernel<scalar_t>(xc, dc, out); });
+  return out;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(posenet_hybrid_kinematics, m) {
   m.def("fk(Tensor x, Tensor parent, Tensor offsets, Tensor dof_start, Tensor dof_list, "
         "Tensor K, Tensor K2, Tensor axes, Tensor rest0, Tensor out_anchor, Tensor out_offset, "
         "Tensor out_rest, int mode, bool want_axes) -> Tensor[]");
+  m.def("retract(Tensor x, Tensor dx) -> Tensor");
   m.impl("fk", c10::DispatchKey::CPU, TORCH_FN(fk));
+  m.impl("retract", c10::DispatchKey::CPU, TORCH_FN(retract));
 }

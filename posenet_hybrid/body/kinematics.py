@@ -482,8 +482,15 @@ class KinematicChain(nn.Module):
             x, dx: ``(..., D)``.
 
         Returns:
-            ``(..., D)`` new poses (the root twist re-expressed by ``se3.log``).
+            ``(..., D)`` new poses (the root twist re-expressed by ``se3.log``). Without autograd
+            on the CPU the compiled op (``_ext/kinematics.cpp``, ``retract``) computes it, tested
+            equal to this eager formula.
         """
+        same = x.shape == dx.shape and x.dtype == dx.dtype and x.dim() >= 1 and x.shape[-1] >= 6
+        ops = self._native_ops(x) if same and self._native_ops(dx) is not None else None
+        if ops is not None:
+            D = x.shape[-1]
+            return ops.retract(x.reshape(-1, D), dx.reshape(-1, D)).reshape(x.shape)
         root = se3.log(se3.exp(dx[..., :6]) @ se3.exp(x[..., :6]))
         return torch.cat([root, x[..., 6:] + dx[..., 6:]], dim=-1)
 

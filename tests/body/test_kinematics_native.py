@@ -120,3 +120,39 @@ def test_environment_switch_turns_the_compiled_path_off(monkeypatch, var):
     monkeypatch.setattr(chain, "_native_fk", lambda *a, **k: calls.append(1))
     torch.testing.assert_close(chain(x), fast, atol=1e-13, rtol=0)
     assert calls == []
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 2e-5)])
+def test_compiled_retract_equals_eager_and_scipy(dtype, tol):
+    """KinematicChain.retract through the compiled op: equal to the eager se3.log(exp · exp) on small,
+    large and near-π root rotations, and its root rotation equal to scipy's composition."""
+    from scipy.spatial.transform import Rotation
+
+    sk = thesis31()
+    chain = KinematicChain(sk, dtype)
+    x = poses(sk, 300, dtype)
+    x[3, 3:6] = torch.tensor([0.0, 0.0, 3.14159])              # at π
+    dx = (0.05 * torch.randn(300, sk.pose_dim, generator=torch.Generator().manual_seed(3),
+                             dtype=torch.float64)).to(dtype)
+    dx[0] = 0
+    dx[1, 3:6] = torch.tensor([1e-5, 0.0, -2e-5])              # tiny step: series branches
+    fast = chain.retract(x, dx)
+    with _ext.disabled():
+        slow = chain.retract(x, dx)
+    torch.testing.assert_close(fast[:, 6:], slow[:, 6:], rtol=0, atol=0)
+    # the log is unique up to 2π wraps at π: compare the rotations and the translations
+    from posenet_hybrid.geometry import se3
+    torch.testing.assert_close(se3.exp(fast[:, :6].double()), se3.exp(slow[:, :6].double()),
+                               rtol=0, atol=tol * 10)
+    keep = slow[:, 3:6].double().norm(dim=-1) < 3.1
+    torch.testing.assert_close(fast[keep, :6], slow[keep, :6], rtol=0, atol=tol)
+    ref = (Rotation.from_rotvec(dx[:, 3:6].double().numpy()) * Rotation.from_rotvec(x[:, 3:6].double().numpy()))
+    got = Rotation.from_rotvec(fast[:, 3:6].double().numpy())
+    assert (got.inv() * ref).magnitude().max() < (1e-10 if dtype == torch.float64 else 1e-5)
+    assert fast.shape == x.shape and fast.dtype == dtype
+    # leading batch shapes, and autograd takes the eager path with its gradient
+    torch.testing.assert_close(chain.retract(x[:6].reshape(2, 3, -1), dx[:6].reshape(2, 3, -1)),
+                               fast[:6].reshape(2, 3, -1), rtol=0, atol=0)
+    d = dx[:4].clone().requires_grad_(True)
+    chain.retract(x[:4], d).sum().backward()
+    assert d.grad is not None and torch.isfinite(d.grad).all()
