@@ -17,6 +17,7 @@
 //   mode 1: [G (B, Jo, 4, 4)] with t = p − R · out_rest
 //   mode 2: [R (Jo, 3, 3, B), p (Jo, 3, B)] (particles last)
 //   retract(x (B, D), dx (B, D)) -> (B, D): KinematicChain.retract (see below)
+//   line_jacobian(...) -> (B, N, 3, D): KinematicChain.line_jacobian (see below)
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
@@ -328,6 +329,91 @@ at::Tensor retract(const at::Tensor& x, const at::Tensor& dx) {
   return out;
 }
 
+// ---------------------------------------------------------------------------------------------
+// line_jacobian: the point-to-line Jacobian −n̂ J_p (Eq. 4.4 with the pose Jacobian of Eq. 2.58)
+// of posed points p with line directions n, rows scaled by valid. J_p's columns: [I | −p̂] for the
+// root twist, ω_i × (p − q_i) for a DoF i that moves the point's bone (ancestor[j][i]), else 0;
+// so the columns of −n̂ J_p are −n̂, n̂ p̂ and (ω_i × (p − q_i)) × n. The same numbers as the eager
+// −(so3.hat(n) @ KinematicChain.pose_jacobian(...)) up to rounding, without the (B, N, n, 3)
+// cross products of the DoFs that do not move the point.
+//   line_jacobian(p (B, N, 3), n (B, N, 3), valid (B, N), q (B, nd, 3), w (B, nd, 3),
+//                 joint (B, N) long, ancestor (J, nd) bool) -> (B, N, 3, 6 + nd)
+template <typename T>
+void line_jacobian_kernel(const at::Tensor& p, const at::Tensor& n, const at::Tensor& valid,
+                          const at::Tensor& q, const at::Tensor& w, const at::Tensor& joint,
+                          const at::Tensor& ancestor, at::Tensor& out) {
+  const int64_t B = p.size(0), N = p.size(1), nd = q.size(1), D = 6 + nd;
+  const T* P = p.data_ptr<T>();
+  const T* Nn = n.data_ptr<T>();
+  const T* V = valid.data_ptr<T>();
+  const T* Q = q.data_ptr<T>();
+  const T* W = w.data_ptr<T>();
+  const int64_t* jt = joint.data_ptr<int64_t>();
+  const bool* anc = ancestor.data_ptr<bool>();
+  T* O = out.data_ptr<T>();
+  at::parallel_for(0, B * N, 64, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t b = r / N;
+      const T* pp = P + 3 * r;
+      const T* nn = Nn + 3 * r;
+      const T v = V[r];
+      T* o = O + r * 3 * D;  // rows 0..2, D columns each
+      const int64_t j = jt[r];
+      const T nx = nn[0], ny = nn[1], nz = nn[2], px = pp[0], py = pp[1], pz = pp[2];
+      // −n̂
+      const T mn[9] = {0, nz, -ny, -nz, 0, nx, ny, -nx, 0};
+      // n̂ p̂
+      const T np[9] = {-ny * py - nz * pz, ny * px, nz * px,
+                       nx * py, -nx * px - nz * pz, nz * py,
+                       nx * pz, ny * pz, -nx * px - ny * py};
+      for (int i = 0; i < 3; ++i) {
+        for (int c = 0; c < 3; ++c) {
+          o[i * D + c] = v * mn[3 * i + c];
+          o[i * D + 3 + c] = v * np[3 * i + c];
+        }
+      }
+      const bool* a = anc + j * nd;
+      const T* qb = Q + b * nd * 3;
+      const T* wb = W + b * nd * 3;
+      for (int64_t d = 0; d < nd; ++d) {
+        if (!a[d]) {
+          o[6 + d] = 0, o[D + 6 + d] = 0, o[2 * D + 6 + d] = 0;
+          continue;
+        }
+        const T dx = px - qb[3 * d], dy = py - qb[3 * d + 1], dz = pz - qb[3 * d + 2];
+        const T wx = wb[3 * d], wy = wb[3 * d + 1], wz = wb[3 * d + 2];
+        const T cx = wy * dz - wz * dy, cy = wz * dx - wx * dz, cz = wx * dy - wy * dx;
+        o[6 + d] = v * (cy * nz - cz * ny);
+        o[D + 6 + d] = v * (cz * nx - cx * nz);
+        o[2 * D + 6 + d] = v * (cx * ny - cy * nx);
+      }
+    }
+  });
+}
+
+at::Tensor line_jacobian(const at::Tensor& p, const at::Tensor& n, const at::Tensor& valid,
+                         const at::Tensor& q, const at::Tensor& w, const at::Tensor& joint,
+                         const at::Tensor& ancestor) {
+  TORCH_CHECK(p.dim() == 3 && p.size(2) == 3 && n.sizes() == p.sizes(), "line_jacobian: p, n (B, N, 3)");
+  const int64_t B = p.size(0), N = p.size(1);
+  TORCH_CHECK(valid.numel() == B * N && joint.numel() == B * N, "line_jacobian: valid, joint (B, N)");
+  TORCH_CHECK(q.dim() == 3 && q.size(0) == B && q.size(2) == 3 && w.sizes() == q.sizes(),
+              "line_jacobian: q, w (B, nd, 3)");
+  TORCH_CHECK(ancestor.dim() == 2 && ancestor.size(1) == q.size(1), "line_jacobian: ancestor (J, nd)");
+  auto st = p.scalar_type();
+  TORCH_CHECK(st == at::kFloat || st == at::kDouble, "line_jacobian: float32 or float64");
+  auto c = [&](const at::Tensor& t) { return t.to(st).contiguous(); };
+  at::Tensor pc = c(p), nc = c(n), vc = c(valid), qc = c(q), wc = c(w);
+  at::Tensor jc = joint.to(at::kLong).contiguous(), ac = ancestor.to(at::kBool).contiguous();
+  TORCH_CHECK(jc.numel() == 0 || (jc.min().item<int64_t>() >= 0 && jc.max().item<int64_t>() < ac.size(0)),
+              "line_jacobian: joint index out of range");
+  auto out = at::empty({B, N, 3, 6 + q.size(1)}, p.options());
+  AT_DISPATCH_FLOATING_TYPES(st, "line_jacobian", [&] {
+    line_jacobian_kernel<scalar_t>(pc, nc, vc, qc, wc, jc, ac, out);
+  });
+  return out;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(posenet_hybrid_kinematics, m) {
@@ -336,5 +422,8 @@ TORCH_LIBRARY(posenet_hybrid_kinematics, m) {
         "Tensor out_rest, int mode, bool want_axes) -> Tensor[]");
   m.def("retract(Tensor x, Tensor dx) -> Tensor");
   m.impl("fk", c10::DispatchKey::CPU, TORCH_FN(fk));
+  m.def("line_jacobian(Tensor p, Tensor n, Tensor valid, Tensor q, Tensor w, Tensor joint, "
+        "Tensor ancestor) -> Tensor");
   m.impl("retract", c10::DispatchKey::CPU, TORCH_FN(retract));
+  m.impl("line_jacobian", c10::DispatchKey::CPU, TORCH_FN(line_jacobian));
 }

@@ -455,6 +455,40 @@ class KinematicChain(nn.Module):
         Jp = torch.cat([root, cols.transpose(-1, -2)], dim=-1)
         return Jp.reshape(*lead, N, 3, self.pose_dim)
 
+    def line_jacobian(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor,
+                      n: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Jacobian ``−n̂ J_p(x; p_s)`` of point-to-line residuals ``p × n − m`` (Eq. 4.4 with Eq. 2.58),
+        one point set per pose: ``(B, N, 3, D)``, rows scaled by ``valid``.
+
+        Args:
+            x: ``(B, D)`` poses.
+            points: ``(B, N, 3)`` rest-pose points (world frame, metres) of each pose's matches.
+            bone_index: ``(B, N)`` their bones (``skeleton.bone_names`` order).
+            n: ``(B, N, 3)`` unit directions of the lines (camera rays).
+            valid: ``(B, N)`` row weights (0 or 1 for used / unused matches).
+
+        Without autograd on the CPU the compiled op (``_ext/kinematics.cpp``, ``line_jacobian``:
+        only the DoFs that move a point's bone) computes it; else, and as the tested reference,
+        ``−(so3.hat(n) @ pose_jacobian(...)) · valid`` one pose at a time.
+        """
+        B, N = bone_index.shape
+        if x.shape != (B, self.pose_dim) or points.shape != (B, N, 3) or n.shape != (B, N, 3) \
+                or valid.shape != (B, N):
+            raise ShapeError(f"line_jacobian needs x ({B}, {self.pose_dim}), points and n ({B}, {N}, 3), "
+                             f"valid ({B}, {N}); got {tuple(x.shape)}, {tuple(points.shape)}, "
+                             f"{tuple(n.shape)}, {tuple(valid.shape)}")
+        ops = self._native_ops(x)
+        if ops is not None and not (torch.is_grad_enabled() and (points.requires_grad or n.requires_grad)):
+            st = self.state(x)
+            j = self.bone_joints[bone_index]  # (B, N)
+            ar = torch.arange(B, device=x.device)[:, None]
+            local = points - self.rest[j]
+            p = (st.R[ar, j] @ local[..., None])[..., 0] + st.positions[ar, j]
+            return ops.line_jacobian(p, n, valid.to(x.dtype), st.positions[:, self.dof_joint], st.axes, j,
+                                     self.ancestor)
+        Jp = torch.cat([self.pose_jacobian(x[b:b + 1], points[b], bone_index[b]) for b in range(B)])
+        return -(so3.hat(n) @ Jp) * valid.to(Jp.dtype)[..., None, None]
+
     def orientation_jacobian(self, x: torch.Tensor, bone_index: torch.Tensor) -> torch.Tensor:
         """Angular-velocity Jacobian of bone rotations (Eq. 4.15–4.17): ``(B, S, 3, D)``.
 

@@ -38,7 +38,7 @@ import torch
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
-from ..geometry import quaternion, so3
+from ..geometry import quaternion
 from ..geometry.camera import CameraRig
 from ..observations.correspondences import ContourMatcher
 from ..sensors import imu as imu_mod
@@ -205,12 +205,9 @@ class LocalHybridTracker:
         sample, n, m, valid = corr
         B, M = sample.shape
         idx = sample.clamp_min(0)
-        # pose Jacobian (Eq. 2.58) of the matched samples only, one hypothesis at a time
-        Jp = torch.cat([self.chain.pose_jacobian(x[b:b + 1], self.matcher.points[idx[b]],
-                                                 self.matcher.bone_index[idx[b]])
-                        for b in range(B)])  # (B, M, 3, D)
-        D = Jp.shape[-1]
-        Jv = -(so3.hat(n) @ Jp) * valid[..., None, None]
+        # −n̂ J_p (Eq. 4.4, 2.58) of the matched samples only
+        Jv = self.chain.line_jacobian(x, self.matcher.points[idx], self.matcher.bone_index[idx], n, valid)
+        D = Jv.shape[-1]
         parts = [Jv.reshape(B, M * 3, D)]
         if use_sensors:
             Js = imu_mod.orientation_residual_jacobian(self.chain, x, self.sensor_bones, self.R_BS)

@@ -156,3 +156,34 @@ def test_compiled_retract_equals_eager_and_scipy(dtype, tol):
     d = dx[:4].clone().requires_grad_(True)
     chain.retract(x[:4], d).sum().backward()
     assert d.grad is not None and torch.isfinite(d.grad).all()
+
+
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+def test_compiled_line_jacobian_equals_eager_and_finite_differences(dtype, tol):
+    """KinematicChain.line_jacobian (−n̂ J_p, Eq. 4.4 / 2.58) through the compiled op equals the eager
+    −(hat(n) @ pose_jacobian) one pose at a time, and (float64) the finite differences of the
+    residual p(retract(x, dx)) × n."""
+    sk = thesis31()
+    chain = KinematicChain(sk, dtype)
+    B, N = 3, 70
+    g = torch.Generator().manual_seed(5)
+    x = poses(sk, B, dtype)
+    bones = torch.randint(sk.n_bones, (B, N), generator=g)
+    pts = (0.3 * torch.randn(B, N, 3, generator=g, dtype=torch.float64)).to(dtype)
+    n = torch.nn.functional.normalize(torch.randn(B, N, 3, generator=g, dtype=torch.float64), dim=-1).to(dtype)
+    valid = torch.rand(B, N, generator=g) > 0.2
+    fast = chain.line_jacobian(x, pts, bones, n, valid)
+    with _ext.disabled():
+        slow = chain.line_jacobian(x, pts, bones, n, valid)
+    assert fast.shape == (B, N, 3, sk.pose_dim) and fast.dtype == dtype
+    torch.testing.assert_close(fast, slow, rtol=0, atol=tol)
+    assert (fast[~valid] == 0).all()
+    if dtype == torch.float64:
+        def resid(dx):
+            y = chain.retract(x[1:2], dx[None])
+            p = chain.transform_points(y, pts[1], bones[1])[0]
+            return torch.cross(p, n[1], dim=-1)
+        eps = 1e-6
+        fd = torch.stack([(resid(eps * e) - resid(-eps * e)) / (2 * eps)
+                          for e in torch.eye(sk.pose_dim, dtype=dtype)], -1)
+        torch.testing.assert_close(fast[1][valid[1]], fd[valid[1]], rtol=0, atol=1e-7)
