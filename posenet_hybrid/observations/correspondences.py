@@ -53,7 +53,8 @@ class ContourCorrespondences(NamedTuple):
     Attributes:
         residuals: ``(B, M, 3)`` ``p × n − m`` (metres; Eq. 4.3), 0 where invalid.
         jacobian: ``(B, M, 3, D)`` ``∂e/∂x = −n̂ J_p`` (Eq. 2.58) w.r.t. the
-            increment of ``KinematicChain.retract``; 0 where invalid.
+            increment of ``KinematicChain.retract``; 0 where invalid (``None`` from
+            ``forward(x, jacobian=False)``).
         weights: ``(B, M)`` 1 for a valid match, 0 for an empty slot.
         camera: ``(M,)`` camera of each slot (``per_camera`` consecutive slots per camera).
         sample: ``(B, M)`` index of the model surface sample (−1 where invalid).
@@ -62,7 +63,7 @@ class ContourCorrespondences(NamedTuple):
     """
 
     residuals: torch.Tensor
-    jacobian: torch.Tensor
+    jacobian: torch.Tensor | None
     weights: torch.Tensor
     camera: torch.Tensor
     sample: torch.Tensor
@@ -262,8 +263,9 @@ class ContourMatcher(nn.Module):
         n2 = d2 / d2.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         return idx, valid & (z > 0), pc, uv, n2
 
-    def forward(self, x: torch.Tensor) -> ContourCorrespondences:
-        """Correspondences of poses ``x (B, D)`` (or ``(D,)``) with the current silhouettes."""
+    def forward(self, x: torch.Tensor, jacobian: bool = True) -> ContourCorrespondences:
+        """Correspondences of poses ``x (B, D)`` (or ``(D,)``) with the current silhouettes
+        (``jacobian=False``: without the Jacobian, for callers that linearise themselves)."""
         if "image_uv" not in self._buffers:
             raise ShapeError("ContourMatcher.set_masks must be called before matching")
         x = torch.as_tensor(x, dtype=self.rig.K.dtype)
@@ -279,6 +281,16 @@ class ContourMatcher(nn.Module):
         n_ray, m_ray = self.rig.pixel_rays(q)
         w = ok.to(x.dtype)
         res = cam.point_to_line_residual(pc, n_ray, m_ray) * w[..., None]
+        J = self._jacobian(x, idx, ok, n_ray, w) if jacobian else None
+        return ContourCorrespondences(
+            res.reshape(B, C * K, 3), J, w.reshape(B, C * K),
+            torch.arange(C, device=x.device).repeat_interleave(K),
+            torch.where(ok, idx, -1).reshape(B, C * K), uv.reshape(B, C * K, 2),
+            q.reshape(B, C * K, 2))
+
+    def _jacobian(self, x, idx, ok, n_ray, w) -> torch.Tensor:
+        """``−n̂ J_p`` ``(B, C·K, 3, D)`` of the matched slots, 0 elsewhere."""
+        B, C, K = idx.shape
         # pose Jacobian of the union of the selected samples, gathered per slot
         used, inv = torch.unique(torch.where(ok, idx, -1), return_inverse=True)
         keep = used >= 0
@@ -290,9 +302,4 @@ class ContourMatcher(nn.Module):
             JU = self.chain.pose_jacobian(x, self.points[U], self.bone_index[U])  # (B, U, 3, D)
             slot = pos[inv].view(B, C * K).clamp_min(0)
             Jp = JU.gather(1, slot[..., None, None].expand(-1, -1, 3, D))
-        J = point_to_line_jacobian(n_ray.reshape(B, C * K, 3), Jp) * w.view(B, C * K, 1, 1)
-        return ContourCorrespondences(
-            res.reshape(B, C * K, 3), J, w.reshape(B, C * K),
-            torch.arange(C, device=x.device).repeat_interleave(K),
-            torch.where(ok, idx, -1).reshape(B, C * K), uv.reshape(B, C * K, 2),
-            q.reshape(B, C * K, 2))
+        return point_to_line_jacobian(n_ray.reshape(B, C * K, 3), Jp) * w.view(B, C * K, 1, 1)

@@ -217,7 +217,7 @@ class LocalHybridTracker:
     # ------------------------------------------------------------------- frames
     def correspondences(self, x):
         """Current contour correspondences as ``(sample, n, m, valid)`` tensors ``(B, M, …)``."""
-        c = self.matcher(x)
+        c = self.matcher(x, jacobian=False)  # linearize() builds its own Jacobian
         n, m = self._rays(c)
         return c.sample, n, m, c.weights > 0
 
