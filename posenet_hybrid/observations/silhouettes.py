@@ -516,22 +516,32 @@ def contour_points(mask, n: int | None = None, dtype: torch.dtype = torch.float3
     return pts if keep is None else pts[keep]
 
 
-def _chain_normals(c: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Outward unit normals ``(K, 2)`` of one closed OpenCV chain ``c (K, 2)``."""
-    K = c.shape[0]
-    if K < 3:
-        return torch.zeros_like(c)
+def _chain_normals(chains: list[torch.Tensor], sigma: float) -> torch.Tensor:
+    """Outward unit normals ``(N, 2)`` of closed OpenCV chains ``(K_c, 2)``, concatenated.
+
+    All chains at once: each point's circular window, neighbours and tangent stay inside its own
+    chain (indices ``start_c + (i ± o) mod K_c``); chains of fewer than 3 points get zero normals.
+    """
+    c = torch.cat(chains)
+    dev = c.device
+    lens = torch.tensor([len(ch) for ch in chains], device=dev)
+    start = torch.cumsum(lens, 0) - lens
+    cid = torch.repeat_interleave(torch.arange(len(chains), device=dev), lens)
+    K, s0 = lens[cid][:, None], start[cid][:, None]
+    local = torch.arange(c.shape[0], device=dev)[:, None] - s0           # (N, 1)
     r = max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0
-    offs = torch.arange(-r, r + 1, device=c.device)
+    offs = torch.arange(-r, r + 1, device=dev)
     w = torch.exp(-0.5 * (offs.to(c.dtype) / max(sigma, 1e-6)) ** 2)
-    idx = (torch.arange(K, device=c.device)[:, None] + offs) % K          # circular window
-    s = (c[idx] * (w / w.sum())[:, None]).sum(1)                          # smoothed chain
-    t = s.roll(-1, 0) - s.roll(1, 0)                                      # central tangent
-    raw = c.roll(-1, 0) - c.roll(1, 0)
+    idx = s0 + (local + offs) % K                                          # circular window
+    sm = (c[idx] * (w / w.sum())[:, None]).sum(1)                          # smoothed chains
+    nxt, prv = (s0 + (local + 1) % K)[:, 0], (s0 + (local - 1) % K)[:, 0]
+    t = sm[nxt] - sm[prv]                                                  # central tangent
+    raw = c[nxt] - c[prv]
     t = torch.where(safe_norm(t, keepdim=True) > 1e-3, t, raw)            # cusp: unsmoothed
     normal = torch.stack([-t[:, 1], t[:, 0]], -1)    # foreground stays on the other side
     norm = safe_norm(normal, keepdim=True)
-    return torch.where(norm > 0, normal / norm.clamp_min(1e-12), torch.zeros_like(normal))
+    out = torch.where(norm > 0, normal / norm.clamp_min(1e-12), torch.zeros_like(normal))
+    return torch.where(K >= 3, out, torch.zeros_like(out))
 
 
 def contour_normals(mask, n: int | None = None, sigma: float = 2.0,
@@ -558,7 +568,7 @@ def contour_normals(mask, n: int | None = None, sigma: float = 2.0,
         empty = torch.zeros((0, 2), dtype=dtype, device=dev)
         return empty, empty.clone()
     pts = torch.cat(chains)
-    normals = torch.cat([_chain_normals(c, float(sigma)) for c in chains])
+    normals = _chain_normals(chains, float(sigma))
     keep = _even_subsample(pts.shape[0], n, pts.device)
     if keep is not None:
         pts, normals = pts[keep], normals[keep]

@@ -431,3 +431,35 @@ def test_contour_and_sample_errors():
         silhouette_samples(np.zeros((2, 4, 4), bool), 3, None)
     with pytest.raises(ShapeError, match="sigma"):
         contour_normals(_disc(), sigma=-1.0)
+
+
+def test_contour_normals_equal_a_per_chain_numpy_reference():
+    """All chains at once (one batched window per point) equal the definition chain by chain in numpy:
+    circular Gaussian smoothing, central difference (unsmoothed at a cusp), turned towards the
+    background; zero for chains of < 3 points."""
+    mask = _blobs(70, 90, 21, count=5)
+    mask[30:40, 40:50] = False
+    mask[2, 2] = True                                  # a one-pixel chain
+    mask[5, 60:62] = True                              # a two-pixel chain
+    for sigma in (0.0, 1.0, 2.0):
+        pts, normals = contour_normals(mask, sigma=sigma, dtype=torch.float64)
+        ref = []
+        for ch in extract_contours(mask, torch.float64):
+            c = ch.numpy()
+            K = len(c)
+            if K < 3:
+                ref.append(np.zeros_like(c))
+                continue
+            r = max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0
+            o = np.arange(-r, r + 1)
+            w = np.exp(-0.5 * (o / max(sigma, 1e-6)) ** 2)
+            w /= w.sum()
+            sm = np.stack([(c[(i + o) % K] * w[:, None]).sum(0) for i in range(K)])
+            t = np.roll(sm, -1, 0) - np.roll(sm, 1, 0)
+            raw = np.roll(c, -1, 0) - np.roll(c, 1, 0)
+            t = np.where(np.linalg.norm(t, axis=1, keepdims=True) > 1e-3, t, raw)
+            nrm = np.stack([-t[:, 1], t[:, 0]], 1)
+            ln = np.linalg.norm(nrm, axis=1, keepdims=True)
+            ref.append(np.where(ln > 0, nrm / np.maximum(ln, 1e-12), 0.0))
+        np.testing.assert_allclose(normals.numpy(), np.concatenate(ref), rtol=0, atol=1e-12)
+        assert len(pts) == len(normals)
