@@ -7,8 +7,9 @@ angles, i.e. 1280 hypotheses per frame. Frames are simulated from database
 poses: a random yaw, an orthographic view of the 2D joints with 1 px noise, in
 shuffled order, and a simulated classifier ranking (the true posebyte first,
 then three with flipped bits). Timed: :func:`proposals` + :func:`estimate_pose`
-batched over frames, against a Python loop over the 1280 hypotheses of each
-frame (same maths, one small torch evaluation per hypothesis).
+batched over frames (the fit by the compiled op ``_ext/posebit_fit.cpp``, and by the eager torch
+path it is tested equal to), against a Python loop over the 1280 hypotheses of each frame (same
+maths, one small torch evaluation per hypothesis).
 
     python scripts/bench_posebits_estimate.py [--quick] [--mocap DIR] [--db CACHE]
                                               [--threads N] [--write BENCHMARKS.md]
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import torch
 
+from posenet_hybrid import _ext
 from posenet_hybrid.body.kinematics import KinematicChain
 from posenet_hybrid.data.procedural import MOTIONS, procedural_motion
 from posenet_hybrid.evaluation.benchmarks import repeat_times, update_benchmarks_section
@@ -126,9 +128,10 @@ def main(argv=None) -> str:
     skel = db.skeleton
     chain = KinematicChain(skel)
     sizes = [1, 64] if args.quick else [1, 64, 256]
-    rows = ["| joints (detections = model) | frames per call | batched (frames/s) | "
-            "loop over hypotheses (frames/s) | speed-up | MPJPE (mm) |",
-            "|---|---:|---:|---:|---:|---:|"]
+    rows = ["| joints (detections = model) | frames per call | batched (frames/s) | batched, eager "
+            "fit (frames/s) | compiled / eager | loop over hypotheses (frames/s) | speed-up vs loop | "
+            "MPJPE (mm) |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for label, names in (("15 (HumanEva-like)", DETECTOR_JOINTS), ("30 (all thesis31)", None)):
         idx = list(range(skel.n_joints)) if names is None else [skel.joint_index(n) for n in names]
         m1, lab1, sc1, _, _ = simulate(db, bits, 2, idx, seed=1)
@@ -140,12 +143,15 @@ def main(argv=None) -> str:
                 t = timeit(lambda m=m, lab=lab, sc=sc, names=names: pipeline(
                     db, bits, med, m, lab, sc, names))
                 est, _ = pipeline(db, bits, med, m, lab, sc, names)
+                with _ext.disabled():
+                    t_eager = timeit(lambda m=m, lab=lab, sc=sc, names=names: pipeline(
+                        db, bits, med, m, lab, sc, names))
             # 3D error after the estimated yaw vs the true pose turned by the true yaw
             gt = chain.joint_positions(rotate_yaw(db.poses[i], yaw))
             got = chain.joint_positions(est.pose)
             mpjpe = 1000 * float((gt - got)[:, idx].norm(dim=-1).mean())
-            rows.append(f"| {label} | {B} | {B / t:.0f} | {1 / t_loop:.1f} | "
-                        f"{(B / t) * t_loop:.0f}× | {mpjpe:.0f} |")
+            rows.append(f"| {label} | {B} | {B / t:.0f} | {B / t_eager:.0f} | {t_eager / t:.1f}× | "
+                        f"{1 / t_loop:.1f} | {(B / t) * t_loop:.0f}× | {mpjpe:.0f} |")
     cmd = "python scripts/bench_posebits_estimate.py" + (" --quick" if args.quick else "") + (
         f" --mocap {args.mocap}" if args.mocap else "") + (
         f" --threads {args.threads}" if args.threads else "")
