@@ -209,9 +209,13 @@ def main(argv=None) -> str:
         "(`backend=\"compiled\"`, what the default `auto` runs) and the eager torch path, on "
         f"1 and 2 torch threads, called in {rounds} interleaved rounds (medians and best); "
         "baseline: the eager cost called once per particle (1 thread).",
-        "", f"Command: `{cmd}`. Measured under load (a shared 2-core machine): 1-minute load "
-        f"average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end, so wall times are "
-        "inflated and noisy; the ratios of peers timed in the same rounds are what carries over.",
+        "", f"Command: `{cmd}`. " + (
+            "Measured under load (a shared 2-core machine): 1-minute load "
+            f"average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end, so wall times are "
+            "inflated and noisy; the ratios of peers timed in the same rounds are what carries over."
+            if max(load0[0], load1[0]) > 1.5 else
+            f"1-minute load average {load0[0]:.1f} at the start, {load1[0]:.1f} at the end (this "
+            "benchmark's own process on the 2-core machine; no other job)."),
         "", *rows, "", ("Threads: " + "; ".join(notes) + ".") if notes else "",
     ])
     print(md)

@@ -99,9 +99,11 @@ def main(argv: list[str] | None = None) -> int:
         note = (f"Median of {args.repeats} interleaved runs (ours, eager, scipy in turn; wall "
                 "clock, and the process CPU time of the same calls, which preemption by the "
                 "other jobs on the machine inflates less), torch "
-                f"on {args.threads} thread(s), measured under load (1-min load average "
-                f"{load:.1f} at the end on the shared 2-core machine: absolute times are "
-                "inflated, the ratios are from the same run). Both of ours are Wood's (1994) "
+                f"on {args.threads} thread(s), " + (
+                    f"measured under load (1-min load average {load:.1f} at the end on the shared "
+                    "2-core machine: absolute times are inflated, the ratios are from the same run)"
+                    if load > 1.5 else f"1-min load average {load:.1f} at the end (no other job)")
+                + ". Both of ours are Wood's (1994) "
                 "rejection sampler, timed including the construction of the distribution, as "
                 "scipy's. Ours: " + ("the compiled C++ op (posenet_hybrid/_ext/vmf.cpp: "
                 "blocks of 256 samples, branch-free loops vectorised with glibc's libmvec, "
