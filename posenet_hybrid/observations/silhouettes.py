@@ -519,29 +519,31 @@ def contour_points(mask, n: int | None = None, dtype: torch.dtype = torch.float3
 def _chain_normals(chains: list[torch.Tensor], sigma: float) -> torch.Tensor:
     """Outward unit normals ``(N, 2)`` of closed OpenCV chains ``(K_c, 2)``, concatenated.
 
-    All chains at once: each point's circular window, neighbours and tangent stay inside its own
-    chain (indices ``start_c + (i ± o) mod K_c``); chains of fewer than 3 points get zero normals.
+    Chain by chain in numpy/scipy (the chains come from OpenCV on the CPU, a few per mask; there
+    torch's per-op cost would dominate): a circular Gaussian window (``correlate1d``, periodic),
+    central differences; chains of fewer than 3 points get zero normals.
     """
-    c = torch.cat(chains)
-    dev = c.device
-    lens = torch.tensor([len(ch) for ch in chains], device=dev)
-    start = torch.cumsum(lens, 0) - lens
-    cid = torch.repeat_interleave(torch.arange(len(chains), device=dev), lens)
-    K, s0 = lens[cid][:, None], start[cid][:, None]
-    local = torch.arange(c.shape[0], device=dev)[:, None] - s0           # (N, 1)
+    from scipy.ndimage import correlate1d
+
     r = max(1, int(np.ceil(3 * sigma))) if sigma > 0 else 0
-    offs = torch.arange(-r, r + 1, device=dev)
-    w = torch.exp(-0.5 * (offs.to(c.dtype) / max(sigma, 1e-6)) ** 2)
-    idx = s0 + (local + offs) % K                                          # circular window
-    sm = (c[idx] * (w / w.sum())[:, None]).sum(1)                          # smoothed chains
-    nxt, prv = (s0 + (local + 1) % K)[:, 0], (s0 + (local - 1) % K)[:, 0]
-    t = sm[nxt] - sm[prv]                                                  # central tangent
-    raw = c[nxt] - c[prv]
-    t = torch.where(safe_norm(t, keepdim=True) > 1e-3, t, raw)            # cusp: unsmoothed
-    normal = torch.stack([-t[:, 1], t[:, 0]], -1)    # foreground stays on the other side
-    norm = safe_norm(normal, keepdim=True)
-    out = torch.where(norm > 0, normal / norm.clamp_min(1e-12), torch.zeros_like(normal))
-    return torch.where(K >= 3, out, torch.zeros_like(out))
+    offs = np.arange(-r, r + 1)
+    w = np.exp(-0.5 * (offs / max(sigma, 1e-6)) ** 2)
+    w /= w.sum()
+    out = []
+    for ch in chains:
+        c = ch.detach().cpu().numpy().astype(np.float64)
+        if len(c) < 3:
+            out.append(np.zeros_like(c))
+            continue
+        sm = correlate1d(c, w, axis=0, mode="wrap")                       # smoothed chain
+        t = np.roll(sm, -1, 0) - np.roll(sm, 1, 0)                         # central tangent
+        raw = np.roll(c, -1, 0) - np.roll(c, 1, 0)
+        t = np.where(np.linalg.norm(t, axis=1, keepdims=True) > 1e-3, t, raw)  # cusp: unsmoothed
+        normal = np.stack([-t[:, 1], t[:, 0]], -1)   # foreground stays on the other side
+        norm = np.linalg.norm(normal, axis=1, keepdims=True)
+        out.append(np.where(norm > 0, normal / np.maximum(norm, 1e-12), 0.0))
+    c0 = chains[0]
+    return torch.from_numpy(np.concatenate(out)).to(c0.device, c0.dtype)
 
 
 def contour_normals(mask, n: int | None = None, sigma: float = 2.0,

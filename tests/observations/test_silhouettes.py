@@ -434,7 +434,7 @@ def test_contour_and_sample_errors():
 
 
 def test_contour_normals_equal_a_per_chain_numpy_reference():
-    """All chains at once (one batched window per point) equal the definition chain by chain in numpy:
+    """The normals (scipy's periodic correlate1d per chain) equal the definition written out in numpy:
     circular Gaussian smoothing, central difference (unsmoothed at a cusp), turned towards the
     background; zero for chains of < 3 points."""
     mask = _blobs(70, 90, 21, count=5)
