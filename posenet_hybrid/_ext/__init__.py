@@ -80,6 +80,7 @@ KERNELS: dict[str, Kernel] = {
     "manifold": Kernel("g_inv"),
     "vmf": Kernel("sample", ("-ffast-math",), isa="avx512"),
     "posebit_fit": Kernel("fit_energy", isa="avx2"),
+    "contours": Kernel("match"),
 }
 _CFLAGS = ("-O3", "-fno-math-errno")
 _STALE_LOCK_S = 900.0            # a build lock older than this was left by a killed build

@@ -35,6 +35,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from .. import _ext
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh, SurfaceSamples
 from ..errors import ShapeError
@@ -127,6 +128,9 @@ def match_contour_points(model_uv: torch.Tensor, model_normals: torch.Tensor, va
     Returns:
         ``index (B, C, K)`` into the ``L`` image points (0 where unmatched) and
         ``matched (B, C, K)`` bool.
+
+    On the CPU without ``mutual`` the compiled op (``_ext/contours.cpp``: a running list of the
+    ``k`` nearest per model point) computes it; the eager path below is its tested reference.
     """
     B, C, K, _ = model_uv.shape
     L = image_uv.shape[1]
@@ -134,6 +138,12 @@ def match_contour_points(model_uv: torch.Tensor, model_normals: torch.Tensor, va
         return torch.zeros(B, C, K, dtype=torch.long), torch.zeros(B, C, K, dtype=torch.bool)
     k = min(int(k), L)
     cos_min = math.cos(normal_angle)
+    ops = _ext.load("contours") if (not mutual and model_uv.device.type == "cpu" and 1 <= k <= 32
+                                    and model_uv.dtype in (torch.float32, torch.float64)) else None
+    if ops is not None:
+        index, matched = ops.match(model_uv.detach(), model_normals.detach(), valid, image_uv.detach(),
+                                   image_normals.detach(), image_valid, float(max_distance), cos_min, k)
+        return index, matched
     index = torch.zeros(B, C, K, dtype=torch.long, device=model_uv.device)
     matched = torch.zeros(B, C, K, dtype=torch.bool, device=model_uv.device)
     step = max(1, (1 << 22) // max(1, C * K * L))

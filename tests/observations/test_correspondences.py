@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -163,8 +164,15 @@ def _brute_match(q, qn, valid, P, Pn, Pv, max_d, ang, k, mutual):
     return idx, hit
 
 
+@pytest.mark.parametrize("path", ["compiled", "eager"])
 @pytest.mark.parametrize("mutual", [False, True])
-def test_match_contour_points_equals_brute_force(mutual):
+def test_match_contour_points_equals_brute_force(mutual, path):
+    """Both paths (the compiled op of _ext/contours.cpp serves mutual=False on the CPU) against a
+    brute-force loop."""
+    from posenet_hybrid import _ext
+
+    if path == "compiled" and not mutual and _ext.load("contours") is None:
+        pytest.skip(f"compiled op unavailable: {_ext.load_error('contours')}")
     g = torch.Generator().manual_seed(4)
     B, C, K, L = 3, 2, 40, 60
     q = torch.rand(B, C, K, 2, generator=g, dtype=torch.float64) * 100
@@ -173,7 +181,9 @@ def test_match_contour_points_equals_brute_force(mutual):
     P = torch.rand(C, L, 2, generator=g, dtype=torch.float64) * 100
     Pn = torch.nn.functional.normalize(torch.randn(C, L, 2, generator=g, dtype=torch.float64), dim=-1)
     Pv = torch.rand(C, L, generator=g) > 0.1
-    idx, hit = match_contour_points(q, qn, valid, P, Pn, Pv, 12.0, math.radians(70), 4, mutual)
+    ctx = _ext.disabled() if path == "eager" else contextlib.nullcontext()
+    with ctx:
+        idx, hit = match_contour_points(q, qn, valid, P, Pn, Pv, 12.0, math.radians(70), 4, mutual)
     ri, rh = _brute_match(q.numpy(), qn.numpy(), valid.numpy(), P.numpy(), Pn.numpy(), Pv.numpy(),
                           12.0, math.radians(70), 4, mutual)
     assert hit.sum() > 10
@@ -226,3 +236,43 @@ def test_bad_input_raises(scene):
         ContourMatcher(body, rig)(x)
     with pytest.raises(ShapeError):
         occluding_contour_score(torch.zeros(4, 3), torch.zeros(5, 3), torch.zeros(2, 3))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_match_equals_eager_on_a_real_frame(scene, dtype):
+    """On the scene's silhouettes and hypotheses around the truth, the compiled matcher and the eager
+    one agree slot by slot (float32 included), with few image points (k > L) too."""
+    from posenet_hybrid import _ext
+
+    if _ext.load("contours") is None:
+        pytest.skip(f"compiled op unavailable: {_ext.load_error('contours')}")
+    body, rig, x, masks = scene
+    cm = ContourMatcher(body, rig, masks)
+    xs = torch.cat([x, x + 0.02, x - 0.03])
+    idx, valid, pc, uv, n2 = cm.contour(xs)
+    args = (uv.to(dtype), n2.to(dtype), valid, cm.image_uv.to(dtype), cm.image_normals.to(dtype),
+            cm.image_valid, 20.0, math.radians(60), 5)
+    fast = match_contour_points(*args)
+    with _ext.disabled():
+        slow = match_contour_points(*args)
+    assert fast[1].sum() > 50
+    # image points sit on integer pixels: a model point can be almost equally far from two of them,
+    # and the eager float32 cdist (matrix-product form) rounds by ~1e-3 px: there the two paths may
+    # choose differently, the compiled one never the farther point (distances recomputed in float64)
+    assert (fast[1] == slow[1]).float().mean() > 0.999
+    same = fast[1] & slow[1]
+    diff = same & (fast[0] != slow[0])
+    b, c, kk = diff.nonzero(as_tuple=True)
+    P = cm.image_uv.double()
+    d_fast = (uv[b, c, kk].double() - P[c, fast[0][b, c, kk]]).norm(dim=-1)
+    d_slow = (uv[b, c, kk].double() - P[c, slow[0][b, c, kk]]).norm(dim=-1)
+    if len(b):
+        assert bool((d_fast <= d_slow + 1e-6).all())
+        assert float((d_slow - d_fast).max()) < (1e-2 if dtype == torch.float32 else 1e-9)
+    assert diff.sum() <= 0.005 * same.sum()
+    few = (args[0], args[1], valid, args[3][:, :3], args[4][:, :3], cm.image_valid[:, :3], 1e3,
+           math.radians(179), 5)
+    f2 = match_contour_points(*few)
+    with _ext.disabled():
+        s2 = match_contour_points(*few)
+    assert torch.equal(f2[1], s2[1]) and torch.equal(f2[0][f2[1]], s2[0][s2[1]])
