@@ -631,6 +631,23 @@ def _random_rotations(n: int, generator: torch.Generator) -> torch.Tensor:
     return quaternion.normalize(g)
 
 
+def _warn_if_eager_noise_stream() -> None:
+    """The compiled vMF sampler and its eager reference draw the same distribution from different
+    random streams, so a synthetic sequence's IMU noise depends on which one runs: say so when it
+    is the eager one (RESULTS.md's sequences were drawn by the compiled sampler)."""
+    from .. import _ext
+    from ..errors import PosenetWarning
+
+    if _ext.load("vmf") is None:
+        import warnings
+
+        warnings.warn("simulate_imu: the compiled vMF sampler is not in use "
+                      f"({_ext.load_error('vmf') or 'unavailable'}); the IMU noise is drawn by the eager "
+                      "sampler, another random stream of the same distribution, so this synthetic "
+                      "sequence differs from the one the compiled sampler gives for the same seed "
+                      "(RESULTS.md's)", PosenetWarning, stacklevel=3)
+
+
 def simulate_imu(motion, rig: IMURig, noise: IMUNoise | None = None,
                  chain: KinematicChain | None = None, sensor_offset: float = 0.04) -> IMUData:
     """Synthetic IMU stream of all sensors of ``rig`` (tracking, then validation).
@@ -693,6 +710,7 @@ def simulate_imu(motion, rig: IMURig, noise: IMUNoise | None = None,
     if noise.heading_misalignment_deg != 0 or noise.gyro_drift_deg_per_min > 0:
         q = quaternion.multiply(_heading(heading).to(q), q)
     if noise.kappa is not None:
+        _warn_if_eager_noise_stream()
         qw = sample_rotation_noise(T * S, float(noise.kappa), g_vmf, dtype=torch.float64)
         q = quaternion.multiply(q, qw.reshape(T, S, 4).to(q))
     q = torch.where(q[..., :1] < 0, -q, q)

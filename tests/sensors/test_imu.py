@@ -237,6 +237,23 @@ def test_simulation_is_deterministic(skel, chain):
     assert not torch.allclose(a.quats, c.quats)
 
 
+def test_eager_noise_stream_is_said(skel, chain):
+    """Without the compiled vMF sampler the noise comes from another random stream: a warning says
+    the sequence is not the published one; with it, no warning."""
+    from posenet_hybrid import _ext
+    from posenet_hybrid.errors import PosenetWarning
+
+    motion = smooth_motion(skel, 10, seed=7)
+    rig = IMURig.thesis_outdoor()
+    with _ext.disabled(), pytest.warns(PosenetWarning, match="another random stream"):
+        eager = simulate_imu(motion, rig, IMUNoise.outdoor(seed=11), chain)
+    if _ext.load("vmf") is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", PosenetWarning)
+            compiled = simulate_imu(motion, rig, IMUNoise.outdoor(seed=11), chain)
+        assert not torch.equal(eager.quats, compiled.quats)   # the two streams differ
+
+
 def test_float32_chain_and_batched_shapes(skel, chain):
     motion = smooth_motion(skel, 20, seed=12)
     rig = IMURig.thesis_indoor()
