@@ -151,7 +151,8 @@ def _tracking(out: Path, quick: bool) -> tuple[list[str], dict]:
         frames = 12 if quick else 40
         # the demo's sequences have silhouettes and IMUs only (no colour images, for speed): the
         # appearance term of Eq. 5.36 is off here, as it would be (with a warning) for any such sequence
-        small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10, "appearance_weight": 0.0}
+        small = {"n_particles": 60 if quick else 100, "n_layers": 6 if quick else 10,
+                 "appearance_weight": 0.0}
         lines = ["## Tracking: two synthetic suites, each tracker against its video-only baseline", "",
                  f"Each suite renders the built-in procedural walk ({frames} frames at 40 fps, "
                  f"{frames / 40:g} s) as the synthetic benchmark does; every tracker gets the true "

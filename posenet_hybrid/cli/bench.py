@@ -32,7 +32,8 @@ def bench_commands(root: Path, quick: bool) -> list[list[str]]:
     """One command line per ``root/scripts/bench_*.py`` (sorted), each writing ``BENCHMARKS.md``;
     ``quick`` adds ``--quick`` to the scripts that have it."""
     out = root / "BENCHMARKS.md"
-    return [[sys.executable, str(s), "--write", str(out)] + (["--quick"] if quick and has_quick_mode(s) else [])
+    return [[sys.executable, str(s), "--write", str(out)]
+            + (["--quick"] if quick and has_quick_mode(s) else [])
             for s in sorted((root / "scripts").glob("bench_*.py"))]
 
 

@@ -181,9 +181,11 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
     dflt = s.get("default_proposals", "soft")
     mark = {k: " (default)" if k == dflt else "" for k in ("soft", "gated")}
     cols = ("selected10_soft" if "selected10_soft" in cat else "selected10", "selected10_gated",
-            "selected10_thesis", "selected10_thesis_soft", "random10_mean", "gt10", "no_posebits", "same_budget")
+            "selected10_thesis", "selected10_thesis_soft", "random10_mean", "gt10", "no_posebits",
+            "same_budget")
     head = (f"10 selected by 3D error, soft prior{mark['soft']}",
-            f"10 selected by 3D error, gated K-medoids{mark['gated']}", "thesis: Eq. 6.7 selection, SSVM, gated",
+            f"10 selected by 3D error, gated K-medoids{mark['gated']}",
+            "thesis: Eq. 6.7 selection, SSVM, gated",
             "Eq. 6.7 selection, soft prior", f"random 10 of the pool (mean of {n_rand})",
             "true posebits of the 10 selected", f"no posebits ({k_codes} code poses)",
             f"no posebits ({budget} k-medoids, same budget)")
@@ -249,7 +251,8 @@ def markdown(s: dict, argv: list[str], cpu: str) -> str:
         f"{budget} candidates per image and {st['n_yaw']} yaws. Default pipeline: {dflt_text}, "
         "camera posebits weighing every (candidate, yaw) hypothesis, likelihood "
         f"exp(−Σe² / 2(σh)²) with σ = {s['sigma']} of the person's height h (the proposals and σ "
-        f"chosen together on the validation frames: {sig}). Thesis arms: N = {n_mix} posebytes × K = {k_codes} k-medoids, τ = {st['tau']}. 15 "
+        f"chosen together on the validation frames: {sig}). Thesis arms: N = {n_mix} posebytes × "
+        f"K = {k_codes} k-medoids, τ = {st['tau']}. 15 "
         "unlabelled 2D joints from the renderer (perspective camera; the estimator is orthographic). "
         f"Total run time {s['timings_s']['total']:.0f} s on {st['threads']} thread(s).",
         "",

@@ -36,7 +36,6 @@ import numpy as np
 import torch
 
 from ..errors import ShapeError
-from ..geometry.vector import safe_norm
 
 __all__ = [
     "GaussianBackgroundModel",

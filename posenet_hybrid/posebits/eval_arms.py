@@ -20,9 +20,9 @@ from .definitions import CAMERA_POOL, FULL_POOL, THESIS_POOL, camera_vectors
 from .estimate import project_hypotheses
 from .evaluation import (
     estimate_in_chunks,
-    platt_prob,
     joint_errors_mm,
     oracle_errors_mm,
+    platt_prob,
     procrustes_errors_mm,
     wrap_angle,
 )
@@ -155,7 +155,8 @@ class Evaluator:
         if cam and prob is None:
             raise ValueError("camera posebits need their probabilities")
         med = self.db.class_medoids([POOL[c] for c in body], K=K_CODES, max_points=self.max_points)
-        p = prob[:, cols] if prob is not None else torch.full(margins[:, cols].shape, 0.5, dtype=torch.float64)
+        p = prob[:, cols] if prob is not None else torch.full(margins[:, cols].shape, 0.5,
+                                                             dtype=torch.float64)
         est, pr = gated_estimate(self.j2d, margins[:, cols], p, bits, self.db, self.det, self.sigma, med,
                                  n_mix=N_MIX, tau=TAU, n_yaw=N_YAW, db_camera=self.db_cam[:, cam])
         cj = self.db.joints[pr.index][:, :, self.det]

@@ -16,8 +16,8 @@ camera posebits per (candidate, yaw) hypothesis → 2D-joint fit.
 
 :func:`soft_estimate` is steps 3–4 from given probabilities: ``scripts/eval_posebits.py``
 (through :class:`~.eval_arms.Evaluator`) and :meth:`~.model.PosebitModel.estimate` both run it
-(and :func:`gated_estimate`, its gated twin), so the model file reproduces the evaluated pipeline. :class:`SoftClassifiers` is what a model
-keeps of steps 1–2.
+(and :func:`gated_estimate`, its gated twin), so the model file reproduces the evaluated pipeline.
+:class:`SoftClassifiers` is what a model keeps of steps 1–2.
 """
 
 from __future__ import annotations

@@ -146,7 +146,7 @@ def test_compiled_retract_equals_eager_and_scipy(dtype, tol):
                                rtol=0, atol=tol * 10)
     keep = slow[:, 3:6].double().norm(dim=-1) < 3.1
     torch.testing.assert_close(fast[keep, :6], slow[keep, :6], rtol=0, atol=tol)
-    ref = (Rotation.from_rotvec(dx[:, 3:6].double().numpy()) * Rotation.from_rotvec(x[:, 3:6].double().numpy()))
+    ref = Rotation.from_rotvec(dx[:, 3:6].double().numpy()) * Rotation.from_rotvec(x[:, 3:6].double().numpy())
     got = Rotation.from_rotvec(fast[:, 3:6].double().numpy())
     assert (got.inv() * ref).magnitude().max() < (1e-10 if dtype == torch.float64 else 1e-5)
     assert fast.shape == x.shape and fast.dtype == dtype
@@ -170,7 +170,8 @@ def test_compiled_line_jacobian_equals_eager_and_finite_differences(dtype, tol):
     x = poses(sk, B, dtype)
     bones = torch.randint(sk.n_bones, (B, N), generator=g)
     pts = (0.3 * torch.randn(B, N, 3, generator=g, dtype=torch.float64)).to(dtype)
-    n = torch.nn.functional.normalize(torch.randn(B, N, 3, generator=g, dtype=torch.float64), dim=-1).to(dtype)
+    n = torch.nn.functional.normalize(torch.randn(B, N, 3, generator=g, dtype=torch.float64), dim=-1)
+    n = n.to(dtype)
     valid = torch.rand(B, N, generator=g) > 0.2
     fast = chain.line_jacobian(x, pts, bones, n, valid)
     with _ext.disabled():

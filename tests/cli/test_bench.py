@@ -1,8 +1,7 @@
 """posenet_hybrid/cli/bench.py: one command per scripts/bench_*.py, all writing BENCHMARKS.md."""
 
-import sys
-
 import subprocess
+import sys
 from pathlib import Path
 
 from posenet_hybrid.cli.bench import ROOT, bench_commands
