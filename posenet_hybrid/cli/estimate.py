@@ -29,9 +29,11 @@ def register(subparsers):
                    help="without --joints: fit the detected joints without their labels (the thesis' "
                         "Eq. 6.14, each point against its nearest model joint) instead of joint by joint")
     p.add_argument("--pipeline", choices=("soft", "gated"), default=None,
-                   help="soft: one-bit classifiers, soft prior over the database, camera posebits per "
-                        "yaw (the default of models that have it, what scripts/eval_posebits.py "
-                        "reports); gated: the thesis' SSVM top-N posebytes x K class medoids")
+                   help="soft: one-bit classifiers over HOG + 2D-joint features, camera posebits per "
+                        "yaw, proposals as chosen on validation when the model was made (the soft prior "
+                        "over the database, or the gate: top-N posebytes x K class medoids); the "
+                        "default of models that have it, what scripts/eval_posebits.py reports. "
+                        "gated: the thesis' SSVM top-N posebytes x K class medoids")
     p.add_argument("--out", type=Path, default=Path("runs/estimate"),
                    help="pose.json, pose.bvh, joints.json (and joints2d.json from the detector)")
     add_common(p)
@@ -74,7 +76,9 @@ def run(args) -> int:
         except ShapeError as e:
             raise FormatError(args.joints, str(e)) from None
         extra = {}
-    print(f"posebits of {args.image} ({est.pipeline} pipeline):")
+    kind = (f", {model.soft.proposals} proposals" if est.pipeline == "soft" and model.soft is not None
+            else "")
+    print(f"posebits of {args.image} ({est.pipeline} pipeline{kind}):")
     for p, v in zip(est.posebit_defs or model.posebits, est.posebits[0].tolist(), strict=True):
         print(f"  {'yes' if v else 'no ':4s} {p.question}")
     paths = {**write_estimate(args.out, model, est), **extra}
