@@ -411,15 +411,15 @@ def main(argv=None) -> dict:
     B = j2d.shape[0]
     yb = y_te.double()
     # the default arm: the one-bit classifiers with the proposals chosen on validation (soft.proposals)
-    e_soft = ev.soft(sel10, prob_te[:, sel10], name=ARM_NAMES["soft"])
-    est_soft = ev.last_pose, ev.last_index
-    e_gated = ev.gated_independent(sel10, margins, prob_te, name=ARM_NAMES["gated"])
-    est_gated = ev.last_pose, ev.last_index
-    sel_pose, sel_index = est_soft if soft.proposals == "soft" else est_gated  # the default arm's estimates
+    arms = {}  # proposals -> (errors, (pose, database index)) of the 10 selected
+    arms["soft"] = ev.soft(sel10, prob_te[:, sel10], name=ARM_NAMES["soft"]), (ev.last_pose, ev.last_index)
+    arms["gated"] = (ev.gated_independent(sel10, margins, prob_te, name=ARM_NAMES["gated"]),
+                     (ev.last_pose, ev.last_index))
+    sel_pose, sel_index = arms[soft.proposals][1]  # the default arm's estimates
     err = {
-        "selected10": e_soft if soft.proposals == "soft" else e_gated,
-        "selected10_soft": e_soft,
-        "selected10_gated": e_gated,
+        "selected10": arms[soft.proposals][0],
+        "selected10_soft": arms["soft"][0],
+        "selected10_gated": arms["gated"][0],
         "selected10_thesis": ev.gated(sel_thesis, lab10, sc10, N_MIX,
                                       name="thesis: 10 selected by Eq. 6.7, SSVM, gated K-medoids"),
         "selected10_one_bit": ev.gated_independent(

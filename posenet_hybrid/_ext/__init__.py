@@ -43,7 +43,7 @@ import torch
 
 from ..errors import PosenetWarning
 
-__all__ = ["KERNELS", "Kernel", "load", "load_error", "enabled", "disabled", "cache_dir"]
+__all__ = ["KERNELS", "Kernel", "load", "load_for", "load_error", "enabled", "disabled", "cache_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -243,6 +243,23 @@ def load(name: str):
         if name not in _loaded:
             _loaded[name] = _load_once(name)
     return _loaded[name]
+
+
+def load_for(name: str, *tensors: torch.Tensor | None):
+    """:func:`load` ``name`` if its compiled op may serve these inputs, else ``None`` (eager path).
+
+    Plain CPU tensors only: one on another device, one that requires grad (while grad mode is
+    on) or a ``torch.func`` wrapper sends the caller to the eager torch path, which stays the
+    reference and the differentiable one. ``None`` entries are skipped.
+    """
+    ts = [t for t in tensors if t is not None]
+    if not enabled() or any(t.device.type != "cpu" for t in ts):
+        return None
+    if torch.is_grad_enabled() and any(t.requires_grad for t in ts):
+        return None
+    if any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in ts):
+        return None
+    return load(name)
 
 
 def _load_once(name: str):

@@ -233,21 +233,15 @@ class KinematicChain(nn.Module):
                              "convert one of them (e.g. chain.double() or x.float())")
         return x.reshape(-1, self.pose_dim), tuple(x.shape[:-1])
 
-    def _native_ops(self, x: torch.Tensor):
-        """The compiled FK op namespace if it may serve ``x``, else ``None`` (eager path).
+    def _native_ops(self, *tensors: torch.Tensor):
+        """The compiled kinematics op namespace if it may serve these inputs, else ``None`` (eager).
 
-        Compiled only for plain CPU float tensors that need no gradient: inputs that
-        require grad (or constants that do, e.g. a fitted shape), ``torch.func``
-        transforms and other devices take the eager torch path, which stays the reference.
+        Compiled only for plain CPU tensors that need no gradient (:func:`posenet_hybrid._ext.
+        load_for`, with the chain's own constants, e.g. a fitted shape that requires grad):
+        ``torch.func`` transforms and other devices take the eager torch path, which stays the
+        reference.
         """
-        if x.device.type != "cpu" or not _ext.enabled():
-            return None
-        if torch.is_grad_enabled() and (x.requires_grad or self.rest.requires_grad
-                                        or self.K.requires_grad):
-            return None
-        if torch._C._functorch.is_functorch_wrapped_tensor(x):
-            return None
-        return _ext.load("kinematics")
+        return _ext.load_for("kinematics", *tensors, self.rest, self.K)
 
     def _native_fk(self, ops, x: torch.Tensor, mode: int, bones: bool, want_axes: bool = False):
         """Run the compiled FK (``mode`` 0: joints R, p; 1: bone transforms; 2: particles last)."""
@@ -413,8 +407,13 @@ class KinematicChain(nn.Module):
             )
 
     def _posed_points(self, st: ChainState, points, bone_index) -> torch.Tensor:
+        """Posed ``points`` ``(N, 3)`` or ``(B, N, 3)`` of bones ``bone_index`` ``(N,)`` (shared) or
+        ``(B, N)`` (one set per pose): ``(B, N, 3)``."""
         j = self.bone_joints[bone_index]
         local = points - self.rest[j]
+        if j.dim() == 2:
+            ar = torch.arange(j.shape[0], device=j.device)[:, None]
+            return (st.R[ar, j] @ local[..., None])[..., 0] + st.positions[ar, j]
         return (st.R[:, j] @ local[..., None])[..., 0] + st.positions[:, j]
 
     def transform_points(self, x: torch.Tensor, points: torch.Tensor, bone_index: torch.Tensor
@@ -477,15 +476,12 @@ class KinematicChain(nn.Module):
             raise ShapeError(f"line_jacobian needs x ({B}, {self.pose_dim}), points and n ({B}, {N}, 3), "
                              f"valid ({B}, {N}); got {tuple(x.shape)}, {tuple(points.shape)}, "
                              f"{tuple(n.shape)}, {tuple(valid.shape)}")
-        ops = self._native_ops(x)
-        if ops is not None and not (torch.is_grad_enabled() and (points.requires_grad or n.requires_grad)):
+        ops = self._native_ops(x, points, n)
+        if ops is not None:
             st = self.state(x)
-            j = self.bone_joints[bone_index]  # (B, N)
-            ar = torch.arange(B, device=x.device)[:, None]
-            local = points - self.rest[j]
-            p = (st.R[ar, j] @ local[..., None])[..., 0] + st.positions[ar, j]
-            return ops.line_jacobian(p, n, valid.to(x.dtype), st.positions[:, self.dof_joint], st.axes, j,
-                                     self.ancestor)
+            p = self._posed_points(st, points, bone_index)
+            return ops.line_jacobian(p, n, valid.to(x.dtype), st.positions[:, self.dof_joint], st.axes,
+                                     self.bone_joints[bone_index], self.ancestor)
         Jp = torch.cat([self.pose_jacobian(x[b:b + 1], points[b], bone_index[b]) for b in range(B)])
         return -(so3.hat(n) @ Jp) * valid.to(Jp.dtype)[..., None, None]
 
@@ -521,7 +517,7 @@ class KinematicChain(nn.Module):
             equal to this eager formula.
         """
         same = x.shape == dx.shape and x.dtype == dx.dtype and x.dim() >= 1 and x.shape[-1] >= 6
-        ops = self._native_ops(x) if same and self._native_ops(dx) is not None else None
+        ops = self._native_ops(x, dx) if same else None
         if ops is not None:
             D = x.shape[-1]
             return ops.retract(x.reshape(-1, D), dx.reshape(-1, D)).reshape(x.shape)

@@ -138,12 +138,12 @@ def match_contour_points(model_uv: torch.Tensor, model_normals: torch.Tensor, va
         return torch.zeros(B, C, K, dtype=torch.long), torch.zeros(B, C, K, dtype=torch.bool)
     k = min(int(k), L)
     cos_min = math.cos(normal_angle)
-    ops = _ext.load("contours") if (not mutual and model_uv.device.type == "cpu" and 1 <= k <= 32
-                                    and model_uv.dtype in (torch.float32, torch.float64)) else None
+    inputs = (model_uv.detach(), model_normals.detach(), valid, image_uv.detach(), image_normals.detach(),
+              image_valid)  # no gradient flows through a match
+    ops = (_ext.load_for("contours", *inputs)
+           if not mutual and 1 <= k <= 32 and model_uv.dtype in (torch.float32, torch.float64) else None)
     if ops is not None:
-        index, matched = ops.match(model_uv.detach(), model_normals.detach(), valid, image_uv.detach(),
-                                   image_normals.detach(), image_valid, float(max_distance), cos_min, k)
-        return index, matched
+        return tuple(ops.match(*inputs, float(max_distance), cos_min, k))
     index = torch.zeros(B, C, K, dtype=torch.long, device=model_uv.device)
     matched = torch.zeros(B, C, K, dtype=torch.bool, device=model_uv.device)
     step = max(1, (1 << 22) // max(1, C * K * L))
@@ -299,17 +299,9 @@ class ContourMatcher(nn.Module):
             q.reshape(B, C * K, 2))
 
     def _jacobian(self, x, idx, ok, n_ray, w) -> torch.Tensor:
-        """``−n̂ J_p`` ``(B, C·K, 3, D)`` of the matched slots, 0 elsewhere."""
+        """``−n̂ J_p`` ``(B, C·K, 3, D)`` of the matched slots, 0 elsewhere
+        (:meth:`~posenet_hybrid.body.kinematics.KinematicChain.line_jacobian`)."""
         B, C, K = idx.shape
-        # pose Jacobian of the union of the selected samples, gathered per slot
-        used, inv = torch.unique(torch.where(ok, idx, -1), return_inverse=True)
-        keep = used >= 0
-        U = used[keep]
-        pos = torch.cumsum(keep.long(), 0) - 1
-        D = x.shape[-1]
-        Jp = torch.zeros(B, C * K, 3, D, dtype=x.dtype, device=x.device)
-        if U.numel():
-            JU = self.chain.pose_jacobian(x, self.points[U], self.bone_index[U])  # (B, U, 3, D)
-            slot = pos[inv].view(B, C * K).clamp_min(0)
-            Jp = JU.gather(1, slot[..., None, None].expand(-1, -1, 3, D))
-        return point_to_line_jacobian(n_ray.reshape(B, C * K, 3), Jp) * w.view(B, C * K, 1, 1)
+        slot = torch.where(ok, idx, 0).reshape(B, C * K)  # unmatched slots: any sample, weight 0
+        return self.chain.line_jacobian(x, self.points[slot], self.bone_index[slot],
+                                        n_ray.reshape(B, C * K, 3), w.reshape(B, C * K))

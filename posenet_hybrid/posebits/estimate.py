@@ -153,9 +153,8 @@ def fit_energies(P3: torch.Tensor, yaws: torch.Tensor, image_height: torch.Tenso
         candidate) computes them; the eager torch path, which it is tested equal to, runs
         everywhere else (and when :func:`posenet_hybrid._ext.load` gives ``None``).
     """
-    needs_grad = torch.is_grad_enabled() and (P3.requires_grad or joints2d.requires_grad)
-    ops = (_ext.load("posebit_fit") if P3.device.type == "cpu" and not needs_grad
-           and P3.dtype in (torch.float32, torch.float64) and P3.shape[2] <= 64 else None)
+    ops = (_ext.load_for("posebit_fit", P3, joints2d)
+           if P3.dtype in (torch.float32, torch.float64) and P3.shape[2] <= 64 else None)
     if ops is not None:
         dt = P3.dtype
         E, scale = ops.fit_energy(P3, yaws.to(dt), image_height.to(dt), image_center.to(dt),

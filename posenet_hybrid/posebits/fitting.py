@@ -149,10 +149,10 @@ class SoftFit:
         margins_val: ``(V, M)`` their margins on the validation images.
         platt: ``(M, 2)`` Platt parameters fitted on those.
         selection: the greedy selection by the pipeline's 3D error (``order``: pool indices).
-        sigma: the likelihood's σ chosen on the validation frames; ``sigma_error`` the soft prior's
-            errors (mm) by σ.
+        sigma: the likelihood's σ chosen on the validation frames.
         proposals: ``"soft"`` or ``"gated"``, whichever (with its σ) had the lower validation
-            error; ``proposals_error`` the errors (mm) of both by σ.
+            error; ``proposals_error`` the errors (mm) of both by σ (``sigma_error``: the soft
+            prior's).
         svms: the one-bit SVMs retrained on all training images.
         weights: ``(M, d)`` float64 hyperplanes of ``svms``.
     """
@@ -162,11 +162,15 @@ class SoftFit:
     platt: torch.Tensor
     selection: SelectionResult
     sigma: float
-    sigma_error: dict
     svms: list
     weights: torch.Tensor
-    proposals: str = "soft"
-    proposals_error: dict | None = None
+    proposals: str
+    proposals_error: dict
+
+    @property
+    def sigma_error(self) -> dict:
+        """The soft prior's validation errors (mm) by σ."""
+        return self.proposals_error["soft"]
 
     def classifiers(self, pool: Sequence[Posebit], n: int, joint_weight: float, budget: int = 40,
                     seed: int = 0, proposals: str | None = None):
@@ -231,7 +235,7 @@ def fit_soft_classifiers(F: torch.Tensor, y: torch.Tensor, val: torch.Tensor, fr
     kind, sigma = min(((k, sg) for k in err for sg in sigmas), key=lambda t: err[t[0]][t[1]])
     ev.sigma = sigma
     svms = fit_one_bit_svms(F, y, C, "one-bit SVMs (all training)" if progress else None)
-    return SoftFit(fit_svms, m_val, platt, sel, sigma, err["soft"], svms, one_bit_weights(svms), kind, err)
+    return SoftFit(fit_svms, m_val, platt, sel, sigma, svms, one_bit_weights(svms), kind, err)
 
 
 def build_database(motions, categories, template=None, step: int = 1, min_distance: float = 0.03,

@@ -186,11 +186,8 @@ class PosebitModel:
         """The ``K`` code poses of every class of the soft classifiers' body posebits (the gate of
         ``proposals="gated"``)."""
         if self._one_bit_medoids is None:
-            from .pipeline import split_kinds
-
-            body, _ = split_kinds(self.soft.posebits)
             self._one_bit_medoids = self.database.class_medoids(
-                [self.soft.posebits[i] for i in body], K=self.k_codes, max_points=self.medoid_max_points)
+                self.soft.body_posebits, K=self.k_codes, max_points=self.medoid_max_points)
         return self._one_bit_medoids
 
     # ------------------------------------------------------------------ inference
@@ -302,7 +299,7 @@ class PosebitModel:
         from .pipeline import gated_estimate, soft_estimate, split_kinds
 
         s = self.soft
-        body, cam = split_kinds(s.posebits)
+        _, cam = split_kinds(s.posebits)
         if cam and self._db_cam is None:
             self._db_cam = camera_vectors([s.posebits[i] for i in cam], self.database.joints.double(),
                                           self.database.skeleton).float()
@@ -311,7 +308,7 @@ class PosebitModel:
                                   self.one_bit_medoids, n_mix=self.n_mix, tau=self.tau, n_yaw=self.n_yaw,
                                   db_camera=self._db_cam, labelled=labelled)
         if self._db_bits is None:  # the database's body posebits, once per model
-            self._db_bits = self.database.posebits([s.posebits[i] for i in body])
+            self._db_bits = self.database.posebits(s.body_posebits)
         return soft_estimate(joints2d, prob, s.posebits, self.database, self._det, s.sigma,
                              M=min(s.budget, len(self.database)), n_yaw=self.n_yaw, seed=s.seed,
                              db_bits=self._db_bits, db_camera=self._db_cam, labelled=labelled)
@@ -423,10 +420,7 @@ class PosebitModel:
         soft = _load_soft(path, meta.get("soft"))
         med1 = None
         if soft is not None and soft.proposals == "gated":
-            from .pipeline import split_kinds
-
-            body, _ = split_kinds(soft.posebits)
-            med1 = _load_medoids(path / "medoids_one_bit.pt", [soft.posebits[i] for i in body], len(db))
+            med1 = _load_medoids(path / "medoids_one_bit.pt", soft.body_posebits, len(db))
         try:
             return cls(svm, bits, db, medoids=med, info=meta.get("info"), soft=soft, one_bit_medoids=med1,
                        **kw)

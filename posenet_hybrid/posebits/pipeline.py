@@ -190,6 +190,13 @@ class SoftClassifiers:
             raise ConfigError(f"proposals must be one of {PROPOSALS}, got {self.proposals!r}")
 
     @property
+    def body_posebits(self) -> list[Posebit]:
+        """The body posebits (distance, angle, relative) of :attr:`posebits`, in column order: the
+        ones that gate or weigh the database (step 3)."""
+        body, _ = split_kinds(self.posebits)
+        return [self.posebits[i] for i in body]
+
+    @property
     def feature_dim(self) -> int:
         return int(self.weights.shape[1])
 

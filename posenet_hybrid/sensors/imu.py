@@ -12,16 +12,18 @@ Quaternions are (w, x, y, z); rotations act on column vectors; SI units.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from .. import _ext
 from .._npz import load_npz
 from ..body.kinematics import KinematicChain
 from ..body.skeleton import Skeleton
-from ..errors import ConfigError, FormatError, ShapeError
+from ..errors import ConfigError, FormatError, PosenetWarning, ShapeError
 from ..geometry import quaternion, so3
 from .sync import synchronize  # noqa: F401  (re-exported; §3.3)
 from .vmf import sample_rotation_noise
@@ -635,12 +637,7 @@ def _warn_if_eager_noise_stream() -> None:
     """The compiled vMF sampler and its eager reference draw the same distribution from different
     random streams, so a synthetic sequence's IMU noise depends on which one runs: say so when it
     is the eager one (RESULTS.md's sequences were drawn by the compiled sampler)."""
-    from .. import _ext
-    from ..errors import PosenetWarning
-
     if _ext.load("vmf") is None:
-        import warnings
-
         warnings.warn("simulate_imu: the compiled vMF sampler is not in use "
                       f"({_ext.load_error('vmf') or 'unavailable'}); the IMU noise is drawn by the eager "
                       "sampler, another random stream of the same distribution, so this synthetic "

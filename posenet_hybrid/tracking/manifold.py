@@ -347,19 +347,9 @@ class ManifoldMap(nn.Module):
         self._const("_nat_chain_axes", axes.reshape(-1, 3), dtype, persistent=False)
 
     def _native_ops(self, *tensors: torch.Tensor | None):
-        """The compiled g⁻¹ op namespace if it may serve these inputs, else ``None`` (eager).
-
-        Plain CPU float tensors without autograd or ``torch.func`` wrappers only; the eager
-        torch path stays the reference (and the differentiable one).
-        """
-        ts = [t for t in tensors if t is not None]
-        if not _ext.enabled() or any(t.device.type != "cpu" for t in ts):
-            return None
-        if torch.is_grad_enabled() and any(t.requires_grad for t in ts):
-            return None
-        if any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in ts):
-            return None
-        return _ext.load("manifold")
+        """The compiled g⁻¹ op namespace if it may serve these inputs, else ``None`` (eager;
+        :func:`posenet_hybrid._ext.load_for`)."""
+        return _ext.load_for("manifold", *tensors)
 
     def _const(self, name: str, value64: torch.Tensor, dtype: torch.dtype,
                persistent: bool = True) -> None:
