@@ -170,41 +170,9 @@ void block_transforms(const Tables& T, const double* x, double* Rd, double* Rj, 
 constexpr int64_t kChunk = 8;   // particles per chunk (the lanes of the per-block set-up)
 
 // Sum over samples s < kp (a multiple of 4) of w[s] * frac(map[idx[s]]): the model -> image
-// distances (the code map stores cell id + distance / 2).
-#ifdef __AVX2__
-inline double gather_sum(const float* map, const int32_t* idx, const float* w, int64_t kp) {
-  __m256 acc = _mm256_setzero_ps();
-  int64_t s = 0;
-  for (; s + 8 <= kp; s += 8) {
-    const __m256i id = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx + s));
-    const __m256 cv = _mm256_i32gather_ps(map, id, 4);
-    const __m256 fr = _mm256_sub_ps(cv, _mm256_round_ps(cv, _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC));
-    acc = _mm256_fmadd_ps(_mm256_loadu_ps(w + s), fr, acc);
-  }
-  __m128 acc4 = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
-  if (s < kp) {                                                    // kp % 8 == 4
-    const __m128i id = _mm_loadu_si128(reinterpret_cast<const __m128i*>(idx + s));
-    const __m128 cv = _mm_i32gather_ps(map, id, 4);
-    const __m128 fr = _mm_sub_ps(cv, _mm_round_ps(cv, _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC));
-    acc4 = _mm_fmadd_ps(_mm_loadu_ps(w + s), fr, acc4);
-  }
-  alignas(16) float lanes[4];
-  _mm_store_ps(lanes, acc4);
-  return (static_cast<double>(lanes[0]) + lanes[1]) + (static_cast<double>(lanes[2]) + lanes[3]);
-}
-inline double gather_sum(const double* map, const int32_t* idx, const double* w, int64_t kp) {
-  __m256d acc = _mm256_setzero_pd();
-  for (int64_t s = 0; s < kp; s += 4) {
-    const __m128i id = _mm_loadu_si128(reinterpret_cast<const __m128i*>(idx + s));
-    const __m256d cv = _mm256_i32gather_pd(map, id, 8);
-    const __m256d fr = _mm256_sub_pd(cv, _mm256_round_pd(cv, _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC));
-    acc = _mm256_fmadd_pd(_mm256_loadu_pd(w + s), fr, acc);
-  }
-  alignas(32) double lanes[4];
-  _mm256_store_pd(lanes, acc);
-  return (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
-}
-#else
+// distances (the code map stores cell id + distance / 2). Scalar loads in 4 lanes: on CPUs
+// with the gather-data-sampling microcode (Skylake to Ice Lake) one 8-lane vgatherdps costs
+// about 6x the 8 scalar loads it replaces.
 template <typename scalar_t>
 inline double gather_sum(const scalar_t* map, const int32_t* idx, const scalar_t* w, int64_t kp) {
   scalar_t acc[4] = {0, 0, 0, 0};
@@ -215,13 +183,167 @@ inline double gather_sum(const scalar_t* map, const int32_t* idx, const scalar_t
     }
   return (static_cast<double>(acc[0]) + acc[1]) + (static_cast<double>(acc[2]) + acc[3]);
 }
-#endif
 
 // Nearest integer, ties to even (grid_sample's nearbyint), for x in [0, 2^22): adding and
 // subtracting 1.5 * 2^(mantissa bits) rounds in the default rounding mode (no -ffast-math, so
 // the compiler keeps the pair; it vectorises, unlike a call to nearbyint).
 inline float round_half_even(float x) { return (x + 12582912.0f) - 12582912.0f; }
 inline double round_half_even(double x) { return (x + 6755399441055744.0) - 6755399441055744.0; }
+
+// Linearised projection of one block about its centre ce (3,) for the kChunk particles of a
+// chunk, block transforms g (12, kChunk) ([R | t] rows, particles innermost), camera P (3, 4):
+// coef (8, kChunk), rows a0..a3, b0..b3 with u = a0 x + a1 y + a2 z + a3 for a block offset
+// (x, y, z) (v likewise): u_c + (M0 - u_c M2) d / z_c. Four particles per GCC vector (the same
+// expressions as one double at a time).
+typedef double v4d __attribute__((vector_size(32)));
+
+inline void block_projection(const double* __restrict P, const double* __restrict ce,
+                             const double* __restrict g, double* __restrict coef) {
+  using V = v4d;
+  constexpr int64_t L = kChunk, W = sizeof(V) / sizeof(double);
+  static_assert(L % W == 0, "chunks of whole 4-particle vectors");
+  const double P00 = P[0], P01 = P[1], P02 = P[2], P03 = P[3], P10 = P[4], P11 = P[5],
+               P12 = P[6], P13 = P[7], P20 = P[8], P21 = P[9], P22 = P[10], P23 = P[11];
+  const double ce0 = ce[0], ce1 = ce[1], ce2 = ce[2];
+  auto ld = [&](int e, int64_t p) {
+    V r;
+    std::memcpy(&r, g + e * L + p, sizeof(r));
+    return r;
+  };
+  for (int64_t p = 0; p < L; p += W) {
+    const V r00 = ld(0, p), r01 = ld(1, p), r02 = ld(2, p), t0 = ld(3, p);
+    const V r10 = ld(4, p), r11 = ld(5, p), r12 = ld(6, p), t1 = ld(7, p);
+    const V r20 = ld(8, p), r21 = ld(9, p), r22 = ld(10, p), t2 = ld(11, p);
+    const V X0 = r00 * ce0 + r01 * ce1 + r02 * ce2 + t0;
+    const V X1 = r10 * ce0 + r11 * ce1 + r12 * ce2 + t1;
+    const V X2 = r20 * ce0 + r21 * ce1 + r22 * ce2 + t2;
+    const V M00 = P00 * r00 + P01 * r10 + P02 * r20, M01 = P00 * r01 + P01 * r11 + P02 * r21,
+              M02 = P00 * r02 + P01 * r12 + P02 * r22;
+    const V M10 = P10 * r00 + P11 * r10 + P12 * r20, M11 = P10 * r01 + P11 * r11 + P12 * r21,
+              M12 = P10 * r02 + P11 * r12 + P12 * r22;
+    const V M20 = P20 * r00 + P21 * r10 + P22 * r20, M21 = P20 * r01 + P21 * r11 + P22 * r21,
+              M22 = P20 * r02 + P21 * r12 + P22 * r22;
+    const V h0 = P00 * X0 + P01 * X1 + P02 * X2 + P03;
+    const V h1 = P10 * X0 + P11 * X1 + P12 * X2 + P13;
+    const V h2 = P20 * X0 + P21 * X1 + P22 * X2 + P23;
+    const V zmin = V{} + 0.05;
+    const V ih = 1.0 / (h2 < zmin ? zmin : h2);
+    const V uc = h0 * ih, vc = h1 * ih, ui = uc * ih, vi = vc * ih;
+    const V rows[8] = {M00 * ih - ui * M20, M01 * ih - ui * M21, M02 * ih - ui * M22, uc,
+                         M10 * ih - vi * M20, M11 * ih - vi * M21, M12 * ih - vi * M22, vc};
+    for (int e = 0; e < 8; ++e) std::memcpy(coef + e * L + p, &rows[e], sizeof(V));
+  }
+}
+
+// The samples of one block for the n particles of a chunk, whose linearised projections are
+// coef (8, kChunk) (rows a0..a3, b0..b3: u = a0 x + a1 y + a2 z + a3, v likewise): adds each
+// particle's weighted model -> image distance to m2[p] and splats its first `splat` samples
+// into its occupancy bitmap, bits (words, kChunk), column p. Particle by particle, sample innermost (the
+// float64 reference path, and float32 without AVX2).
+template <typename scalar_t>
+inline void block_samples(const Tables& T, const scalar_t* __restrict map,
+                          const double* __restrict coef, int64_t n,
+                          const scalar_t* __restrict ox, const scalar_t* __restrict ws,
+                          uint64_t* __restrict bits, int32_t* __restrict idx,
+                          double* __restrict m2) {
+  constexpr int64_t L = kChunk;
+  const int64_t kp = T.k, splat = T.splat;
+  const int32_t Wr = static_cast<int32_t>(T.Wr);
+  const scalar_t sx = static_cast<scalar_t>(T.Wr - 1) / 2, sy = static_cast<scalar_t>(T.Hr - 1) / 2;
+  const scalar_t xmax = static_cast<scalar_t>(T.Wr - 1), ymax = static_cast<scalar_t>(T.Hr - 1);
+  const scalar_t* __restrict oy = ox + kp;
+  const scalar_t* __restrict oz = oy + kp;
+  const int32_t* __restrict lut = T.cell_lut;
+  for (int64_t p = 0; p < n; ++p) {
+    const scalar_t a0 = static_cast<scalar_t>(coef[p]), a1 = static_cast<scalar_t>(coef[L + p]),
+                   a2 = static_cast<scalar_t>(coef[2 * L + p]),
+                   a3 = static_cast<scalar_t>(coef[3 * L + p]);
+    const scalar_t b0 = static_cast<scalar_t>(coef[4 * L + p]),
+                   b1 = static_cast<scalar_t>(coef[5 * L + p]),
+                   b2 = static_cast<scalar_t>(coef[6 * L + p]),
+                   b3 = static_cast<scalar_t>(coef[7 * L + p]);
+    for (int64_t s = 0; s < kp; ++s) {
+      const scalar_t u = ox[s] * a0 + oy[s] * a1 + oz[s] * a2 + a3;
+      const scalar_t v = ox[s] * b0 + oy[s] * b1 + oz[s] * b2 + b3;
+      scalar_t X = (u + 1) * sx, Y = (v + 1) * sy;
+      X = X > 0 ? X : 0;
+      X = X < xmax ? X : xmax;
+      Y = Y > 0 ? Y : 0;
+      Y = Y < ymax ? Y : ymax;
+      idx[s] = static_cast<int32_t>(round_half_even(Y)) * Wr +
+               static_cast<int32_t>(round_half_even(X));
+    }
+    m2[p] += gather_sum(map, idx, ws, kp);
+    for (int64_t s = 0; s < splat; ++s) {
+      const int32_t bit = lut[static_cast<int32_t>(map[idx[s]])];
+      bits[(bit >> 6) * kChunk + p] |= uint64_t(1) << (bit & 63);
+    }
+  }
+}
+
+#ifdef __AVX2__
+// float32 with AVX2: the particles of the chunk are the 8 lanes, samples the loop. The same
+// expressions per sample as the scalar path (fused multiply-adds, ties-to-even rounding, the
+// border clamp; a NaN coordinate clamps to 0 as there), so a lookup differs from it only where
+// float32 rounding of a coordinate lands on the other side of a pixel boundary. Lanes p >= n
+// (the last chunk) compute on stale but finite transforms and are never stored.
+template <>
+inline void block_samples<float>(const Tables& T, const float* __restrict map,
+                                 const double* __restrict coef, int64_t n,
+                                 const float* __restrict ox, const float* __restrict ws,
+                                 uint64_t* __restrict bits, int32_t* __restrict idx,
+                                 double* __restrict m2) {
+  static_assert(kChunk == 8, "one AVX2 float lane per particle of a chunk");
+  constexpr int64_t L = kChunk;
+  const int64_t kp = T.k, splat = T.splat;
+  const float* __restrict oy = ox + kp;
+  const float* __restrict oz = oy + kp;
+  auto lanes = [&](int r) {                 // row r of coef as 8 floats
+    const __m128 lo = _mm256_cvtpd_ps(_mm256_loadu_pd(coef + r * L));
+    const __m128 hi = _mm256_cvtpd_ps(_mm256_loadu_pd(coef + r * L + 4));
+    return _mm256_insertf128_ps(_mm256_castps128_ps256(lo), hi, 1);
+  };
+  const __m256 a0 = lanes(0), a1 = lanes(1), a2 = lanes(2), a3 = lanes(3);
+  const __m256 b0 = lanes(4), b1 = lanes(5), b2 = lanes(6), b3 = lanes(7);
+  const __m256 one = _mm256_set1_ps(1.0f), zero = _mm256_setzero_ps();
+  const __m256 sx = _mm256_set1_ps(static_cast<float>(T.Wr - 1) / 2);
+  const __m256 sy = _mm256_set1_ps(static_cast<float>(T.Hr - 1) / 2);
+  const __m256 xmax = _mm256_set1_ps(static_cast<float>(T.Wr - 1));
+  const __m256 ymax = _mm256_set1_ps(static_cast<float>(T.Hr - 1));
+  const __m256i wr = _mm256_set1_epi32(static_cast<int32_t>(T.Wr));
+  constexpr int kRound = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+  constexpr int kTrunc = _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC;
+  __m256 acc = _mm256_setzero_ps();
+  alignas(32) int32_t ids[8];
+  alignas(32) float vals[8];
+  for (int64_t s = 0; s < kp; ++s) {
+    const __m256 x = _mm256_set1_ps(ox[s]), y = _mm256_set1_ps(oy[s]), z = _mm256_set1_ps(oz[s]);
+    // u = ((x a0 + y a1) + z a2) + a3 with the scalar path's contractions
+    const __m256 u = _mm256_add_ps(_mm256_fmadd_ps(z, a2, _mm256_fmadd_ps(y, a1, _mm256_mul_ps(x, a0))), a3);
+    const __m256 v = _mm256_add_ps(_mm256_fmadd_ps(z, b2, _mm256_fmadd_ps(y, b1, _mm256_mul_ps(x, b0))), b3);
+    __m256 X = _mm256_mul_ps(_mm256_add_ps(u, one), sx), Y = _mm256_mul_ps(_mm256_add_ps(v, one), sy);
+    X = _mm256_min_ps(_mm256_max_ps(X, zero), xmax);   // max_ps(NaN, 0) = 0, as X > 0 ? X : 0
+    Y = _mm256_min_ps(_mm256_max_ps(Y, zero), ymax);
+    const __m256i id = _mm256_add_epi32(
+        _mm256_mullo_epi32(_mm256_cvttps_epi32(_mm256_round_ps(Y, kRound)), wr),
+        _mm256_cvttps_epi32(_mm256_round_ps(X, kRound)));
+    _mm256_store_si256(reinterpret_cast<__m256i*>(ids), id);
+    for (int l = 0; l < 8; ++l) vals[l] = map[ids[l]];      // scalar loads, not vgatherdps
+    const __m256 cv = _mm256_load_ps(vals);
+    acc = _mm256_fmadd_ps(_mm256_set1_ps(ws[s]), _mm256_sub_ps(cv, _mm256_round_ps(cv, kTrunc)), acc);
+    if (s < splat) {
+      for (int64_t p = 0; p < n; ++p) {
+        const int32_t bit = T.cell_lut[static_cast<int32_t>(vals[p])];
+        bits[(bit >> 6) * L + p] |= uint64_t(1) << (bit & 63);
+      }
+    }
+  }
+  alignas(32) float sums[8];
+  _mm256_store_ps(sums, acc);
+  for (int64_t p = 0; p < n; ++p) m2[p] += static_cast<double>(sums[p]);
+  (void)idx;
+}
+#endif
 
 // Terms of a chunk of n <= kChunk particles with block transforms Gb (nblk, 12, kChunk),
 // camera by camera and block by block, particles innermost: the samples of one block of similar
@@ -232,116 +354,59 @@ void chunk_terms(const Tables& T, const scalar_t* __restrict code, const double*
                  uint64_t* __restrict bits, uint64_t* __restrict tmp, double* __restrict coef,
                  double* __restrict m2, int32_t* __restrict idx, scalar_t* __restrict m2i_out,
                  scalar_t* __restrict i2m_out) {
-  const int64_t kp = T.k, HW = T.Hr * T.Wr, nblk = T.nblk, C = T.C, splat = T.splat;
+  const int64_t kp = T.k, HW = T.Hr * T.Wr, nblk = T.nblk, C = T.C;
   const int64_t NW = T.NW, nwords = T.Hg * NW, M = T.M;
-  const int32_t Wr = static_cast<int32_t>(T.Wr);
-  const scalar_t sx = static_cast<scalar_t>(T.Wr - 1) / 2, sy = static_cast<scalar_t>(T.Hr - 1) / 2;
-  const scalar_t xmax = static_cast<scalar_t>(T.Wr - 1), ymax = static_cast<scalar_t>(T.Hr - 1);
-  const int32_t* __restrict lut = T.cell_lut;
   constexpr int64_t L = kChunk;
   for (int64_t c = 0; c < C; ++c) {
-    const double* P = T.proj + 12 * c;
-    const double P00 = P[0], P01 = P[1], P02 = P[2], P03 = P[3], P10 = P[4], P11 = P[5],
-                 P12 = P[6], P13 = P[7], P20 = P[8], P21 = P[9], P22 = P[10], P23 = P[11];
     const scalar_t* __restrict map = code + c * HW;
-    std::memset(bits, 0, sizeof(uint64_t) * static_cast<size_t>(n * nwords));
+    std::memset(bits, 0, sizeof(uint64_t) * static_cast<size_t>(L * nwords));
     for (int64_t p = 0; p < n; ++p) m2[p] = 0;
     for (int64_t j = 0; j < nblk; ++j) {
-      const double ce0 = T.block_center[3 * j], ce1 = T.block_center[3 * j + 1],
-                   ce2 = T.block_center[3 * j + 2];
-      const double* __restrict g = Gb + 12 * L * j;
-      // linearised projection of the block about its centre, all particles of the chunk
-      for (int64_t p = 0; p < L; ++p) {
-        const double r00 = g[0 * L + p], r01 = g[1 * L + p], r02 = g[2 * L + p], t0 = g[3 * L + p];
-        const double r10 = g[4 * L + p], r11 = g[5 * L + p], r12 = g[6 * L + p], t1 = g[7 * L + p];
-        const double r20 = g[8 * L + p], r21 = g[9 * L + p], r22 = g[10 * L + p], t2 = g[11 * L + p];
-        const double X0 = r00 * ce0 + r01 * ce1 + r02 * ce2 + t0;
-        const double X1 = r10 * ce0 + r11 * ce1 + r12 * ce2 + t1;
-        const double X2 = r20 * ce0 + r21 * ce1 + r22 * ce2 + t2;
-        const double M00 = P00 * r00 + P01 * r10 + P02 * r20, M01 = P00 * r01 + P01 * r11 + P02 * r21,
-                     M02 = P00 * r02 + P01 * r12 + P02 * r22;
-        const double M10 = P10 * r00 + P11 * r10 + P12 * r20, M11 = P10 * r01 + P11 * r11 + P12 * r21,
-                     M12 = P10 * r02 + P11 * r12 + P12 * r22;
-        const double M20 = P20 * r00 + P21 * r10 + P22 * r20, M21 = P20 * r01 + P21 * r11 + P22 * r21,
-                     M22 = P20 * r02 + P21 * r12 + P22 * r22;
-        const double h0 = P00 * X0 + P01 * X1 + P02 * X2 + P03;
-        const double h1 = P10 * X0 + P11 * X1 + P12 * X2 + P13;
-        const double h2 = P20 * X0 + P21 * X1 + P22 * X2 + P23;
-        const double ih = 1.0 / (h2 < 0.05 ? 0.05 : h2);
-        const double uc = h0 * ih, vc = h1 * ih, ui = uc * ih, vi = vc * ih;
-        coef[0 * L + p] = M00 * ih - ui * M20;
-        coef[1 * L + p] = M01 * ih - ui * M21;
-        coef[2 * L + p] = M02 * ih - ui * M22;
-        coef[3 * L + p] = uc;
-        coef[4 * L + p] = M10 * ih - vi * M20;
-        coef[5 * L + p] = M11 * ih - vi * M21;
-        coef[6 * L + p] = M12 * ih - vi * M22;
-        coef[7 * L + p] = vc;
-      }
+      block_projection(T.proj + 12 * c, T.block_center + 3 * j, Gb + 12 * L * j, coef);
       const scalar_t* __restrict ox = offs + 3 * kp * j;
-      const scalar_t* __restrict oy = ox + kp;
-      const scalar_t* __restrict oz = oy + kp;
       const scalar_t* __restrict ws = wts + kp * j;
-      for (int64_t p = 0; p < n; ++p) {
-        const scalar_t a0 = static_cast<scalar_t>(coef[p]), a1 = static_cast<scalar_t>(coef[L + p]),
-                       a2 = static_cast<scalar_t>(coef[2 * L + p]),
-                       a3 = static_cast<scalar_t>(coef[3 * L + p]);
-        const scalar_t b0 = static_cast<scalar_t>(coef[4 * L + p]),
-                       b1 = static_cast<scalar_t>(coef[5 * L + p]),
-                       b2 = static_cast<scalar_t>(coef[6 * L + p]),
-                       b3 = static_cast<scalar_t>(coef[7 * L + p]);
-        for (int64_t s = 0; s < kp; ++s) {
-          const scalar_t u = ox[s] * a0 + oy[s] * a1 + oz[s] * a2 + a3;
-          const scalar_t v = ox[s] * b0 + oy[s] * b1 + oz[s] * b2 + b3;
-          scalar_t X = (u + 1) * sx, Y = (v + 1) * sy;
-          X = X > 0 ? X : 0;
-          X = X < xmax ? X : xmax;
-          Y = Y > 0 ? Y : 0;
-          Y = Y < ymax ? Y : ymax;
-          idx[s] = static_cast<int32_t>(round_half_even(Y)) * Wr +
-                   static_cast<int32_t>(round_half_even(X));
-        }
-        m2[p] += gather_sum(map, idx, ws, kp);
-        uint64_t* __restrict b = bits + p * nwords;
-        for (int64_t s = 0; s < splat; ++s) {
-          const int32_t bit = lut[static_cast<int32_t>(map[idx[s]])];
-          b[bit >> 6] |= uint64_t(1) << (bit & 63);
+      block_samples(T, map, coef, n, ox, ws, bits, idx, m2);
+    }
+    // image -> model: observed cells covered within l - 1 cells (chessboard), l = 1..levels;
+    // the chunk's particles innermost in every loop (vectorised over them)
+    const int32_t* __restrict oc = T.obs_cells + c * M;
+    const double* __restrict ow = T.obs_w + c * M;
+    double cov[L] = {};
+    for (int64_t l = 0; l < T.levels; ++l) {
+      if (l > 0) {              // dilate by one cell: along the rows, then across them
+        for (int64_t y = 0; y < T.Hg; ++y)
+          for (int64_t col = 0; col < NW; ++col) {
+            const uint64_t* cw = bits + (y * NW + col) * L;
+            uint64_t* tw = tmp + (y * NW + col) * L;
+            for (int64_t p = 0; p < L; ++p) {
+              const uint64_t lo = col > 0 ? cw[p - L] >> 63 : 0;
+              const uint64_t hi = col + 1 < NW ? cw[p + L] << 63 : 0;
+              tw[p] = cw[p] | (cw[p] << 1) | (cw[p] >> 1) | lo | hi;
+            }
+          }
+        for (int64_t w = 0; w < nwords; ++w)
+          for (int64_t p = 0; p < L; ++p)
+            bits[w * L + p] = tmp[w * L + p] | (w >= NW ? tmp[(w - NW) * L + p] : 0) |
+                              (w + NW < nwords ? tmp[(w + NW) * L + p] : 0);
+      }
+      for (int64_t o = 0; o < M; ++o) {
+        const uint64_t* cw = bits + static_cast<int64_t>(oc[o] >> 6) * L;
+        const int sh = oc[o] & 63;
+        const double wo = ow[o];
+        uint64_t wbits;                 // branch-free select: w where the bit is set, +0.0 else
+        std::memcpy(&wbits, &wo, sizeof(wbits));
+        for (int64_t p = 0; p < L; ++p) {
+          const uint64_t sel = wbits & (uint64_t(0) - ((cw[p] >> sh) & 1));
+          double add;
+          std::memcpy(&add, &sel, sizeof(add));
+          cov[p] += add;
         }
       }
     }
-    // image -> model: observed cells covered within l - 1 cells (chessboard), l = 1..levels
-    const int32_t* __restrict oc = T.obs_cells + c * M;
-    const double* __restrict ow = T.obs_w + c * M;
     for (int64_t p = 0; p < n; ++p) {
-      uint64_t* __restrict cur = bits + p * nwords;
-      double cov[4] = {0, 0, 0, 0};
-      for (int64_t l = 0; l < T.levels; ++l) {
-        if (l > 0) {            // dilate by one cell: along the rows, then across them
-          if (NW == 1) {
-            for (int64_t w = 0; w < nwords; ++w) tmp[w] = cur[w] | (cur[w] << 1) | (cur[w] >> 1);
-          } else {
-            for (int64_t y = 0; y < T.Hg; ++y)
-              for (int64_t col = 0; col < NW; ++col) {
-                const int64_t w = y * NW + col;
-                const uint64_t lo = col > 0 ? cur[w - 1] >> 63 : 0;
-                const uint64_t hi = col + 1 < NW ? cur[w + 1] << 63 : 0;
-                tmp[w] = cur[w] | (cur[w] << 1) | (cur[w] >> 1) | lo | hi;
-              }
-          }
-          for (int64_t w = 0; w < nwords; ++w)
-            cur[w] = tmp[w] | (w >= NW ? tmp[w - NW] : 0) | (w + NW < nwords ? tmp[w + NW] : 0);
-        }
-        int64_t o = 0;
-        for (; o + 3 < M; o += 4)
-          for (int q = 0; q < 4; ++q)
-            cov[q] += ow[o + q] * static_cast<double>((cur[oc[o + q] >> 6] >> (oc[o + q] & 63)) & 1);
-        for (; o < M; ++o)
-          cov[0] += ow[o] * static_cast<double>((cur[oc[o] >> 6] >> (oc[o] & 63)) & 1);
-      }
-      const double covered = (cov[0] + cov[1]) + (cov[2] + cov[3]);
       m2i_out[p * C + c] = static_cast<scalar_t>(std::min(1.0, std::max(0.0, 2 * m2[p])));
       i2m_out[p * C + c] = static_cast<scalar_t>(
-          std::min(1.0, std::max(0.0, 1 - covered / static_cast<double>(T.levels))));
+          std::min(1.0, std::max(0.0, 1 - cov[p] / static_cast<double>(T.levels))));
     }
   }
 }
@@ -455,7 +520,7 @@ std::tuple<Tensor, Tensor> silhouette_terms(
       std::vector<double> xd(T.D), Rd(9 * std::max<int64_t>(T.n_dofs, 1)), Rj(9 * T.n_joints),
           pj(3 * T.n_joints), G(12 * T.n_bones), Gp(12 * T.nblk), Gb(chunk * 12 * T.nblk, 0.0),
           coef(8 * chunk), m2(chunk);
-      std::vector<uint64_t> bits(chunk * T.Hg * T.NW), tmp(T.Hg * T.NW);
+      std::vector<uint64_t> bits(chunk * T.Hg * T.NW), tmp(chunk * T.Hg * T.NW);
       std::vector<int32_t> idx(kp);
       for (; ch < n_chunks; ch = state->next.fetch_add(1)) {
         const int64_t p0 = ch * chunk, n = std::min(B, p0 + chunk) - p0;
