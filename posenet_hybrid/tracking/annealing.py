@@ -15,9 +15,11 @@ returns their energies and the full poses they stand for.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from ..errors import ConfigError
@@ -114,23 +116,27 @@ def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid:
     log β with the defaults.
     """
     N = len(energies)
-    E = torch.where(torch.isfinite(energies), energies, torch.full_like(energies, float("inf")))
-    fin = E[torch.isfinite(E)]
-    if fin.numel() == 0:
-        return torch.ones((), dtype=energies.dtype)
-    spread = (fin - fin.min()).clamp_min(0)
-    if not bool((spread > 0).any()):              # all energies equal: nothing to prefer, uniform weights
-        return torch.zeros((), dtype=energies.dtype)
-    scale = spread.mean().clamp_min(torch.finfo(energies.dtype).tiny)
-    dE = (E - fin.min()) / scale                                   # (N,), inf for non-finite
+    out = {"dtype": energies.dtype, "device": energies.device}
+    # NumPy: ~30 operations on (grid, N) arrays, where torch's per-call overhead was 1–2 ms a layer
+    e = energies.detach().cpu().numpy()
+    finite = np.isfinite(e)
+    if not finite.any():
+        return torch.ones((), **out)
+    e_min = e[finite].min()
+    spread = np.maximum(e[finite] - e_min, 0)
+    if not (spread > 0).any():                    # all energies equal: nothing to prefer, uniform weights
+        return torch.zeros((), **out)
+    scale = max(spread.mean(), np.finfo(e.dtype).tiny)
+    dE = np.where(finite, (e - e_min) / scale, np.inf).astype(e.dtype)   # (N,), inf for non-finite
     target = survival * N
     lo, hi = -12.0, 12.0
     for _ in range(iters):
-        logb = torch.linspace(lo, hi, grid, dtype=energies.dtype)
-        w = torch.softmax(-torch.exp(logb)[:, None] * dE[None], dim=1)   # (grid, N)
-        ess = 1.0 / w.square().sum(1)
-        above = ess > target                                       # True for small β
-        k = int(above.sum()) - 1                                   # last grid point above target
+        logb = np.linspace(lo, hi, grid, dtype=e.dtype)
+        a = -np.exp(logb)[:, None] * dE[None]                           # (grid, N), -inf: weight 0
+        w = np.exp(a - a.max(1, keepdims=True))
+        w /= w.sum(1, keepdims=True)
+        ess = 1.0 / np.square(w).sum(1)
+        k = int((ess > target).sum()) - 1                          # last grid point above target
         if k < 0:
             lo, hi = float(logb[0]) - (hi - lo), float(logb[0])
             break
@@ -138,7 +144,7 @@ def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid:
             lo = hi = float(logb[-1])
             break
         lo, hi = float(logb[k]), float(logb[k + 1])
-    return torch.exp(torch.tensor(0.5 * (lo + hi), dtype=energies.dtype)) / scale
+    return torch.tensor(math.exp(0.5 * (lo + hi)) / float(scale), **out)
 
 
 def resample(weights: torch.Tensor, method: str, generator: torch.Generator | None = None
