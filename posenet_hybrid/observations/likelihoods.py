@@ -109,26 +109,19 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
     NC = (Hc + 2) * (Wc + 2)                     # cells per camera, with a border ring
     if C * NC >= 1 << 17:
         raise ShapeError(f"{C * NC} occupancy cells do not fit the map encoding; use a larger cell")
-    canvas = torch.zeros(C, H + 2 * m, W + 2 * m, dtype=torch.bool)   # image pixel (i, j) at
-    canvas[:, m:m + H, m:m + W] = masks                                # canvas (i + m, j + m)
-    # exact EDT; float32 lets it run through OpenCV on the CPU (~100× faster than the torch
-    # algorithm here), and distances saturate at τ anyway
-    dn = distance_transform(canvas, dtype=torch.float32).double().clamp_max(tau) / tau
     local = ((torch.arange(Hr)[:, None] // cell + 1) * (Wc + 2)
              + torch.arange(Wr)[None, :] // cell + 1).double()
-    dist = torch.ones(C, Hr, Wr, dtype=torch.float64)
+    window = torch.zeros(C, Hr, Wr, dtype=torch.bool)          # each camera's mask in its ROI
+    P_all = rig.projection_matrices.detach().cpu().double()
     proj, roi, obs_ids, obs_w = [], [], [], []
     for c, (y_lo, y_hi, x_lo, x_hi) in enumerate(boxes):
         y0 = y_lo - m - (Hr - (y_hi - y_lo + 1 + 2 * m)) // 2     # ROI origin (image pixels)
         x0 = x_lo - m - (Wr - (x_hi - x_lo + 1 + 2 * m)) // 2
-        cy, cx = slice(max(0, y0 + m), min(H + 2 * m, y0 + m + Hr)), \
-            slice(max(0, x0 + m), min(W + 2 * m, x0 + m + Wr))
-        if valid[c]:
-            dist[c, cy.start - y0 - m:cy.stop - y0 - m, cx.start - x0 - m:cx.stop - x0 - m] = \
-                dn[c, cy, cx]
+        cy, cx = slice(max(0, y0), min(H, y0 + Hr)), slice(max(0, x0), min(W, x0 + Wr))
+        window[c, cy.start - y0:cy.stop - y0, cx.start - x0:cx.stop - x0] = masks[c, cy, cx]
         N = torch.tensor([[2 / (Wr - 1), 0, -2 * x0 / (Wr - 1) - 1],
                           [0, 2 / (Hr - 1), -2 * y0 / (Hr - 1) - 1], [0, 0, 1]], dtype=torch.float64)
-        proj.append(N @ rig.projection_matrices[c].detach().cpu().double())
+        proj.append(N @ P_all[c])
         roi.append([x0, y0])
         if n_observed is None:
             ys, xs = torch.nonzero(masks[c], as_tuple=True)
@@ -145,6 +138,12 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
     w = torch.zeros(C, M, dtype=torch.float64)
     for c in range(C):
         obs[c, :len(obs_ids[c])], w[c, :len(obs_ids[c])] = obs_ids[c], obs_w[c]
+    # exact EDT of the ROI windows only (each holds all of its camera's foreground: the same
+    # distances as over the whole image, up to OpenCV's float32 rounding; half the time of
+    # the padded image's); float32 lets it run through OpenCV on the CPU (~100× faster than
+    # the torch algorithm here)
+    dist = distance_transform(window, dtype=torch.float32).double().clamp_max(tau) / tau
+    dist[~valid] = 1.0
     code = local + torch.arange(C, dtype=torch.float64)[:, None, None] * NC + 0.5 * dist
     return {"code": code[:, None], "dist": dist[:, None], "proj": torch.stack(proj),
             "obs": obs.reshape(-1), "obs_w": w, "cam_w": valid.double() / valid.sum(),
