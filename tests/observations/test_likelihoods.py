@@ -170,6 +170,29 @@ def test_model_to_image_term_equals_scipy_reference(walk_seq):
     np.testing.assert_allclose(m2i.double().numpy(), ref, atol=3e-3, rtol=0)
 
 
+def test_distance_maps_equal_scipy_over_the_whole_image(walk_seq):
+    """The ROI distance maps (computed on each camera's window) are the whole image's EDT,
+    also for silhouettes cut by the image border and for an empty camera."""
+    masks = walk_seq.silhouettes[0].clone()
+    C, H, W = masks.shape
+    masks[0] = False
+    masks[0, :30, :20] = True                                       # in the corner
+    masks[1] = torch.roll(masks[1], shifts=(0, W // 2), dims=(0, 1))  # cut by the border
+    masks[2] = False                                                # no foreground
+    cost = SilhouetteCost.from_sequence(walk_seq, 0)
+    cost.set_masks(masks)
+    dist = cost.dist[:, 0].double().numpy()
+    for c in range(C):
+        x0, y0 = (int(v) for v in cost.roi[c])
+        pad = H + W                                                 # the whole plane around it
+        big = np.zeros((H + 2 * pad, W + 2 * pad), bool)
+        big[pad:pad + H, pad:pad + W] = masks[c].numpy()
+        ref = (np.minimum(ndimage.distance_transform_edt(~big), cost.tau) / cost.tau
+               if big.any() else np.ones_like(big, dtype=float))
+        ref = ref[pad + y0:pad + y0 + cost.roi_height, pad + x0:pad + x0 + cost.roi_width]
+        np.testing.assert_allclose(dist[c], ref, atol=1e-6, rtol=0)
+
+
 def test_image_to_model_term_equals_brute_force(walk_seq):
     cost = SilhouetteCost.from_sequence(walk_seq, 0, levels=3)
     x = walk_seq.ground_truth.poses[0:1].float() + 0.06 * torch.randn(

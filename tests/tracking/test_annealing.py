@@ -32,6 +32,27 @@ def test_adaptive_beta_hits_the_survival_rate():
     assert abs(effective_sample_size(normalized_weights(E, beta)) / 500 - 0.3) < 0.01
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_adaptive_beta_equals_the_root_of_the_ess_equation(dtype):
+    """β against scipy's root of ESS(β) = survival · N (brentq on log β, float64), with
+    non-finite energies (weight 0) among them."""
+    for seed in range(5):
+        gen = torch.Generator().manual_seed(10 + seed)
+        E = (torch.rand(200, generator=gen, dtype=torch.float64) ** 2 * 7).to(dtype)
+        E[:7] = float("inf")
+        e = E.double().numpy()
+        fin = np.isfinite(e)
+
+        def ess_gap(log_beta):
+            logw = -np.exp(log_beta) * (e[fin] - e[fin].min())
+            w = np.exp(logw - logw.max())
+            w /= w.sum()
+            return 1.0 / np.square(w).sum() - 0.3 * len(e)
+
+        root = np.exp(optimize.brentq(ess_gap, -30.0, 30.0, xtol=1e-12))
+        assert abs(float(adaptive_beta(E, 0.3)) / root - 1) < 1e-3
+
+
 def test_multinomial_resampling_follows_the_weights():
     gen = torch.Generator().manual_seed(1)
     w = torch.tensor([0.5, 0.3, 0.15, 0.05], dtype=torch.float64)
