@@ -41,13 +41,14 @@ def test_adaptive_beta_equals_the_root_of_the_ess_equation(dtype):
         E = (torch.rand(200, generator=gen, dtype=torch.float64) ** 2 * 7).to(dtype)
         E[:7] = float("inf")
         e = E.double().numpy()
-        fin = np.isfinite(e)
+        spread = e[np.isfinite(e)] - e[np.isfinite(e)].min()       # non-finite: weight 0
+        n = len(e)
 
-        def ess_gap(log_beta):
-            logw = -np.exp(log_beta) * (e[fin] - e[fin].min())
+        def ess_gap(log_beta, spread=spread, n=n):
+            logw = -np.exp(log_beta) * spread
             w = np.exp(logw - logw.max())
             w /= w.sum()
-            return 1.0 / np.square(w).sum() - 0.3 * len(e)
+            return 1.0 / np.square(w).sum() - 0.3 * n
 
         root = np.exp(optimize.brentq(ess_gap, -30.0, 30.0, xtol=1e-12))
         assert abs(float(adaptive_beta(E, 0.3)) / root - 1) < 1e-3
