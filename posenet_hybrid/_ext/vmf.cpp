@@ -30,6 +30,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <type_traits>
 #if defined(__AVX2__)
 #include <immintrin.h>
 #endif
@@ -77,8 +78,9 @@ struct BlockRng {
 };
 
 // m ≤ kBlock samples about e1, components in r0..r3 (r[k][j] for sample j)
-void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, double* r1,
-                double* r2, double* r3) {
+inline __attribute__((always_inline)) void draw_block_body(const Wood& wd, uint64_t seed,
+                                                           int64_t blk, int m, double* r0,
+                                                           double* r1, double* r2, double* r3) {
   alignas(64) int32_t w[3 * kMaxCand + 8];
   alignas(64) double cand[kMaxCand];
   alignas(64) int32_t acc[kMaxCand];
@@ -170,6 +172,25 @@ void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, d
 
 // rows r[0..3][j] → interleaved (w, x, y, z) per sample; returns how many samples it wrote
 // (a multiple of 4; the caller writes the rest). 4×4 transposes in AVX registers.
+// One block of m <= kBlock samples (rows r0..r3 of the unit vectors, (p, m)). Two builds of the
+// same loops: draw_block as the kernel's flags vectorise it (256-bit), draw_block_wide with
+// 512-bit vectors where the CPU has AVX-512 (libmvec's 8-lane sin/exp). The two agree to a
+// float64 ulp on a few samples in 10^4 (libmvec's 4- and 8-lane functions round differently),
+// so float32 results are the same; float64 samples keep the 256-bit build, whose stream made
+// the benchmark data (sensors.imu.simulate_imu draws its noise in float64).
+void draw_block(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, double* r1,
+                double* r2, double* r3) {
+  draw_block_body(wd, seed, blk, m, r0, r1, r2, r3);
+}
+
+#if defined(__AVX512F__)
+__attribute__((target("prefer-vector-width=512")))
+#endif
+void draw_block_wide(const Wood& wd, uint64_t seed, int64_t blk, int m, double* r0, double* r1,
+                     double* r2, double* r3) {
+  draw_block_body(wd, seed, blk, m, r0, r1, r2, r3);
+}
+
 inline int interleave4(const double (*r)[kBlock], int m, double* out) {
   int j = 0;
 #if defined(__AVX2__)
@@ -226,7 +247,8 @@ at::Tensor sample(int64_t n, int64_t p, double two_b, double b, double neg_kappa
       alignas(64) double r[4][kBlock];
       for (int64_t k = k0_; k < k1_; ++k) {
         const int m = int(std::min<int64_t>(kBlock, n - k * kBlock));
-        draw_block(wood, uint64_t(seed), k, m, r[0], r[1], r[2], r[3]);
+        (std::is_same<scalar_t, float>::value ? draw_block_wide : draw_block)(
+            wood, uint64_t(seed), k, m, r[0], r[1], r[2], r[3]);
         scalar_t* ob = o + k * kBlock * p;
         if (identity) {
           int j = 0;
@@ -266,7 +288,8 @@ at::Tensor perturb(const at::Tensor& q, double two_b, double b, double neg_kappa
       alignas(64) double r[4][kBlock];
       for (int64_t k = k0_; k < k1_; ++k) {
        const int m = int(std::min<int64_t>(kBlock, n - k * kBlock));
-       draw_block(wood, uint64_t(seed), k, m, r[0], r[1], r[2], r[3]);
+       (std::is_same<scalar_t, float>::value ? draw_block_wide : draw_block)(
+           wood, uint64_t(seed), k, m, r[0], r[1], r[2], r[3]);
        for (int j = 0; j < m; ++j) {
         const int64_t i = k * kBlock + j;
         // noise in the sample dtype, w >= 0 (sample_rotation_noise), then q ∘ q_w (Hamilton)
