@@ -11,7 +11,8 @@
 //   image -> model coverage of the observed cells by the splatted samples, dilated over
 //   `levels` chessboard rings.
 // Geometry runs in double whatever the input dtype; the map values are read in the input's
-// dtype (float32 or float64), as the eager path reads them.
+// dtype (float32 or float64), as the eager path reads them. With AVX2, float32 samples run the
+// 8 particles of a chunk as vector lanes (block_samples<float>); lookups are scalar loads.
 //
 // Registered as torch.ops.posenet_hybrid_silhouette_cost.silhouette_terms (CPU). Built on
 // first use by posenet_hybrid._ext.load("silhouette_cost").
@@ -276,7 +277,7 @@ inline void block_samples(const Tables& T, const scalar_t* __restrict map,
     m2[p] += gather_sum(map, idx, ws, kp);
     for (int64_t s = 0; s < splat; ++s) {
       const int32_t bit = lut[static_cast<int32_t>(map[idx[s]])];
-      bits[(bit >> 6) * kChunk + p] |= uint64_t(1) << (bit & 63);
+      bits[(bit >> 6) * L + p] |= uint64_t(1) << (bit & 63);
     }
   }
 }
@@ -291,7 +292,7 @@ template <>
 inline void block_samples<float>(const Tables& T, const float* __restrict map,
                                  const double* __restrict coef, int64_t n,
                                  const float* __restrict ox, const float* __restrict ws,
-                                 uint64_t* __restrict bits, int32_t* __restrict idx,
+                                 uint64_t* __restrict bits, int32_t* /* idx: unused */,
                                  double* __restrict m2) {
   static_assert(kChunk == 8, "one AVX2 float lane per particle of a chunk");
   constexpr int64_t L = kChunk;
@@ -341,7 +342,6 @@ inline void block_samples<float>(const Tables& T, const float* __restrict map,
   alignas(32) float sums[8];
   _mm256_store_ps(sums, acc);
   for (int64_t p = 0; p < n; ++p) m2[p] += static_cast<double>(sums[p]);
-  (void)idx;
 }
 #endif
 

@@ -141,9 +141,8 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
     # exact EDT of the ROI windows only (each holds all of its camera's foreground: the same
     # distances as over the whole image, up to OpenCV's float32 rounding; half the time of
     # the padded image's); float32 lets it run through OpenCV on the CPU (~100× faster than
-    # the torch algorithm here)
+    # the torch algorithm here); a camera without foreground gets Hr + Wr > τ, i.e. 1 everywhere
     dist = distance_transform(window, dtype=torch.float32).double().clamp_max(tau) / tau
-    dist[~valid] = 1.0
     code = local + torch.arange(C, dtype=torch.float64)[:, None, None] * NC + 0.5 * dist
     return {"code": code[:, None], "dist": dist[:, None], "proj": torch.stack(proj),
             "obs": obs.reshape(-1), "obs_w": w, "cam_w": valid.double() / valid.sum(),

@@ -26,7 +26,7 @@ from ..body.skeleton import Skeleton
 from ..errors import ConfigError, FormatError, PosenetWarning, ShapeError
 from ..geometry import quaternion, so3
 from .sync import synchronize  # noqa: F401  (re-exported; §3.3)
-from .vmf import sample_rotation_noise
+from .vmf import _native_sampler, sample_rotation_noise
 
 GRAVITY = 9.81
 """Magnitude of gravity in m/s²; gravity is ``g = (0, 0, −GRAVITY)`` in ``F^T`` (z up)."""
@@ -637,7 +637,7 @@ def _warn_if_eager_noise_stream() -> None:
     """The compiled vMF sampler and its eager reference draw the same distribution from different
     random streams, so a synthetic sequence's IMU noise depends on which one runs: say so when it
     is the eager one (RESULTS.md's sequences were drawn by the compiled sampler)."""
-    if _ext.load("vmf") is None:
+    if _native_sampler(None) is None:       # the sampler's own test (CPU noise)
         warnings.warn("simulate_imu: the compiled vMF sampler is not in use "
                       f"({_ext.load_error('vmf') or 'unavailable'}); the IMU noise is drawn by the eager "
                       "sampler, another random stream of the same distribution, so this synthetic "
