@@ -14,9 +14,23 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    tracker (Eq. 4.11) refines that frame's fit with this one sensor at the candidate offset,
    and the hybrid energies (video + λ sensor) of the refined poses are summed over the frames.
    The largest cluster is kept unless another candidate's energy is lower by more than
-   ``offset_check_margin`` (relative). A wrong offset either leaves the sensor term unmet or pulls
-   the limb out of the silhouettes; a cluster of frames that agree on a wrong fit (the same
-   limb twisted the same way) is caught here, where a vote would keep it.
+   ``offset_check_margin`` (relative). A wrong offset either leaves the sensor term unmet or
+   pulls the limb out of the silhouettes; a cluster of frames that agree on a wrong fit (the
+   same limb twisted the same way) is caught here, where a vote would keep it;
+4. a **limb sensor** (hands, shins: the nearest ball joint above its bone, shoulder or hip,
+   carries no other sensor; :func:`limb_branch`) has its clusters scored instead by
+   :class:`LimbOffsetScore`, with the same rule: given an offset, the sensor fixes its bone in
+   every fitted frame, the limb is free only in the joints between the ball joint and the
+   bone (elbow and wrist; knee), few enough to sweep, and the best silhouette cost over them is
+   summed over the frames. The check of step 3 starts from each frame's fitted limb and stays
+   near it; this one places the limb anew in every frame. On the five indoor v2 sequences it
+   keeps every choice of step 3 that was right and turns basketball_1's right hand from 102°
+   to 23° off (the one frame that had it right among four that agreed on wrong ones);
+5. optionally (``offset_limb_candidates`` > 0) offsets drawn uniformly on SO(3) are scored
+   too (:func:`search_limb_offset`) and replace the clusters' choice when they score lower by
+   more than ``offset_check_margin``. Off by default: measured on the same sequences it fixed
+   basketball_1 (lht 20 → 12°) but took a wrong hand on walking_1 (11 → 34°), where the arms
+   stay close to the body and the silhouettes cannot tell offsets apart.
 
 Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 """
@@ -24,18 +38,25 @@ Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
+from dataclasses import dataclass
 
 import torch
 
 from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
+from ..geometry import quaternion, so3
+from ..observations.likelihoods import SilhouetteCost
 from ..sensors.imu import consensus_offsets, estimate_offsets
+from . import ik
 from .bodyfit import FitSettings, fit_body
 from .local import LHTConfig, LocalHybridTracker
+from .manifold import _is_ball_joint
 from .search import SearchSettings, locate_person, search_start_pose
 
-__all__ = ["offset_candidates", "offsets_over_frames"]
+__all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_candidates",
+           "offsets_over_frames", "search_limb_offset"]
 
 
 def offset_candidates(estimates: torch.Tensor, inlier_deg: float, max_candidates: int = 4
@@ -82,14 +103,17 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         seq: a :class:`~posenet_hybrid.data.types.Sequence` with its (fitted) body, IMUs and rig.
         x0: ``(D,)`` float64 fitted pose of frame 0.
         settings: ``offset_frames``, ``offset_window``, ``offset_inlier_deg``,
-            ``start_refinement`` and the search settings (:class:`~.search.SearchSettings`).
+            ``offset_limb_candidates``, ``start_refinement`` and the search settings
+            (:class:`~.search.SearchSettings`).
         fit: the pose fit's settings.
 
     Returns:
         ``(R_BS (S, 3, 3) float64, x0 (D,), info)``: the offsets (a NaN block for a sensor
         without any sample in those frames), the refined frame-0 pose, and ``{"frames",
         "candidates" (per sensor: the member frames and the energy of each cluster),
-        "chosen" (per sensor: the index of the winning cluster), "seconds"}``.
+        "chosen" (per sensor: the index of the winning cluster, or ``"limb_search"``),
+        "limb_search" (per limb sensor, with ``offset_limb_candidates``: the score of step 5's
+        offset), "seconds"}``.
     """
     cfg = settings or SearchSettings()
     t0 = time.perf_counter()
@@ -123,22 +147,43 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         used.append(k)
         x_prev = x
     R_BS = torch.full((S, 3, 3), float("nan"), dtype=torch.float64)
-    info = {"frames": used, "candidates": {}, "chosen": {}}
+    info = {"frames": used, "candidates": {}, "chosen": {}, "limb_search": {}}
     if not ests:
         return R_BS, x0, {**info, "seconds": time.perf_counter() - t0}
     cands = offset_candidates(torch.stack(ests), cfg.offset_inlier_deg)
     lht = LocalHybridTracker(body, seq.cameras, seq.rig, LHTConfig())
     names = seq.rig.names("tracking")
+    bone_list = bones.tolist()
+    gen = torch.Generator().manual_seed(cfg.seed)
     for s, found in enumerate(cands):
         if not found:
             continue
-        energies = [_video_check(lht, seq, s, R, poses, used) if len(found) > 1 else float("nan")
-                    for R, _ in found]
+        branch = limb_branch(seq.skeleton, bone_list[s], bone_list)
+        have = [i for i, k in enumerate(used) if bool(torch.isfinite(seq.observation(k).imu_quats[s]).all())]
+        score = None
+        if branch is not None and have and (len(found) > 1 or cfg.offset_limb_candidates):
+            q = torch.stack([seq.observation(used[i]).imu_quats[s] for i in have]).double()
+            score = LimbOffsetScore(body, seq.cameras, [seq.silhouettes[used[i]] for i in have],
+                                    [poses[i] for i in have], quaternion.to_matrix(q), branch,
+                                    samples=cfg.samples, seed=cfg.seed)
+        if len(found) == 1:
+            energies = [float("nan")]
+        elif score is not None:   # a limb sensor: step 4 of the module docstring
+            energies = [score.fine(R) for R, _ in found]
+        else:
+            energies = [_video_check(lht, seq, s, R, poses, used) for R, _ in found]
         best = _choose(energies, cfg.offset_check_margin)
         R_BS[s] = found[best][0]
         info["candidates"][names[s]] = [{"frames": [used[i] for i in m], "energy": e}
                                        for (_, m), e in zip(found, energies, strict=True)]
         info["chosen"][names[s]] = best
+        if score is not None and cfg.offset_limb_candidates:   # offsets on SO(3) too (step 5)
+            R, e = search_limb_offset(score, _rotation_grid(cfg.offset_limb_candidates, gen), seed=cfg.seed,
+                                      prefer=R_BS[s], margin=cfg.offset_check_margin)
+            info["limb_search"][names[s]] = e
+            if not torch.equal(R, R_BS[s]):
+                R_BS[s] = R
+                info["chosen"][names[s]] = "limb_search"
     if cfg.start_refinement and bool(torch.isfinite(R_BS).all()):
         with_offsets = dataclasses.replace(seq, sensor_offsets=R_BS, start_pose=x0)
         lht.reset(with_offsets, x0[None])
@@ -179,3 +224,191 @@ def _video_check(lht: LocalHybridTracker, seq, s: int, R: torch.Tensor, poses, f
         _, E, *_ = lht.track_frame(x[None], obs.masks, q)
         total += float(E[0])
     return total
+
+
+@dataclass(frozen=True)
+class LimbBranch:
+    """The limb that one sensor's bone closes (step 3 of the module docstring).
+
+    Attributes:
+        bone: the sensor's bone.
+        ball_dofs: pose-vector indices of the nearest ball joint above the bone (the shoulder
+            of a hand sensor, the hip of a shin sensor).
+        below: pose-vector indices of the DoFs between that joint and the bone (elbow and
+            wrist; knee), which the sensor's orientation leaves free.
+        ball_bone: the bone that starts at the ball joint (upper arm; thigh).
+    """
+
+    bone: int
+    ball_dofs: tuple[int, ...]
+    below: tuple[int, ...]
+    ball_bone: int
+
+
+def limb_branch(skeleton, bone: int, other_bones=()) -> LimbBranch | None:
+    """The :class:`LimbBranch` of a sensor on ``bone``, or None when the nearest ball joint above it
+    is the root's, or also moves the bone of another sensor (``other_bones``: e.g. the spine below a
+    neck sensor carries the hands)."""
+    path = skeleton.ancestors(skeleton.bone_joints[bone])
+    dofs_of: list[list[int]] = [[] for _ in range(skeleton.n_joints)]
+    for i, d in enumerate(skeleton.dofs):
+        dofs_of[d.joint].append(i)
+    ball = next((j for j in reversed(path) if j != 0 and _is_ball_joint(skeleton, dofs_of[j])), None)
+    if ball is None:
+        return None
+    if any(ball in skeleton.ancestors(skeleton.bone_joints[b]) for b in other_bones if b != bone):
+        return None
+    below = tuple(6 + i for j in path[path.index(ball) + 1:] for i in dofs_of[j])
+    ball_bone = next(b for b in range(skeleton.n_bones) if skeleton.bone_joints[b] == ball)
+    return LimbBranch(bone, tuple(6 + i for i in dofs_of[ball]), below, ball_bone)
+
+
+def limb_poses(chain, branch: LimbBranch, x: torch.Tensor, R_TB: torch.Tensor,
+               below: torch.Tensor) -> torch.Tensor:
+    """Poses whose sensor bone has the orientation ``R_TB``: the limb's ball joint solved (Eq. 5.13–5.14).
+
+    The bone's rotation is ``R_ball_parent · R_ball(θ) · Π_below``; with ``θ = 0`` the posed chain
+    gives ``R_ball_parent`` (the ball bone's rotation) and ``R_ball_parent Π_below`` (the sensor
+    bone's), so ``R_ball = R_parᵀ R_TB (R_par Π_below)ᵀ R_par``, split into the joint's three angles
+    by :func:`~posenet_hybrid.tracking.ik.solve_ball_joint` (the solution inside the joint limits).
+
+    Args:
+        chain: the body's :class:`~posenet_hybrid.body.kinematics.KinematicChain` (float64).
+        branch: :func:`limb_branch` of the sensor.
+        x: ``(D,)`` the pose of the rest of the body.
+        R_TB: ``(N, 3, 3)`` target world rotations of the sensor's bone.
+        below: ``(G, len(branch.below))`` values (radians) of the DoFs between the joint and the bone.
+
+    Returns:
+        ``(N, G, D)`` float64 poses.
+    """
+    skel = chain.skeleton
+    G = below.shape[0]
+    xp = x.to(torch.float64).expand(G, -1).clone()
+    xp[:, list(branch.below)] = below.to(xp)
+    xp[:, list(branch.ball_dofs)] = 0.0
+    R = chain.bone_rotations(xp)                                             # (G, n_bones, 3, 3)
+    Rpar, Rb = R[:, branch.ball_bone], R[:, branch.bone]
+    R_ball = (Rpar.transpose(-1, -2)[None] @ R_TB.to(xp)[:, None] @ Rb.transpose(-1, -2)[None]
+              @ Rpar[None])                                                  # (N, G, 3, 3)
+    d = [i - 6 for i in branch.ball_dofs]
+    lo, hi = skel.limits(torch.float64)
+    sols, _ = ik.solve_ball_joint(R_ball, skel.axes(torch.float64)[d])
+    theta = ik.select(sols, None, lo[list(branch.ball_dofs)], hi[list(branch.ball_dofs)])
+    out = xp.expand(R_TB.shape[0], G, -1).clone()
+    out[..., list(branch.ball_dofs)] = theta
+    return out
+
+
+def _rotation_grid(n: int, generator: torch.Generator) -> torch.Tensor:
+    """``(n, 3, 3)`` rotations drawn uniformly on SO(3) (normalised Gaussian quaternions)."""
+    q = torch.randn(n, 4, generator=generator, dtype=torch.float64)
+    return quaternion.to_matrix(q / q.norm(dim=-1, keepdim=True))
+
+
+class LimbOffsetScore:
+    """How well one limb sensor's candidate offsets explain the silhouettes of the fitted frames.
+
+    For an offset ``R_BS`` the sensor fixes its bone at ``R_TB = R_TS R_BSᵀ`` (Eq. 5.11) in every
+    frame; the limb is then free only in the DoFs between its ball joint and the bone (elbow and
+    wrist; knee), swept on a grid of ``levels`` values per DoF over their limits
+    (:func:`limb_poses`). The score is the sum over the frames of the lowest silhouette cost
+    (:class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost`) over that grid, the rest of
+    each frame's fitted pose kept: a wrong offset puts the limb where some frame's silhouettes
+    contradict it, whichever way the elbow bends.
+
+    Args:
+        body, cameras: the body and calibration.
+        masks: per frame ``(C, H, W)`` silhouettes.
+        poses: per frame ``(D,)`` fitted poses.
+        R_TS: ``(K, 3, 3)`` the sensor's measured orientations in those frames.
+        branch: :func:`limb_branch` of the sensor.
+        samples: surface samples per camera of the cost.
+        levels: grid values per free DoF.
+        chunk: poses per cost call.
+    """
+
+    def __init__(self, body, cameras, masks: list, poses: list, R_TS: torch.Tensor, branch: LimbBranch,
+                 samples: int = 500, levels: int = 5, seed: int = 0, chunk: int = 8192):
+        self.skel, self.chain, self.branch, self.chunk = body.skeleton, body.chain.double(), branch, chunk
+        self.poses, self.R_TS = poses, torch.as_tensor(R_TS, dtype=torch.float64)
+        lo, hi = self.skel.limits(torch.float64)
+        b = list(branch.below)
+        self.lo, self.hi = lo[b], hi[b]
+        self.step = (self.hi - self.lo) / (levels - 1)
+        f64 = torch.float64
+        self.grid = torch.cartesian_prod(*[torch.linspace(float(lo[d]), float(hi[d]), levels, dtype=f64)
+                                           for d in b]).reshape(-1, len(b))
+        self.stencil = torch.cartesian_prod(*[torch.tensor([-1.0, 0.0, 1.0], dtype=f64)] * len(b)
+                                            ).reshape(-1, len(b))
+        self.costs = [SilhouetteCost(body, cameras, m, n_samples=samples, seed=seed) for m in masks]
+
+    def _energies(self, cost, P: torch.Tensor) -> torch.Tensor:
+        flat = self.skel.clamp_to_limits(P.reshape(-1, P.shape[-1])).float()
+        e = torch.cat([cost(flat[i:i + self.chunk]) for i in range(0, len(flat), self.chunk)]).double()
+        return torch.where(torch.isfinite(e), e, torch.ones_like(e)).reshape(P.shape[:-1])
+
+    def coarse(self, R_BS: torch.Tensor) -> torch.Tensor:
+        """``(M,)`` scores of ``R_BS (M, 3, 3)`` on the grid."""
+        total = torch.zeros(len(R_BS), dtype=torch.float64)
+        for cost, x, Rts in zip(self.costs, self.poses, self.R_TS, strict=True):
+            P = limb_poses(self.chain, self.branch, x, Rts[None] @ R_BS.transpose(-1, -2), self.grid)
+            total += self._energies(cost, P).amin(-1)
+        return total
+
+    def fine(self, R_BS: torch.Tensor) -> float:
+        """The score of one offset ``(3, 3)`` with the free DoFs refined off the grid: per frame the
+        grid's best, then two rounds of a 3ⁿ stencil of half and a quarter grid step (so that an
+        offset is not judged by how near its limb's angles happen to lie to the grid)."""
+        total = 0.0
+        for cost, x, Rts in zip(self.costs, self.poses, self.R_TS, strict=True):
+            R_TB = (Rts @ R_BS.to(torch.float64).T)[None]
+            vals, best_e, best = self.grid, float("inf"), None
+            for r in range(3):
+                if r:
+                    vals = best + self.stencil * self.step / 2 ** r
+                    vals = torch.maximum(torch.minimum(vals, self.hi), self.lo)
+                e = self._energies(cost, limb_poses(self.chain, self.branch, x, R_TB, vals))[0]
+                i = int(e.argmin())
+                if float(e[i]) < best_e:
+                    best_e, best = float(e[i]), vals[i]
+            total += best_e
+        return total
+
+
+def search_limb_offset(score: LimbOffsetScore, candidates: torch.Tensor, refine: int = 2, per_round: int = 16,
+                       spread_deg: float = 12.0, finalists: int = 8, seed: int = 0,
+                       prefer: torch.Tensor | None = None, margin: float = 0.1
+                       ) -> tuple[torch.Tensor, float]:
+    """The offset of one limb sensor that best explains the silhouettes of all fitted frames.
+
+    Args:
+        score: the sensor's :class:`LimbOffsetScore`.
+        candidates: ``(M, 3, 3)`` offsets scored first (e.g. uniform on SO(3)).
+        refine: rounds of local refinement: around the best 4 candidates, ``per_round``
+            rotations each, drawn with ``spread_deg`` (halved each round).
+        finalists: the best this many are scored again by :meth:`LimbOffsetScore.fine`.
+        prefer: an offset to keep unless the best finalist's refined score is lower than its own
+            by more than the relative ``margin``.
+
+    Returns:
+        ``(R_BS (3, 3), score)``: the chosen offset and its refined score.
+    """
+    gen = torch.Generator().manual_seed(int(seed))
+    R_all = candidates.to(torch.float64)
+    s_all = score.coarse(R_all)
+    spread = math.radians(spread_deg)
+    for _ in range(refine):
+        top = R_all[torch.argsort(s_all)[:4]]
+        w = torch.randn(len(top), per_round, 3, generator=gen, dtype=torch.float64) * spread
+        R_new = (top[:, None] @ so3.exp(w)).reshape(-1, 3, 3)
+        R_all, s_all = torch.cat([R_all, R_new]), torch.cat([s_all, score.coarse(R_new)])
+        spread /= 2
+    best = R_all[torch.argsort(s_all)[:finalists]]
+    fine = [score.fine(R) for R in best]
+    k = min(range(len(fine)), key=fine.__getitem__)
+    if prefer is not None:
+        f_pref = score.fine(prefer)
+        if f_pref <= (1.0 + margin) * fine[k]:
+            return prefer.to(torch.float64), f_pref
+    return best[k], fine[k]

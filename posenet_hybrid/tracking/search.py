@@ -65,16 +65,24 @@ class SearchSettings:
     limb_spread: float = 0.35         # rad, std of the limb angles drawn around the neutral pose
     root_spread: float = 0.05         # m
     samples: int = 500                # surface samples per camera of the silhouette cost
+    # grid hypotheses per limb swept before its partition (sweep_limb; 0: no sweep). Off by default:
+    # on the indoor v2 frames it lowered the silhouette cost by a third (15 of 15 frames) but not
+    # the arm error (260 -> 276 mm mean; arms put over the torso); RESULTS.md, benchmark v2, session 8
+    sweep_budget: int = 0
     seed: int = 0
     offset_frames: int = 6            # frames (frame 0 included) whose fitted poses give the offsets
     offset_window: int = 50           # ... spread over the first this many frames
     offset_inlier_deg: float = 25.0   # estimates of one sensor that agree (consensus_offsets)
     offset_check_margin: float = 0.1  # relative energy by which another candidate must beat the largest
+    offset_limb_candidates: int = 0   # limb sensors: offsets on SO(3) scored too (offsets.py step 5; 0: off)
     start_refinement: int = 3         # hybrid LM passes on frame 0 with the agreed offsets
 
     def __post_init__(self):
         if not 0 <= self.offset_check_margin < 1:
             raise ConfigError(f"offset_check_margin must be in [0, 1), got {self.offset_check_margin}")
+        if self.sweep_budget < 0 or self.offset_limb_candidates < 0:
+            raise ConfigError(f"sweep_budget and offset_limb_candidates must be >= 0, got "
+                              f"{self.sweep_budget}, {self.offset_limb_candidates}")
         if self.offset_frames < 1 or self.offset_window < 1 or self.start_refinement < 0:
             raise ConfigError(f"offset_frames and offset_window must be >= 1 and start_refinement "
                               f">= 0, got {self.offset_frames}, {self.offset_window}, "
@@ -117,18 +125,30 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
     limbs = cfg.limb_spread * torch.randn(N, skel.pose_dim - 6, generator=gen, dtype=torch.float64)
     limbs[: len(yaws)] = 0.0                     # the neutral pose at every heading
     x[:, 6:] = torch.maximum(torch.minimum(limbs, hi[6:]), lo[6:])
+    parts = _partitions(skel)
     cost = SilhouetteCost(body, cameras, masks, n_samples=cfg.samples, seed=cfg.seed)
+    sweeps = _limb_sweeps(skel) if cfg.sweep_budget else []
 
     def energy(p):
         p = skel.clamp_to_limits(p)
         return cost(p.float()).double(), p
 
     # partitioned annealing (Deutscher's partitions): the root and torso first with the limbs as
-    # drawn, then the legs, then the arms and head, each stage diffusing only its own DoFs
-    best_e, best = float("inf"), x[0]
-    for dims in _partitions(skel):
+    # drawn, then the legs, then the arms and head, each stage diffusing only its own DoFs; a
+    # stage's limbs are first swept over their whole range (sweep_limb)
+    best, best_e = x[0], float("inf")
+    for part, dims in enumerate(parts):
         mask = torch.zeros(skel.pose_dim, dtype=torch.float64)
         mask[dims] = 1.0
+        limbs = [d for p, d in sweeps if p == part]
+        if limbs:
+            x = best.expand(N, -1).clone()
+            for d in limbs:
+                top, e_top = sweep_limb(energy, x[0], d, lo, hi, cfg.sweep_budget, N)
+                pick = torch.randperm(N, generator=gen) % len(top)
+                pick[0] = 0                          # particle 0: every limb at its best
+                x[:, d] = top[pick]
+                best_e, best = float(e_top[0]), x[0].clone()
 
         def diffusion(p, cov, mask=mask):
             return diffuse(p, cov * mask[:, None] * mask[None], gen)
@@ -140,6 +160,53 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
         if float(res.energies[k]) < best_e:
             best_e, best = float(res.energies[k]), res.poses[k]
     return best, {"root": root.tolist(), "yaws_deg": [math.degrees(y) for y in yaws], "energy": best_e}
+
+
+def sweep_limb(energy, pose: torch.Tensor, dims: list[int], lo: torch.Tensor, hi: torch.Tensor,
+               budget: int, keep: int, chunk: int = 2048) -> tuple[torch.Tensor, torch.Tensor]:
+    """The best values of one limb's DoFs over a grid of their whole range, the rest of ``pose`` fixed.
+
+    A start pose drawn around the neutral pose (arms down) cannot anneal to an arm raised
+    overhead: the diffusion of Eq. 5.37 follows the particles' own spread. Each limb's
+    proximal DoFs (shoulder and elbow, hip and knee) are therefore first evaluated on a
+    regular grid of ``n`` levels per DoF over their joint limits (``n^len(dims) ≤ budget``),
+    plus the limb as it is in ``pose``.
+
+    Args:
+        energy: ``(B, D) -> (energies (B,), poses)``, the search's cost.
+        pose: ``(D,)`` float64, the pose of the rest of the body.
+        dims: indices of the limb's DoFs in the pose vector.
+        lo, hi: ``(D,)`` joint limits (radians).
+        budget: the largest number of grid hypotheses.
+        keep: how many of the best to return.
+        chunk: hypotheses per cost call.
+
+    Returns:
+        ``(values (k, len(dims)), energies (k,))``, best first, ``k = min(keep, hypotheses)``.
+    """
+    n = max(2, int(math.floor(budget ** (1.0 / len(dims)) + 1e-9)))
+    axes = [torch.linspace(float(lo[d]), float(hi[d]), n, dtype=torch.float64) for d in dims]
+    grid = torch.cartesian_prod(*axes).reshape(-1, len(dims))
+    values = torch.cat([pose[dims][None], grid])
+    hyp = pose.expand(len(values), -1).clone()
+    hyp[:, dims] = values
+    e = torch.cat([energy(hyp[i:i + chunk])[0] for i in range(0, len(hyp), chunk)])
+    e = torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf")))
+    order = torch.argsort(e, stable=True)[:keep]
+    return values[order], e[order]
+
+
+def _limb_sweeps(skel) -> list[tuple[int, list[int]]]:
+    """``(partition index, DoF indices)`` of each limb swept by :func:`sweep_limb`: per side the
+    hip and knee DoFs (legs, partition 1) and the shoulder and elbow DoFs (arms, partition 2)."""
+    out = []
+    for part, words in ((1, ("hip", "knee")), (2, ("shoulder", "elbow"))):
+        for side in ("left", "right"):
+            dims = [6 + i for i, d in enumerate(skel.dof_names)
+                    if d.startswith(f"{side}_") and any(w in d for w in words)]
+            if dims:
+                out.append((part, dims))
+    return out
 
 
 def _partitions(skel) -> list[list[int]]:

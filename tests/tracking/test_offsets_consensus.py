@@ -179,9 +179,10 @@ def test_offsets_over_frames_on_a_fitted_start(indoor):
     assert bool(so3.is_rotation(R, atol=1e-9).all()) and torch.isfinite(x0).all()
     names = seq.rig.names("tracking")
     assert set(info["chosen"]) == set(names)
-    for n in names:  # every chosen cluster is one of the candidates, each frame in one cluster
+    for n in names:  # each frame in one cluster, the choice one of them (no SO(3) search by default)
         members = [f for c in info["candidates"][n] for f in c["frames"]]
-        assert sorted(members) == sorted(set(members)) and 0 <= info["chosen"][n] < len(info["candidates"][n])
+        assert sorted(members) == sorted(set(members))
+        assert 0 <= info["chosen"][n] < len(info["candidates"][n]) and not info["limb_search"]
     # the truth at frame 0: the shins' offsets agree with the true mounting
     R_true = indoor.ground_truth.R_BS[:5].double()
     for s in (0, 1):
