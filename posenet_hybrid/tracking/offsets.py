@@ -53,7 +53,7 @@ from . import ik
 from .bodyfit import FitSettings, fit_body
 from .local import LHTConfig, LocalHybridTracker
 from .manifold import _is_ball_joint
-from .search import SearchSettings, locate_person, search_start_pose
+from .search import SearchSettings, limits_grid, locate_person, search_start_pose
 
 __all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_candidates",
            "offsets_over_frames", "search_limb_offset"]
@@ -125,7 +125,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     bones = seq.rig.bone_index(seq.skeleton, "tracking")
     S = len(bones)
     shape = BodyShape.from_skeleton(seq.skeleton, seq.radius_scale)
-    x_prev, used, poses, ests = x0, [], [], []
+    x_prev, used, poses, ests, quats = x0, [], [], [], []
     for k in frames:
         masks = seq.silhouettes[k]
         q = seq.observation(k).imu_quats
@@ -143,6 +143,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         if bool(ok.any()):
             est[ok] = estimate_offsets(q[ok].double(), chain.bone_rotations(x[None])[0, bones][ok])
         ests.append(est)
+        quats.append(q)
         poses.append(x)
         used.append(k)
         x_prev = x
@@ -159,12 +160,12 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         if not found:
             continue
         branch = limb_branch(seq.skeleton, bone_list[s], bone_list)
-        have = [i for i, k in enumerate(used) if bool(torch.isfinite(seq.observation(k).imu_quats[s]).all())]
+        q = torch.stack([qk[s] for qk in quats])                             # (K, 4), NaN: no sample
+        have = torch.isfinite(q).all(-1).nonzero().flatten().tolist()
         score = None
         if branch is not None and have and (len(found) > 1 or cfg.offset_limb_candidates):
-            q = torch.stack([seq.observation(used[i]).imu_quats[s] for i in have]).double()
             score = LimbOffsetScore(body, seq.cameras, [seq.silhouettes[used[i]] for i in have],
-                                    [poses[i] for i in have], quaternion.to_matrix(q), branch,
+                                    [poses[i] for i in have], quaternion.to_matrix(q[have].double()), branch,
                                     samples=cfg.samples, seed=cfg.seed)
         if len(found) == 1:
             energies = [float("nan")]
@@ -228,7 +229,7 @@ def _video_check(lht: LocalHybridTracker, seq, s: int, R: torch.Tensor, poses, f
 
 @dataclass(frozen=True)
 class LimbBranch:
-    """The limb that one sensor's bone closes (step 3 of the module docstring).
+    """The limb that one sensor's bone closes (step 4 of the module docstring).
 
     Attributes:
         bone: the sensor's bone.
@@ -336,10 +337,8 @@ class LimbOffsetScore:
         b = list(branch.below)
         self.lo, self.hi = lo[b], hi[b]
         self.step = (self.hi - self.lo) / (levels - 1)
-        f64 = torch.float64
-        self.grid = torch.cartesian_prod(*[torch.linspace(float(lo[d]), float(hi[d]), levels, dtype=f64)
-                                           for d in b]).reshape(-1, len(b))
-        self.stencil = torch.cartesian_prod(*[torch.tensor([-1.0, 0.0, 1.0], dtype=f64)] * len(b)
+        self.grid = limits_grid(lo, hi, b, levels)
+        self.stencil = torch.cartesian_prod(*[torch.tensor([-1.0, 0.0, 1.0], dtype=torch.float64)] * len(b)
                                             ).reshape(-1, len(b))
         self.costs = [SilhouetteCost(body, cameras, m, n_samples=samples, seed=seed) for m in masks]
 

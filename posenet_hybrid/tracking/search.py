@@ -19,7 +19,7 @@ from ..errors import ConfigError
 from ..observations.likelihoods import SilhouetteCost
 from .annealing import AnnealingConfig, anneal, diffuse
 
-__all__ = ["SearchSettings", "locate_person", "search_start_pose"]
+__all__ = ["SearchSettings", "limits_grid", "locate_person", "search_start_pose", "sweep_limb"]
 
 
 def locate_person(cameras, masks: torch.Tensor) -> torch.Tensor:
@@ -162,6 +162,13 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
     return best, {"root": root.tolist(), "yaws_deg": [math.degrees(y) for y in yaws], "energy": best_e}
 
 
+def limits_grid(lo: torch.Tensor, hi: torch.Tensor, dims: list[int], n: int) -> torch.Tensor:
+    """``(n^len(dims), len(dims))`` float64: every combination of ``n`` evenly spaced values of
+    each DoF in ``dims`` over its joint limits ``lo[d] … hi[d]`` (radians), ends included."""
+    axes = [torch.linspace(float(lo[d]), float(hi[d]), n, dtype=torch.float64) for d in dims]
+    return torch.cartesian_prod(*axes).reshape(-1, len(dims))
+
+
 def sweep_limb(energy, pose: torch.Tensor, dims: list[int], lo: torch.Tensor, hi: torch.Tensor,
                budget: int, keep: int, chunk: int = 2048) -> tuple[torch.Tensor, torch.Tensor]:
     """The best values of one limb's DoFs over a grid of their whole range, the rest of ``pose`` fixed.
@@ -185,9 +192,7 @@ def sweep_limb(energy, pose: torch.Tensor, dims: list[int], lo: torch.Tensor, hi
         ``(values (k, len(dims)), energies (k,))``, best first, ``k = min(keep, hypotheses)``.
     """
     n = max(2, int(math.floor(budget ** (1.0 / len(dims)) + 1e-9)))
-    axes = [torch.linspace(float(lo[d]), float(hi[d]), n, dtype=torch.float64) for d in dims]
-    grid = torch.cartesian_prod(*axes).reshape(-1, len(dims))
-    values = torch.cat([pose[dims][None], grid])
+    values = torch.cat([pose[dims][None], limits_grid(lo, hi, dims, n)])
     hyp = pose.expand(len(values), -1).clone()
     hyp[:, dims] = values
     e = torch.cat([energy(hyp[i:i + chunk])[0] for i in range(0, len(hyp), chunk)])
