@@ -30,17 +30,27 @@ def pose_batch(x, pose_dim: int, dtype: torch.dtype) -> torch.Tensor:
     return x.reshape(-1, D).to(dtype)
 
 
-def upright_pose(skeleton: Skeleton, root_position, yaw: float, angles=None) -> torch.Tensor:
-    """Pose ``(D,)`` float64 with the root joint at ``root_position`` (3, metres), no tilt, turned by
-    ``yaw`` (radians about z), joint angles ``angles`` (``(n,)``; default 0: arms down, legs straight)."""
-    R = so3.exp(torch.tensor([0.0, 0.0, float(yaw)], dtype=torch.float64))
-    G = torch.eye(4, dtype=torch.float64)
-    G[:3, :3] = R
-    G[:3, 3] = torch.as_tensor(root_position, dtype=torch.float64) - R @ skeleton.rest_positions[0].double()
-    x = torch.zeros(skeleton.pose_dim, dtype=torch.float64)
-    x[:6] = se3.log(G)
+def upright_pose(skeleton: Skeleton, root_position, yaw, angles=None) -> torch.Tensor:
+    """Poses with the root joint at ``root_position`` (metres), no tilt, turned by ``yaw``
+    (radians about z), joint angles ``angles`` (default 0: arms down, legs straight).
+
+    Batched: ``root_position (..., 3)``, ``yaw (...)`` (a float or a tensor; the leading shapes
+    broadcast), ``angles (..., n)`` give poses ``(..., D)`` float64; one root and one yaw give ``(D,)``.
+    """
+    root = torch.as_tensor(root_position, dtype=torch.float64)
+    yaw = torch.as_tensor(yaw, dtype=torch.float64)
+    lead = torch.broadcast_shapes(root.shape[:-1], yaw.shape)
+    w = torch.zeros(*lead, 3, dtype=torch.float64)
+    w[..., 2] = yaw
+    R = so3.exp(w)                                                        # (..., 3, 3)
+    G = torch.zeros(*lead, 4, 4, dtype=torch.float64)
+    G[..., :3, :3] = R
+    G[..., :3, 3] = root.expand(*lead, 3) - R @ skeleton.rest_positions[0].double()
+    G[..., 3, 3] = 1.0
+    x = torch.zeros(*lead, skeleton.pose_dim, dtype=torch.float64)
+    x[..., :6] = se3.log(G)
     if angles is not None:
-        x[6:] = torch.as_tensor(angles, dtype=torch.float64)
+        x[..., 6:] = torch.as_tensor(angles, dtype=torch.float64)
     return x
 
 

@@ -163,7 +163,26 @@ class BodyShape:
                 "height_percent": float(100 * abs(self.height_scale / truth.height_scale - 1))}
 
 
-def shaped_rest(rest: torch.Tensor, parents, scale: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
+def path_matrix(parents) -> torch.Tensor:
+    """``A (J, J)`` float64 with ``A[j, a] = 1`` where joint ``a ≥ 1`` lies on the path from the
+    root to ``j`` (``j`` included): a sum of per-segment vectors along the tree is ``A @ v``.
+
+    Raises:
+        ShapeError: a parent does not come before its child.
+    """
+    J = len(parents)
+    A = torch.zeros(J, J, dtype=torch.float64)
+    for j in range(1, J):
+        p = parents[j]
+        if not 0 <= p < j:
+            raise ShapeError(f"joint {j}'s parent {p} must come before it")
+        A[j] = A[p]
+        A[j, j] = 1.0
+    return A
+
+
+def shaped_rest(rest: torch.Tensor, parents, scale: torch.Tensor, factors: torch.Tensor,
+                path: torch.Tensor | None = None) -> torch.Tensor:
     """Rest positions ``(J, 3)``: ``q_0 = s q⁰_0``, ``q_j = q_p + s f_j (q⁰_j − q⁰_p)`` (differentiable).
 
     Args:
@@ -171,14 +190,11 @@ def shaped_rest(rest: torch.Tensor, parents, scale: torch.Tensor, factors: torch
         parents: parent index of each joint (parents before children, root ``-1``).
         scale: scalar tensor ``s``.
         factors: ``(J,)`` segment factors ``f`` (the root's is unused).
+        path: :func:`path_matrix` of ``parents`` (computed when None).
     """
-    out = [scale * rest[0]]
-    for j in range(1, rest.shape[0]):
-        p = parents[j]
-        if not 0 <= p < j:
-            raise ShapeError(f"joint {j}'s parent {p} must come before it")
-        out.append(out[p] + scale * factors[j] * (rest[j] - rest[p]))
-    return torch.stack(out)
+    A = (path_matrix(parents) if path is None else path).to(rest)
+    seg = rest - rest[torch.as_tensor([max(p, 0) for p in parents])]     # q⁰_j − q⁰_p (root: 0)
+    return scale * (rest[0] + A @ (factors[:, None] * seg))
 
 
 class ShapeModel(nn.Module):
@@ -200,6 +216,8 @@ class ShapeModel(nn.Module):
         self.chain = KinematicChain(t, dtype)
         self.lgroups, self.rgroups = length_groups(t), radius_groups(t)
         self.register_buffer("rest0", t.rest_positions.to(dtype))
+        self.register_buffer("path", path_matrix(t.parents).to(dtype))
+        self.register_buffer("parent", torch.tensor([max(p, 0) for p in t.parents]))
         self.register_buffer("joint_group", torch.tensor(
             [0] + [self.lgroups.index(side_less(n)) for n in t.joint_names[1:]]))
         bone = samples.bone_index.long()
@@ -221,7 +239,7 @@ class ShapeModel(nn.Module):
     def rest(self) -> torch.Tensor:
         """``(J, 3)`` shaped rest positions."""
         f = self.log_lengths.exp()[self.joint_group]
-        return shaped_rest(self.rest0, self.template.parents, self.log_scale.exp(), f)
+        return shaped_rest(self.rest0, self.template.parents, self.log_scale.exp(), f, self.path)
 
     def points(self, rest: torch.Tensor | None = None) -> torch.Tensor:
         """``(N, 3)`` shaped rest-pose sample points."""
@@ -236,11 +254,9 @@ class ShapeModel(nn.Module):
         st = self.chain.state(x, axes=False)
         rest = self.rest()
         t_root = st.positions[:, 0] - (st.R[:, 0] @ self.rest0[0])
-        q = [(st.R[:, 0] @ rest[0]) + t_root]
-        for j in range(1, rest.shape[0]):
-            p = self.template.parents[j]
-            q.append(q[p] + (st.R[:, p] @ (rest[j] - rest[p])))
-        q = torch.stack(q, 1)
+        # q_j = q_p + R_p (rest_j − rest_p) summed along the tree: one product with the path matrix
+        seg = torch.einsum("bjkl,jl->bjk", st.R[:, self.parent], rest - rest[self.parent])
+        q = ((st.R[:, 0] @ rest[0]) + t_root)[:, None] + torch.einsum("ja,bak->bjk", self.path, seg)
         jb = self.bone_joint
         pts = self.points(rest)
         posed = q[:, jb] + (st.R[:, jb] * (pts - rest[jb])[None, :, None, :]).sum(-1)

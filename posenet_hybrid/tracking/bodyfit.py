@@ -152,7 +152,8 @@ class SilhouetteFitEnergy:
         w = torch.as_tensor(weights, dtype=dtype)
         self.w = w / w.sum()
 
-    def __call__(self, points: torch.Tensor, search: bool = True, spacing: float = 0.0) -> torch.Tensor:
+    def __call__(self, points: torch.Tensor, search: bool = True, spacing: float = 0.0,
+                 per_frame: bool = False) -> torch.Tensor:
         """Energy ``(B,)`` of posed samples ``points (B, F, N, 3)`` (metres), in ``[0, 1]``.
 
         Args:
@@ -162,6 +163,8 @@ class SilhouetteFitEnergy:
                 sample then covers a disc of half that size, so that an observed pixel inside the
                 projected body costs nothing however sparse the samples (without it the image →
                 model term rewards dense, i.e. thin, bodies).
+            per_frame: return ``(B, F)``, each frame's energy averaged over its cameras, instead
+                of the mean over all frames and cameras.
         """
         B, Fr, N, _ = points.shape
         if Fr != self.F:
@@ -194,6 +197,8 @@ class SilhouetteFitEnergy:
         i2m = d.reshape(B, self.F, self.C, -1).mean(-1)
         e = self.w[0] * m2i + self.w[1] * i2m
         has = self.has[None]
+        if per_frame:
+            return (e * has).sum(2) / has.sum(2).clamp_min(1)
         return (e * has).sum((1, 2)) / has.sum((1, 2)).clamp_min(1)
 
 
@@ -204,7 +209,9 @@ class FitResult:
     Attributes:
         shape: the fitted :class:`~posenet_hybrid.body.shape.BodyShape`.
         poses: ``(F, D)`` float64 fitted poses of the fitted frames (frame 0 first).
-        energy: final energy; ``energy_start``: at the start.
+        energy: final energy; ``energy_start``: at the start (a pose-only fit of several frames:
+            the mean of the frames' energies; the frames are then fitted independently, their
+            sum is minimised).
         seconds: wall time.
         history: energy every 10 steps.
         robust: whether the robust image → model term was used (:class:`FitSettings`).
@@ -268,9 +275,13 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
 
     def total(search=True):
         _, pts = model.posed(x)
-        E = energy(pts[None], search, spacing0 * float(model.log_scale.detach().exp()))[0]
+        spacing = spacing0 * float(model.log_scale.detach().exp())
+        if not fit_shape:  # independent frames: the sum of their energies, as if fitted one by one
+            Ef = energy(pts[None], search, spacing, per_frame=True)[0]
+            return Ef.mean(), Ef.sum()
+        E = energy(pts[None], search, spacing)[0]
         prior = cfg.shape_prior * ((model.log_radii / 0.1).square().mean()
-                                   + (model.log_lengths / 0.05).square().mean()) if fit_shape else 0.0
+                                   + (model.log_lengths / 0.05).square().mean())
         return E, E + prior
 
     with torch.no_grad():

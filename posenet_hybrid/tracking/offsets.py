@@ -5,9 +5,10 @@ Eq. (4.9) estimates a sensor's offset ``R_BS = R_TB(x)ᵀ R_TS`` from one frame 
 the wrong way round gives an offset that the trackers then trust for the whole sequence:
 the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), so
 
-1. the pose of several frames spread over the first second is searched and fitted
-   independently (:func:`~.search.search_start_pose`, :func:`~.bodyfit.fit_body`), each
-   giving one estimate per sensor;
+1. the pose of several frames spread over the first second is searched
+   (:func:`~.search.search_start_pose`, around the heading of the previous such frame) and
+   fitted independently (:func:`~.bodyfit.fit_body`, all frames in one batch), each giving
+   one estimate per sensor;
 2. per sensor, the estimates are grouped into clusters of agreeing ones
    (:func:`~posenet_hybrid.sensors.imu.consensus_offsets`, repeatedly);
 3. each cluster's mean is checked against the video of every fitted frame: the hybrid local
@@ -96,8 +97,9 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     """Sensor-to-bone offsets of ``seq``'s tracking sensors from an approximate start (module docstring).
 
     Frames ``0 … offset_window − 1`` are sampled evenly (``offset_frames`` of them). Frame 0
-    keeps ``x0``; every other frame is located (:func:`~.search.locate_person`), searched around
-    the heading of the previous sampled frame and fitted (pose only) on the sequence's body.
+    keeps ``x0``; every other frame is located (:func:`~.search.locate_person`) and searched
+    around the heading of the previous sampled frame's search; these frames are then fitted
+    (pose only, each on its own, in one batch) on the sequence's body.
 
     Args:
         seq: a :class:`~posenet_hybrid.data.types.Sequence` with its (fitted) body, IMUs and rig.
@@ -125,7 +127,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     bones = seq.rig.bone_index(seq.skeleton, "tracking")
     S = len(bones)
     shape = BodyShape.from_skeleton(seq.skeleton, seq.radius_scale)
-    x_prev, used, poses, ests, quats = x0, [], [], [], []
+    x_prev, used, poses, quats = x0, [], [], []
     for k in frames:
         masks = seq.silhouettes[k]
         q = seq.observation(k).imu_quats
@@ -136,17 +138,24 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         else:
             approx = upright_pose(seq.skeleton, locate_person(seq.cameras, masks), float(heading(x_prev)))
             x, _ = search_start_pose(body, seq.cameras, masks, approx, cfg)
-            x = fit_body(seq.cameras, masks[None], x, fit, fit_shape=False, shape=shape,
-                         skeleton=seq.skeleton).poses[0]
+        quats.append(q)
+        poses.append(x)
+        used.append(k)
+        x_prev = x
+    searched = [i for i, k in enumerate(used) if k != 0]
+    if searched:  # the searched frames' poses fitted (pose only) in one batch, each on its own
+        fitted = fit_body(seq.cameras, torch.stack([torch.as_tensor(seq.silhouettes[used[i]]) for i in searched]),
+                          torch.stack([poses[i] for i in searched]), fit, fit_shape=False, shape=shape,
+                          skeleton=seq.skeleton).poses
+        for i, x in zip(searched, fitted, strict=True):
+            poses[i] = x
+    ests = []
+    for q, x in zip(quats, poses, strict=True):
         ok = torch.isfinite(q).all(-1)
         est = torch.full((S, 3, 3), float("nan"), dtype=torch.float64)
         if bool(ok.any()):
             est[ok] = estimate_offsets(q[ok].double(), chain.bone_rotations(x[None])[0, bones][ok])
         ests.append(est)
-        quats.append(q)
-        poses.append(x)
-        used.append(k)
-        x_prev = x
     R_BS = torch.full((S, 3, 3), float("nan"), dtype=torch.float64)
     info = {"frames": used, "candidates": {}, "chosen": {}, "limb_search": {}}
     if not ests:

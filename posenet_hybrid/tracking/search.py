@@ -121,7 +121,7 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
     per = torch.arange(N) % len(yaws)
     jitter = torch.randn(N, 3, generator=gen, dtype=torch.float64) * cfg.root_spread
     jitter[: len(yaws)] = 0.0
-    x = torch.stack([upright_pose(skel, root + jitter[i], yaws[int(per[i])]) for i in range(N)])
+    x = upright_pose(skel, root + jitter, torch.tensor(yaws, dtype=torch.float64)[per])
     limbs = cfg.limb_spread * torch.randn(N, skel.pose_dim - 6, generator=gen, dtype=torch.float64)
     limbs[: len(yaws)] = 0.0                     # the neutral pose at every heading
     x[:, 6:] = torch.maximum(torch.minimum(limbs, hi[6:]), lo[6:])

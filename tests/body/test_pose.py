@@ -29,3 +29,16 @@ def test_heading_ignores_tilt_and_batches():
     sk = thesis31()
     x = torch.stack([upright_pose(sk, torch.zeros(3), y) for y in (0.3, -2.0)])
     assert torch.allclose(heading(x), torch.tensor([0.3, -2.0], dtype=torch.float64), atol=1e-9)
+
+
+def test_upright_pose_batches_like_one_at_a_time():
+    sk = thesis31()
+    g = torch.Generator().manual_seed(0)
+    roots = torch.randn(7, 3, generator=g, dtype=torch.float64)
+    yaws = torch.linspace(-3.1, 3.1, 7, dtype=torch.float64)
+    angles = 0.3 * torch.randn(7, sk.pose_dim - 6, generator=g, dtype=torch.float64)
+    x = upright_pose(sk, roots, yaws, angles)
+    assert x.shape == (7, sk.pose_dim)
+    for i in range(7):
+        assert torch.allclose(x[i], upright_pose(sk, roots[i], float(yaws[i]), angles[i]), atol=1e-12)
+    assert upright_pose(sk, torch.zeros(3), yaws).shape == (7, sk.pose_dim)   # one root, many yaws

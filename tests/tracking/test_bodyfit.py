@@ -70,6 +70,28 @@ def test_fit_recovers_pose_and_height(scene):
     assert torch.isfinite(res.poses).all() and all(math.isfinite(v) for v in res.history)
 
 
+def test_pose_fit_of_several_frames_fits_each_frame_alone(scene):
+    """A pose-only fit of F frames in one batch minimises the sum of their energies: frame 0 comes
+    out as from a fit of frame 0 alone (Adam is per coordinate; frame 0 draws the same observed
+    pixels), and no frame's start moves another frame's result."""
+    truth, x, rig, masks = scene
+    g = torch.Generator().manual_seed(5)
+    starts = x[0].expand(2, -1).clone()
+    starts[:, 6:] += 0.1 * torch.randn(2, starts.shape[1] - 6, generator=g, dtype=torch.float64)
+    starts[1, :3] += torch.tensor([0.04, 0.0, 0.0], dtype=torch.float64)
+    both = masks.expand(2, -1, -1, -1)
+    cfg = FitSettings(samples=300, observed=80, iterations=15, lr=0.02)
+    sk = truth.skeleton()
+    batch = fit_body(rig, both, starts, cfg, fit_shape=False, shape=truth, skeleton=sk).poses
+    alone = fit_body(rig, both[:1], starts[0], cfg, fit_shape=False, shape=truth, skeleton=sk).poses
+    assert torch.allclose(batch[0], alone[0], atol=1e-9)
+    assert not torch.allclose(alone[0], starts[0], atol=1e-3)   # it did move
+    other = starts.clone()
+    other[1, 6:] += 0.2
+    moved = fit_body(rig, both, other, cfg, fit_shape=False, shape=truth, skeleton=sk).poses
+    assert torch.allclose(moved[0], batch[0], atol=1e-9) and not torch.allclose(moved[1], batch[1], atol=1e-3)
+
+
 def test_bad_input(scene):
     truth, x, rig, masks = scene
     with pytest.raises(ShapeError):
