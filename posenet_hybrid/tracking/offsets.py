@@ -144,9 +144,9 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         x_prev = x
     searched = [i for i, k in enumerate(used) if k != 0]
     if searched:  # the searched frames' poses fitted (pose only) in one batch, each on its own
-        fitted = fit_body(seq.cameras, torch.stack([torch.as_tensor(seq.silhouettes[used[i]]) for i in searched]),
-                          torch.stack([poses[i] for i in searched]), fit, fit_shape=False, shape=shape,
-                          skeleton=seq.skeleton).poses
+        masks = torch.stack([torch.as_tensor(seq.silhouettes[used[i]]) for i in searched])
+        fitted = fit_body(seq.cameras, masks, torch.stack([poses[i] for i in searched]), fit,
+                          fit_shape=False, shape=shape, skeleton=seq.skeleton).poses
         for i, x in zip(searched, fitted, strict=True):
             poses[i] = x
     ests = []
