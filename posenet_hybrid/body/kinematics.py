@@ -12,8 +12,10 @@ same Jacobians and is used to test the analytic one.
 
 Without autograd (inputs that do not require grad, no ``torch.func`` transform, CPU),
 the FK runs as one compiled C++ op (``posenet_hybrid/_ext/kinematics.cpp``: the same
-formulas, one pass per particle instead of ~100 small torch ops); everywhere else, and
-where no compiler is there, the eager torch path below runs. It stays the reference:
+formulas, one pass per particle instead of ~100 small torch ops); with a pose that requires
+grad, :meth:`KinematicChain.state` without axes runs the same op with a closed-form backward
+(:mod:`.kinematics_grad`); everywhere else, and where no compiler is there, the eager torch
+path below runs. It stays the reference:
 tests/body/test_kinematics_native.py checks both equal to float rounding.
 """
 
@@ -27,6 +29,7 @@ from torch import nn
 from .. import _ext
 from ..errors import ShapeError
 from ..geometry import se3, so3
+from .kinematics_grad import NativeStateFn
 from .skeleton import Skeleton
 
 
@@ -277,6 +280,11 @@ class KinematicChain(nn.Module):
             if ops is not None:
                 out = self._native_fk(ops, x, 0, False, axes)
                 return ChainState(out[0], out[1], out[2] if axes else None, self.rest)
+            if not axes and x.requires_grad and torch.is_grad_enabled():
+                ops = self._native_ops(x.detach())   # compiled, differentiated in closed form
+                if ops is not None:
+                    R, p = NativeStateFn.apply(x, self, ops)
+                    return ChainState(R, p, None, self.rest)
         B = x.shape[0]
         G0 = se3.exp(x[:, :6]) if root is None else root
         R_root, t_root = G0[:, :3, :3], G0[:, :3, 3]

@@ -2,8 +2,9 @@
 
 Every public FK entry point is run twice on the same poses: compiled, and inside
 ``_ext.disabled()`` (the eager path that the other kinematics tests check against
-pytorch_kinematics and an independent scipy loop). Gradients and ``torch.func``
-keep the eager path.
+pytorch_kinematics and an independent scipy loop). ``torch.func`` keeps the eager path;
+gradients of the state without axes run the compiled op with a closed-form backward
+(tests/body/test_kinematics_grad.py).
 """
 
 import contextlib
@@ -78,13 +79,16 @@ def test_compiled_path_is_the_one_taken(monkeypatch):
     assert len(calls) == 3
     with _ext.disabled():
         chain(x)
+    assert len(calls) == 3                                # eager for disabled()
     x.requires_grad_(True)
     chain(x)
-    assert len(calls) == 3                                # eager for disabled() and for autograd
+    assert len(calls) == 4            # autograd: the compiled state with its closed-form backward
+    chain.state(x)
+    assert len(calls) == 4            # ... but not where the DoF axes are asked for (eager)
 
 
 def test_gradients_and_torch_func_use_the_eager_path():
-    """requires_grad inputs get the eager graph; jacfwd/vmap (pose_jacobian_autograd) still work
+    """requires_grad inputs get a gradient; jacfwd/vmap (pose_jacobian_autograd) still work
     and agree with the analytic Jacobian, which itself runs on the compiled state."""
     sk = thesis31()
     chain = KinematicChain(sk, torch.float64)
