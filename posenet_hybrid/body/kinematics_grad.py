@@ -31,7 +31,6 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
-
 __all__ = ["NativeStateFn", "axial", "fk_vjp_dofs", "root_vjp"]
 
 
