@@ -60,6 +60,9 @@ def main(argv=None):
     ap.add_argument("--version", type=int, choices=(1, 2), default=1,
                     help="benchmark version: 2 gives the trackers the template body and an approximate "
                          "start, fitted first (posenet_hybrid.tracking.init.prepare)")
+    ap.add_argument("--start-seed", type=int, default=0,
+                    help="version 2: seed of the start's own random draws (search particles, fitted "
+                         "pixels and samples); other values measure the start's spread")
     ap.add_argument("--write", type=Path, help="update the section in this markdown file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -74,7 +77,13 @@ def main(argv=None):
                             version=args.version)
         seq.name = Path(path).stem
         seqs.append(seq)
-    prep = {"body": "auto", "start": "auto"} if args.version == 2 else None
+    prep = None
+    if args.version == 2:
+        from posenet_hybrid.tracking.bodyfit import FitSettings
+        from posenet_hybrid.tracking.search import SearchSettings
+
+        prep = {"body": "auto", "start": "auto", "fit": FitSettings(seed=args.start_seed),
+                "search": SearchSettings(seed=args.start_seed)}
     exp = run_experiment(seqs, TRACKERS, out=args.out, configs=dict.fromkeys(TRACKERS, cfg), prepare=prep)
     exp.plot_curves(args.out, curves="curves_{sequence}.png", histogram="histogram.png",
                     title="{sequence}: video-only (red) vs hybrid (black)")
@@ -104,7 +113,9 @@ def main(argv=None):
     sets = "".join(f" {kv}" for kv in args.set)
     cmd = (f"python scripts/eval_local_tracker.py --mocap {files} --out {args.out} "
            f"--frames {args.frames}" + (f" --set{sets}" if sets else "")
-           + (f" --version {args.version}" if args.version != 1 else ""))
+           + (f" --version {args.version}" if args.version != 1 else "")
+           + (f" --seed {args.seed}" if args.seed else "")
+           + (f" --start-seed {args.start_seed}" if args.start_seed else ""))
     md = (f"Command: `{cmd}`\n\nIndoor suite (BENCHMARK.md v{args.version}), errors against the "
           "noise-free "
           "truth: d_ang (Eq. 4.29) over the five tracking sensors, MPJPE over all joints; V = "

@@ -47,6 +47,7 @@ import torch
 
 from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
+from ..errors import ConfigError
 from ..geometry import quaternion, so3
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors.imu import consensus_offsets, estimate_offsets
@@ -128,6 +129,14 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     S = len(bones)
     shape = BodyShape.from_skeleton(seq.skeleton, seq.radius_scale)
     x_prev, used, poses, quats = x0, [], [], []
+    frame_costs: dict[int, SilhouetteCost] = {}   # per frame its silhouette cost (search, limb scores)
+
+    def frame_cost(k):
+        if k not in frame_costs:
+            frame_costs[k] = SilhouetteCost(body, seq.cameras, seq.silhouettes[k], n_samples=cfg.samples,
+                                            seed=cfg.seed)
+        return frame_costs[k]
+
     for k in frames:
         masks = seq.silhouettes[k]
         q = seq.observation(k).imu_quats
@@ -137,7 +146,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
             x = x0
         else:
             approx = upright_pose(seq.skeleton, locate_person(seq.cameras, masks), float(heading(x_prev)))
-            x, _ = search_start_pose(body, seq.cameras, masks, approx, cfg)
+            x, _ = search_start_pose(body, seq.cameras, masks, approx, cfg, cost=frame_cost(k))
         quats.append(q)
         poses.append(x)
         used.append(k)
@@ -175,7 +184,8 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         if branch is not None and have and (len(found) > 1 or cfg.offset_limb_candidates):
             score = LimbOffsetScore(body, seq.cameras, [seq.silhouettes[used[i]] for i in have],
                                     [poses[i] for i in have], quaternion.to_matrix(q[have].double()), branch,
-                                    samples=cfg.samples, seed=cfg.seed)
+                                    samples=cfg.samples, seed=cfg.seed,
+                                    costs=[frame_cost(used[i]) for i in have])
         if len(found) == 1:
             energies = [float("nan")]
         elif score is not None:   # a limb sensor: step 4 of the module docstring
@@ -336,10 +346,14 @@ class LimbOffsetScore:
         samples: surface samples per camera of the cost.
         levels: grid values per free DoF.
         chunk: poses per cost call.
+        costs: per frame the :class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost` of
+            ``masks`` with ``samples`` and ``seed``, when the caller has them already (they depend
+            on the frame only, so the limb sensors share them); None: made here.
     """
 
     def __init__(self, body, cameras, masks: list, poses: list, R_TS: torch.Tensor, branch: LimbBranch,
-                 samples: int = 500, levels: int = 5, seed: int = 0, chunk: int = 8192):
+                 samples: int = 500, levels: int = 5, seed: int = 0, chunk: int = 8192,
+                 costs: list | None = None):
         self.skel, self.chain, self.branch, self.chunk = body.skeleton, body.chain.double(), branch, chunk
         self.poses, self.R_TS = poses, torch.as_tensor(R_TS, dtype=torch.float64)
         lo, hi = self.skel.limits(torch.float64)
@@ -349,7 +363,9 @@ class LimbOffsetScore:
         self.grid = limits_grid(lo, hi, b, levels)
         self.stencil = torch.cartesian_prod(*[torch.tensor([-1.0, 0.0, 1.0], dtype=torch.float64)] * len(b)
                                             ).reshape(-1, len(b))
-        self.costs = [SilhouetteCost(body, cameras, m, n_samples=samples, seed=seed) for m in masks]
+        if costs is not None and len(costs) != len(masks):
+            raise ConfigError(f"costs must be one per frame ({len(masks)}), got {len(costs)}")
+        self.costs = costs or [SilhouetteCost(body, cameras, m, n_samples=samples, seed=seed) for m in masks]
 
     def _energies(self, cost, P: torch.Tensor) -> torch.Tensor:
         flat = self.skel.clamp_to_limits(P.reshape(-1, P.shape[-1])).float()

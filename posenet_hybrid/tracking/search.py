@@ -90,7 +90,8 @@ class SearchSettings:
 
 
 def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torch.Tensor | None = None,
-                      settings: SearchSettings | None = None) -> tuple[torch.Tensor, dict]:
+                      settings: SearchSettings | None = None, cost: SilhouetteCost | None = None
+                      ) -> tuple[torch.Tensor, dict]:
     """The start pose ``(D,)`` of frame 0 by annealing over yaw hypotheses and limbs (step 2 above).
 
     Args:
@@ -99,6 +100,9 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
         masks: ``(C, H, W)`` silhouettes of frame 0.
         approx: an approximate start pose (its root position and heading are kept as the
             centre of the search); None: locate the person and search all headings.
+        cost: the :class:`~posenet_hybrid.observations.likelihoods.SilhouetteCost` of ``body``
+            on ``masks`` with the settings' ``samples`` and ``seed``, if the caller has it
+            (None: made here).
 
     Returns:
         ``(pose, info)``: the best pose and ``{"root", "yaws_deg", "energy"}``.
@@ -126,7 +130,7 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
     limbs[: len(yaws)] = 0.0                     # the neutral pose at every heading
     x[:, 6:] = torch.maximum(torch.minimum(limbs, hi[6:]), lo[6:])
     parts = _partitions(skel)
-    cost = SilhouetteCost(body, cameras, masks, n_samples=cfg.samples, seed=cfg.seed)
+    cost = cost or SilhouetteCost(body, cameras, masks, n_samples=cfg.samples, seed=cfg.seed)
     sweeps = _limb_sweeps(skel) if cfg.sweep_budget else []
 
     def energy(p):
