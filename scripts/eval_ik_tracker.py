@@ -104,10 +104,13 @@ V2 = ("video-local", "lht", "video-global", "ikst")
 def _version_2(args, seqs: dict, lht: Path, ikst: Path) -> None:
     """Benchmark v2: the main table (d_quat, MPJPE, fps) for L, LS, G, P after the body and start fit."""
     from posenet_hybrid.body.shape import BodyShape
+    from posenet_hybrid.tracking.bodyfit import FitSettings
+    from posenet_hybrid.tracking.search import SearchSettings
 
     exp = run_experiment(seqs.values(), V2, out=args.out, frames=args.frames,
                          configs={t: lht if t in LOCAL else ikst for t in V2},
-                         prepare={"body": "auto", "start": "auto"})
+                         prepare={"body": "auto", "start": "auto", "fit": FitSettings(seed=args.start_seed),
+                                  "search": SearchSettings(seed=args.start_seed)})
     per_seq = {name: {t: exp.get(name, t).metrics for t in V2} for name in seqs}
     fits = {}
     for name, seq in seqs.items():
@@ -123,7 +126,10 @@ def _version_2(args, seqs: dict, lht: Path, ikst: Path) -> None:
     avg = {t: sum(per_seq[s][t]["validation_mean_deg"] for s in per_seq) / len(per_seq) for t in V2}
     files = " ".join(str(p) for p in args.mocap)
     md = (f"Command: `python scripts/eval_ik_tracker.py --mocap {files} --out {args.out} "
-          f"--frames {args.frames} --version 2`\n\nOutdoor suite, benchmark v2: the template body and an "
+          f"--frames {args.frames} --version 2"
+          + (f" --seed {args.seed}" if args.seed else "")
+          + (f" --start-seed {args.start_seed}" if args.start_seed else "")
+          + "`\n\nOutdoor suite, benchmark v2: the template body and an "
           "approximate start pose (BENCHMARK.md); body and start fitted first "
           "(`posenet_hybrid.tracking.init.prepare`), errors over all frames including frame 0.\n\n"
           f"d_quat (Eq. 5.40), degrees:\n\n| sequence | {cols} |\n{sep}\n"
@@ -197,6 +203,9 @@ def main(argv=None):
                          "images rendered) and write summary_appearance.md/json")
     ap.add_argument("--tracker-seed", type=int, default=None,
                     help="with --appearance: the trackers' seed instead of configs/ikst.yaml's")
+    ap.add_argument("--start-seed", type=int, default=0,
+                    help="version 2: seed of the start's own random draws (search particles, fitted "
+                         "pixels and samples); other values measure the start's spread")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
