@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
+from posenet_hybrid.errors import ConfigError
 from posenet_hybrid.evaluation.media import render_tracked
 from posenet_hybrid.observations.likelihoods import SilhouetteCost
 from posenet_hybrid.tracking.offsets import (
@@ -174,3 +175,21 @@ def test_sweep_reaches_a_raised_arm(indoor):
     J = lambda p: chain.joint_positions(p[None])[0, wrist]  # noqa: E731
     assert float((J(start) - J(truth)).norm()) > 0.5
     assert float((J(best) - J(truth)).norm()) < 0.12
+
+
+def test_shared_silhouette_costs_score_as_the_scores_own(indoor):
+    # offsets_over_frames builds one SilhouetteCost per fitted frame and hands it to every limb
+    # sensor's score: the same numbers as each score building its own; a wrong count is an error
+    seq, poses, masks = _arms_out(indoor)
+    sk, body = seq.skeleton, seq.body()
+    bones = seq.rig.bone_index(sk, "tracking").tolist()
+    s = seq.rig.names("tracking").index("left_hand")
+    br = limb_branch(sk, bones[s], bones)
+    R_true = indoor.ground_truth.R_BS[s].double()
+    R_TS = body.chain.double().bone_rotations(torch.stack(poses))[:, bones[s]] @ R_true
+    costs = [SilhouetteCost(body, seq.cameras, m, n_samples=300, seed=0) for m in masks]
+    own = LimbOffsetScore(body, seq.cameras, masks, poses, R_TS, br, samples=300)
+    shared = LimbOffsetScore(body, seq.cameras, masks, poses, R_TS, br, samples=300, costs=costs)
+    assert shared.fine(R_true) == own.fine(R_true)
+    with pytest.raises(ConfigError, match="one per frame"):
+        LimbOffsetScore(body, seq.cameras, masks, poses, R_TS, br, samples=300, costs=costs[:2])
