@@ -76,15 +76,11 @@ class FitSettings(YAMLSettings):
     observed: int = 200
     tau_px: float = 20.0
     weights: list[float] = field(default_factory=lambda: [0.5, 0.5])
-    # 80 steps of 0.025 with the nearest samples searched every step: measured on 15 indoor v2
-    # frames (5 frames of 3 sequences, pose only) 63 mm / 24 deg off the truth against 72 mm / 28
-    # deg for 200 steps of 0.01 searched every 4th, in 0.6x the time; the body fit as before (bone
-    # lengths 2.8 / 2.7 %, radii 14.0 / 13.9 % on 5 sequences); RESULTS.md, benchmark v2, session 9
-    iterations: int = 80
-    lr: float = 0.025
+    iterations: int = 200
+    lr: float = 0.01
     shape_prior: float = 0.002
     fit_lengths: bool = True
-    nn_every: int = 1
+    nn_every: int = 4
     robust: str = "auto"
     trim: float = 0.35
     robust_weights: list[float] = field(default_factory=lambda: [0.7, 0.3])
