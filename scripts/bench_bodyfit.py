@@ -6,7 +6,8 @@ A benchmark-version-2 indoor sequence of the built-in procedural walk (no extern
 8 cameras at 320×240, the template body, an approximate start. Times ``prepare`` (the whole
 initialisation, ``posenet_hybrid.tracking.init``) with the default settings, stage by stage,
 median over repeats. The peer is one frame of the local hybrid tracker on the same sequence
-(the initialisation costs that many tracked frames); the goal of the issue is 10 s in all.
+(the initialisation costs that many tracked frames); the goal of the issue is 10 s in all. A
+first, untimed call loads (or builds) the compiled ops.
 """
 
 from __future__ import annotations
@@ -34,30 +35,36 @@ def main(argv=None):
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     seq = make_sequence(procedural_motion("walking", 0.6), "indoor", seed=3, frames=12, version=2)
+    t0 = time.perf_counter()
+    prepare(seq)      # untimed: the first call builds or loads the compiled ops
+    first = time.perf_counter() - t0
     runs = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
         p = prepare(seq)
-        runs.append((time.perf_counter() - t0, p.report))
-    total = statistics.median(r[0] for r in runs)
-    rep = runs[0][1]
+        rep = p.report
+        wall = time.perf_counter() - t0
+        fit = rep.get("fit_seconds", 0.0)
+        offsets = rep.get("sensor_offsets", {}).get("seconds", 0.0)
+        runs.append((wall, wall - fit - offsets, fit, offsets))
+    total, search, fit, offsets = (statistics.median(r[i] for r in runs) for i in range(4))
     trk = make_tracker("lht", p.sequence)
     res = trk.track(p.sequence, frames=6, progress=False)
     frame_s = float(res.seconds[1:].median())
-    offsets = rep.get("sensor_offsets", {}).get("seconds", 0.0)
-    search = total - rep.get("fit_seconds", 0.0) - offsets
     md = (f"Command: `{command_line('bench_bodyfit.py', argv)}`\n\n"
           f"Benchmark v2 indoor, procedural walk, {seq.n_cameras} cameras 320×240, default settings, "
           f"{args.threads} torch thread(s), median of {args.repeats}.\n\n"
           "| stage | seconds |\n|---|---:|\n"
           f"| locate + start-pose search + pose fit | {search:.2f} |\n"
-          f"| body + pose fit of the first frames | {rep.get('fit_seconds', 0.0):.2f} |\n"
+          f"| body + pose fit of the first frames | {fit:.2f} |\n"
           f"| sensor offsets: {len(rep.get('sensor_offsets', {}).get('frames', []))} frames fitted, "
           f"candidates checked (`tracking.offsets`) | {offsets:.2f} |\n"
           f"| **prepare in all** | **{total:.2f}** |\n"
           f"| peer: one lht frame (default settings) | {frame_s:.3f} |\n\n"
           f"The initialisation costs {total / frame_s:.0f} tracked lht frames; goal 10 s "
-          f"({'met' if total <= 10 else 'not met'}).\n")
+          f"({'met' if total <= 10 else 'not met'}). Each stage is the median over the repeats; "
+          f"an untimed first call before them took {first:.1f} s (it builds or loads the compiled "
+          "ops).\n")
     print(md)
     if args.write:
         update_benchmarks_section(args.write, "Body fit and start-pose search", md)
