@@ -31,13 +31,15 @@ from __future__ import annotations
 import torch
 from torch.autograd.function import once_differentiable
 
+from ..geometry import so3
+
 __all__ = ["NativeStateFn", "axial", "fk_vjp_dofs", "root_vjp"]
 
 
 def axial(M: torch.Tensor) -> torch.Tensor:
-    """``(..., 3, 3) -> (..., 3)``: the vector ``a`` with ``⟨M, ω̂⟩ = ω · a`` for every ``ω``."""
-    return torch.stack([M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0],
-                        M[..., 1, 0] - M[..., 0, 1]], -1)
+    """``(..., 3, 3) -> (..., 3)``: the vector ``a`` with ``⟨M, ω̂⟩ = ω · a`` for every ``ω``
+    (twice ``so3.vee`` of its skew part)."""
+    return 2.0 * so3.vee(M)
 
 
 def fk_vjp_dofs(c: torch.Tensor, p: torch.Tensor, w: torch.Tensor, gp: torch.Tensor,
