@@ -81,6 +81,7 @@ KERNELS: dict[str, Kernel] = {
     "vmf": Kernel("sample", ("-ffast-math",), isa="avx512"),
     "posebit_fit": Kernel("fit_energy", isa="avx2"),
     "contours": Kernel("match"),
+    "annealing": Kernel("ess_bracket"),
 }
 _CFLAGS = ("-O3", "-fno-math-errno")
 _STALE_LOCK_S = 900.0            # a build lock older than this was left by a killed build
@@ -116,7 +117,22 @@ def cflags(name: str) -> list[str]:
     return [*_CFLAGS, *k.cflags, *_isa_flags(k.isa)]
 
 
+# The switches are read at every call (a test or a user may set them after the ops were loaded).
+# ``os.environ.get`` encodes the key and decodes the value each time (~3 µs here, and the
+# trackers ask hundreds of times a frame), so the raw mapping behind ``os.environ`` is read with
+# the key encoded once; it is what ``os.environ`` itself reads and writes.
+try:
+    _RAW_ENV = os.environ._data
+    _RAW_KEYS = {v: os.environ.encodekey(v) for v in (_ENV, _ENV_DEPRECATED)}
+    _decode = os.environ.decodevalue
+except AttributeError:  # pragma: no cover (not CPython's os.environ)
+    _RAW_ENV = None
+
+
 def _off_by(var: str) -> bool:
+    if _RAW_ENV is not None:
+        raw = _RAW_ENV.get(_RAW_KEYS[var])
+        return raw is not None and _decode(raw).strip().lower() in _OFF
     return os.environ.get(var, "1").strip().lower() in _OFF
 
 
@@ -235,8 +251,11 @@ def load(name: str):
     """
     if name not in KERNELS:
         raise KeyError(f"unknown compiled op {name!r}; known: {', '.join(KERNELS)}")
-    if not enabled():
-        return None
+    return _load_enabled(name) if enabled() else None
+
+
+def _load_enabled(name: str):
+    """:func:`load` once :func:`enabled` has said yes."""
     if name in _loaded:
         return _loaded[name]
     with _lock:
@@ -252,14 +271,18 @@ def load_for(name: str, *tensors: torch.Tensor | None):
     on) or a ``torch.func`` wrapper sends the caller to the eager torch path, which stays the
     reference and the differentiable one. ``None`` entries are skipped.
     """
-    ts = [t for t in tensors if t is not None]
-    if not enabled() or any(t.device.type != "cpu" for t in ts):
+    if name not in KERNELS:
+        raise KeyError(f"unknown compiled op {name!r}; known: {', '.join(KERNELS)}")
+    if not enabled():
         return None
-    if torch.is_grad_enabled() and any(t.requires_grad for t in ts):
-        return None
-    if any(torch._C._functorch.is_functorch_wrapped_tensor(t) for t in ts):
-        return None
-    return load(name)
+    grad = torch.is_grad_enabled()
+    wrapped = torch._C._functorch.is_functorch_wrapped_tensor
+    for t in tensors:
+        if t is None:
+            continue
+        if not t.is_cpu or (grad and t.requires_grad) or wrapped(t):
+            return None
+    return _load_enabled(name)
 
 
 def _load_once(name: str):

@@ -371,6 +371,16 @@ def _eye64(p: int, device) -> torch.Tensor:
     return torch.eye(p, dtype=torch.float64, device=device)
 
 
+def _kappa_float(kappa) -> float:
+    """One κ (a number or a one-element tensor) as a checked Python float (:func:`_as_kappa`'s
+    rule; a plain finite number > 0 skips its tensor round trip)."""
+    if isinstance(kappa, (int, float)) and not isinstance(kappa, bool) and math.isfinite(kappa) \
+            and kappa > 0:
+        return float(kappa)
+    k64, _ = _as_kappa(kappa.reshape(()) if isinstance(kappa, torch.Tensor) else kappa)
+    return float(k64)
+
+
 @functools.lru_cache(maxsize=64)
 def _wood_constants_float(kappa: float, p: int) -> tuple[float, ...]:
     """:func:`_wood_constants` of one κ as Python floats (for the compiled sampler)."""
@@ -613,8 +623,7 @@ def perturb_quaternions(q: torch.Tensor, kappa: float, generator: torch.Generato
     if single and q.dtype in (torch.float32, torch.float64) and q.numel() > 0:
         ops = _native_sampler(q.device)
         if ops is not None:   # the compiled sampler fused with the product and both sign flips
-            k64, _ = _as_kappa(kappa.reshape(()) if isinstance(kappa, torch.Tensor) else kappa)
-            consts = _wood_constants_float(float(k64), 4)
+            consts = _wood_constants_float(_kappa_float(kappa), 4)
             out = ops.perturb(q.reshape(-1, 4), *consts, _seed(generator, q.device))
             return out.reshape(q.shape)
     noise = sample_rotation_noise(q[..., 0].numel(), kappa, generator, dtype=q.dtype,

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .. import _ext
 from ..errors import ConfigError
 
 CostFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
@@ -107,6 +108,9 @@ def effective_sample_size(weights: torch.Tensor) -> torch.Tensor:
     return 1.0 / weights.square().sum()
 
 
+_TINY = {t: np.finfo(t).tiny for t in (np.float16, np.float32, np.float64)}
+
+
 def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid: int = 33) -> torch.Tensor:
     """β with effective sample size ``survival · N`` (Deutscher et al.).
 
@@ -120,16 +124,25 @@ def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid:
     # NumPy: ~30 operations on (grid, N) arrays, where torch's per-call overhead was 1–2 ms a layer
     e = energies.detach().cpu().numpy()
     finite = np.isfinite(e)
-    if not finite.any():
+    all_finite = bool(finite.all())
+    ef = e if all_finite else e[finite]
+    if ef.size == 0:
         return torch.ones((), **out)
-    e_min = e[finite].min()
-    spread = np.maximum(e[finite] - e_min, 0)
-    if not (spread > 0).any():                    # all energies equal: nothing to prefer, uniform weights
+    e_min = ef.min()
+    spread = ef - e_min                           # >= 0
+    if not spread.max() > 0:                      # all energies equal: nothing to prefer, uniform weights
         return torch.zeros((), **out)
-    scale = max(spread.mean(), np.finfo(e.dtype).tiny)
-    dE = np.where(finite, (e - e_min) / scale, np.inf).astype(e.dtype)   # (N,), inf for non-finite
+    scale = max(spread.mean(), _TINY[e.dtype.type])
+    dE = (e - e_min) / scale if all_finite else \
+        np.where(finite, (e - e_min) / scale, np.inf).astype(e.dtype)   # (N,), inf for non-finite
     target = survival * N
     lo, hi = -12.0, 12.0
+    ops = _ext.load_for("annealing", energies) if dE.dtype == np.float64 and iters >= 1 \
+        and grid >= 2 else None
+    if ops is not None:      # the compiled search: the same grid, bisected (_ext/annealing.cpp)
+        lo, hi = ops.ess_bracket(torch.from_numpy(np.ascontiguousarray(dE)), float(target), lo, hi,
+                                 int(iters), int(grid))
+        return torch.tensor(math.exp(0.5 * (lo + hi)) / float(scale), **out)
     for _ in range(iters):
         logb = np.linspace(lo, hi, grid, dtype=e.dtype)
         a = -np.exp(logb)[:, None] * dE[None]                           # (grid, N), -inf: weight 0
