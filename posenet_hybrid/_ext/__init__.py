@@ -83,7 +83,11 @@ KERNELS: dict[str, Kernel] = {
     "contours": Kernel("match"),
     "annealing": Kernel("ess_bracket"),
 }
-_CFLAGS = ("-O3", "-fno-math-errno")
+# -fopenmp: ATen's at::parallel_for is an inline template that runs its loop on one thread unless
+# the including file is compiled with OpenMP (ATen/ParallelOpenMP.h); linked with it, the kernels
+# use torch's own libgomp (the same soname, already loaded), so torch.set_num_threads governs them.
+_CFLAGS = ("-O3", "-fno-math-errno", "-fopenmp")
+_LDFLAGS = ("-fopenmp",)
 _STALE_LOCK_S = 900.0            # a build lock older than this was left by a killed build
 
 _loaded: dict[str, object | None] = {}
@@ -232,6 +236,7 @@ def _build(name: str):
             print(f"posenet_hybrid: building the compiled {name} op (first use, about a minute; "
                   f"cached in {build})", file=sys.stderr, flush=True)
         cpp_extension.load(f"posenet_hybrid_{name}_{tag}", [str(source)], extra_cflags=flags,
+                           extra_ldflags=list(_LDFLAGS),
                            build_directory=str(build), is_python_module=False, verbose=False)
     log.info("posenet_hybrid._ext: %s ready in %.1f s (%s)", name, time.perf_counter() - t0, build)
     return getattr(torch.ops, _namespace(name))

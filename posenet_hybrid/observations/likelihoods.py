@@ -73,7 +73,7 @@ from ..geometry.camera import CameraRig
 from . import silhouette_compiled
 from .appearance import AppearanceCost
 from .blocks import SampleBlocks, blocks_from_samples, make_sample_blocks, rigid_groups
-from .silhouettes import distance_transform, silhouette_samples
+from .silhouettes import distance_transform, foreground_samples
 
 __all__ = ["SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
            "SilhouetteCost", "AppearanceCost", "BACKENDS"]
@@ -98,11 +98,11 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
     valid = masks.reshape(C, -1).any(1)
     if not bool(valid.any()):
         raise ShapeError("no camera has a foreground pixel: the silhouette cost is undefined")
-    boxes = []
+    boxes, fgs = [], [torch.nonzero(masks[c]) for c in range(C)]     # (F, 2) rows (y, x)
     for c in range(C):
-        ys, xs = torch.nonzero(masks[c], as_tuple=True) if valid[c] else (
-            torch.tensor([H // 2]), torch.tensor([W // 2]))
-        boxes.append((int(ys.min()), int(ys.max()), int(xs.min()), int(xs.max())))
+        lo, hi = (fgs[c].amin(0).tolist(), fgs[c].amax(0).tolist()) if valid[c] else (
+            [H // 2, W // 2], [H // 2, W // 2])
+        boxes.append((lo[0], hi[0], lo[1], hi[1]))
     Hr = max(b[1] - b[0] for b in boxes) + 1 + 2 * m
     Wr = max(b[3] - b[2] for b in boxes) + 1 + 2 * m
     Hc, Wc = -(-Hr // cell), -(-Wr // cell)
@@ -124,9 +124,9 @@ def _frame_maps(masks: torch.Tensor, rig: CameraRig, tau: float, cell: int, leve
         proj.append(N @ P_all[c])
         roi.append([x0, y0])
         if n_observed is None:
-            ys, xs = torch.nonzero(masks[c], as_tuple=True)
+            ys, xs = fgs[c].unbind(1)
         else:
-            smp = silhouette_samples(masks[c], int(n_observed), generator, torch.float64).long()
+            smp = foreground_samples(fgs[c], int(n_observed), generator, torch.float64).long()
             xs, ys = smp[:, 0], smp[:, 1]
         cnt = torch.bincount(((ys - y0) // cell + 1) * (Wc + 2) + (xs - x0) // cell + 1,
                              minlength=NC)

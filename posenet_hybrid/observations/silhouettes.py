@@ -592,9 +592,15 @@ def silhouette_samples(mask, n: int, generator: torch.Generator | None,
     if isinstance(n, bool) or not isinstance(n, int) or n < 0:
         raise ShapeError(f"n must be a non-negative int, got {n!r}")
     m = _as_mask(mask, image_only=True)
-    fg = torch.nonzero(m)                                  # (F, 2) rows (y, x)
+    return foreground_samples(torch.nonzero(m), n, generator, dtype)
+
+
+def foreground_samples(fg: torch.Tensor, n: int, generator: torch.Generator | None,
+                       dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """:func:`silhouette_samples` of a mask's foreground pixels ``fg (F, 2)`` (rows ``(y, x)``, as
+    ``torch.nonzero`` gives them), for callers that already hold them: ``(n, 2)`` ``(x, y)``."""
     if fg.shape[0] == 0:
-        return torch.zeros((0, 2), dtype=dtype, device=m.device)
+        return torch.zeros((0, 2), dtype=dtype, device=fg.device)
     gen_device = generator.device if generator is not None else torch.device("cpu")
     pick = torch.randint(fg.shape[0], (n,), generator=generator, device=gen_device)
-    return fg[pick.to(m.device)].flip(-1).to(dtype)
+    return fg[pick.to(fg.device)].flip(-1).to(dtype)
