@@ -329,7 +329,8 @@ def _index(rig, skeleton: Skeleton, which: str) -> torch.Tensor:
 
 
 def sensor_orientations(chain: KinematicChain, x: torch.Tensor, rig, R_BS: torch.Tensor,
-                        which: str = "tracking") -> torch.Tensor:
+                        which: str = "tracking", bone_rotations: torch.Tensor | None = None
+                        ) -> torch.Tensor:
     """Tracking orientations ``R̂_TS(x) = R_TB(x) R_BS`` (§4.4.2, Eq. 4.10): ``(..., S, 3, 3)``.
 
     Args:
@@ -337,11 +338,14 @@ def sensor_orientations(chain: KinematicChain, x: torch.Tensor, rig, R_BS: torch
         x: ``(..., D)`` poses.
         rig: an :class:`IMURig` (sensors of ``which``) or an ``(S,)`` bone index.
         R_BS: ``(S, 3, 3)`` sensor-to-bone offsets.
+        bone_rotations: optional ``(..., n_bones, 3, 3)`` ``chain.bone_rotations(x)`` (or a
+            view of ``chain(x)``'s rotation blocks) where the caller already has them.
     """
     idx = _index(rig, chain.skeleton, which).to(x.device)
     if R_BS.shape != (len(idx), 3, 3):
         raise ShapeError(f"R_BS must be ({len(idx)}, 3, 3), got {tuple(R_BS.shape)}")
-    return chain.bone_rotations(x)[..., idx, :, :] @ R_BS.to(x)
+    R_TB = chain.bone_rotations(x) if bone_rotations is None else bone_rotations
+    return R_TB[..., idx, :, :] @ R_BS.to(x)
 
 
 def orientation_residual(R_pred: torch.Tensor, R_meas: torch.Tensor) -> torch.Tensor:

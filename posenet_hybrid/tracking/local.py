@@ -120,18 +120,20 @@ class LocalHybridTracker:
         self.last = None
 
     # ----------------------------------------------------------------- energies
-    def _video_terms(self, x, sample, n, m, valid):
-        """Point-to-line residuals ``(B, M, 3)`` of fixed correspondences at poses ``x``."""
+    def _video_terms(self, x, sample, n, m, valid, G=None):
+        """Point-to-line residuals ``(B, M, 3)`` of fixed correspondences at poses ``x``
+        (``G``: the bone transforms ``chain(x)`` where the caller has them)."""
         pts = self.matcher.points[sample.clamp_min(0)]  # (B, M, 3)
         bone = self.matcher.bone_index[sample.clamp_min(0)]
-        G = self.chain(x)  # (B, n_bones, 4, 4)
+        G = self.chain(x) if G is None else G  # (B, n_bones, 4, 4)
         Gs = G.gather(1, bone[..., None, None].expand(-1, -1, 4, 4))
         p = (Gs[..., :3, :3] @ pts[..., None])[..., 0] + Gs[..., :3, 3]
         e = torch.cross(p, n, dim=-1) - m
         return e * valid[..., None]
 
-    def _sensor_terms(self, x, R_meas):
-        R_pred = imu_mod.sensor_orientations(self.chain, x, self.sensor_bones, self.R_BS)
+    def _sensor_terms(self, x, R_meas, G=None):
+        R_pred = imu_mod.sensor_orientations(self.chain, x, self.sensor_bones, self.R_BS,
+                                             bone_rotations=None if G is None else G[..., :3, :3])
         return imu_mod.orientation_residual(R_pred, R_meas)  # (B, S, 9)
 
     def _weights(self, d2_video, n_valid, sensor_ok):
@@ -148,19 +150,21 @@ class LocalHybridTracker:
         """``(E_video, E_sens)``, each ``(B,)`` in [0, 1] (Eq. 4.7, 4.10) at poses ``x (B, D)``;
         ``E_sens`` is 0 without sensors (``sensor_ok`` None)."""
         sample, n, m, valid = corr
-        e = self._video_terms(x, sample, n, m, valid)
+        G = self.chain(x)                                   # one FK for both terms
+        e = self._video_terms(x, sample, n, m, valid, G)
         d2 = e.square().sum(-1)
         s2 = self.cfg.kernel_scale_m ** 2
         nv = valid.sum(-1).clamp_min(1)
         E_video = (valid * d2 / (d2 + s2)).sum(-1) / nv
         if sensor_ok is None:
             return E_video, torch.zeros_like(E_video)
-        return E_video, self.sensor_energy(x, R_meas, sensor_ok)
+        return E_video, self.sensor_energy(x, R_meas, sensor_ok, G)
 
-    def sensor_energy(self, x, R_meas, sensor_ok) -> torch.Tensor:
+    def sensor_energy(self, x, R_meas, sensor_ok, G=None) -> torch.Tensor:
         """``E_sens (B,)`` in [0, 1]: the mean over the sensors ``sensor_ok (S,)`` of
-        ``‖R̂_TS(x) − R_TS‖²_F / 8`` (Eq. 4.10) for measured rotations ``R_meas (S, 3, 3)``."""
-        r = self._sensor_terms(x, R_meas)
+        ``‖R̂_TS(x) − R_TS‖²_F / 8`` (Eq. 4.10) for measured rotations ``R_meas (S, 3, 3)``
+        (``G``: the bone transforms ``chain(x)`` where the caller has them)."""
+        r = self._sensor_terms(x, R_meas, G)
         return (r.square().sum(-1) * sensor_ok).sum(-1) / (8.0 * sensor_ok.sum().clamp_min(1))
 
     def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
@@ -181,14 +185,15 @@ class LocalHybridTracker:
         """Stacked system of Eq. (4.8) at ``x (B, D)`` with IRLS weights."""
         sample, n, m, valid = corr
         use_s = sensor_ok is not None
-        e_v = self._video_terms(x, sample, n, m, valid)
+        G = self.chain(x)                                   # one FK for both terms
+        e_v = self._video_terms(x, sample, n, m, valid, G)
         d2 = e_v.square().sum(-1)
         wv, ws = self._weights(d2, valid.sum(-1), sensor_ok)
         B, M = sample.shape
         r = [e_v.reshape(B, -1)]
         w = [(wv * valid)[..., None].expand(B, M, 3).reshape(B, -1)]
         if use_s:
-            e_s = self._sensor_terms(x, R_meas)
+            e_s = self._sensor_terms(x, R_meas, G)
             r.append(e_s.reshape(B, -1))
             w.append(ws[None, :, None].expand(B, -1, 9).reshape(B, -1))
         r = torch.cat(r, 1)
