@@ -366,16 +366,18 @@ def orientation_residual(R_pred: torch.Tensor, R_meas: torch.Tensor) -> torch.Te
 
 
 def orientation_residual_jacobian(chain: KinematicChain, x: torch.Tensor, rig,
-                                  R_BS: torch.Tensor, which: str = "tracking") -> torch.Tensor:
+                                  R_BS: torch.Tensor, which: str = "tracking",
+                                  bone_rotations: torch.Tensor | None = None) -> torch.Tensor:
     """``∂e/∂Δx (..., S, 9, D)`` of :func:`orientation_residual` at ``retract(x, Δx)``, Δx = 0.
 
     With ``R_TB(retract(x, Δx)) ≈ exp([J_ori Δx]^) R_TB(x)`` (Eq. 4.12,
     :meth:`KinematicChain.orientation_jacobian`), each tracking axis moves by
     ``[J_ori Δx]^ r̂_i`` (Eq. 4.26–4.28), so block ``i`` is ``+r̂_i^ J_ori``. The
     linear system of Eq. (4.8), ``J_sens Δx = e_sens``, uses ``J_sens = −∂e/∂Δx``.
+    ``bone_rotations``: as in :func:`sensor_orientations`.
     """
     idx = _index(rig, chain.skeleton, which).to(x.device)
-    R = sensor_orientations(chain, x, idx, R_BS)  # (..., S, 3, 3)
+    R = sensor_orientations(chain, x, idx, R_BS, bone_rotations=bone_rotations)  # (..., S, 3, 3)
     Jw = chain.orientation_jacobian(x.reshape(-1, x.shape[-1]), idx)
     Jw = Jw.reshape(*R.shape[:-2], 3, x.shape[-1])
     cols = so3.hat(R.transpose(-1, -2))  # (..., S, 3 columns, 3, 3)

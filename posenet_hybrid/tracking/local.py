@@ -202,11 +202,12 @@ class LocalHybridTracker:
             J = torch.stack([f(torch.zeros_like(x[b]), x[b], (sample[b], n[b], m[b], valid[b]),
                                R_meas, use_s) for b in range(B)])
         else:
-            J = self.analytic_jacobian(x, corr, use_s)
+            J = self.analytic_jacobian(x, corr, use_s, G)
         return LinearSystem(r, J, torch.cat(w, 1))
 
-    def analytic_jacobian(self, x, corr, use_sensors: bool) -> torch.Tensor:
-        """Twist Jacobians: ``−n̂ J_p`` (Eq. 2.58, 4.4) and the sensor blocks (Eq. 4.26–4.28)."""
+    def analytic_jacobian(self, x, corr, use_sensors: bool, G=None) -> torch.Tensor:
+        """Twist Jacobians: ``−n̂ J_p`` (Eq. 2.58, 4.4) and the sensor blocks (Eq. 4.26–4.28)
+        (``G``: the bone transforms ``chain(x)`` where the caller has them)."""
         sample, n, m, valid = corr
         B, M = sample.shape
         idx = sample.clamp_min(0)
@@ -215,7 +216,9 @@ class LocalHybridTracker:
         D = Jv.shape[-1]
         parts = [Jv.reshape(B, M * 3, D)]
         if use_sensors:
-            Js = imu_mod.orientation_residual_jacobian(self.chain, x, self.sensor_bones, self.R_BS)
+            Js = imu_mod.orientation_residual_jacobian(
+                self.chain, x, self.sensor_bones, self.R_BS,
+                bone_rotations=None if G is None else G[..., :3, :3])
             parts.append(Js.reshape(B, -1, D))
         return torch.cat(parts, 1)
 
