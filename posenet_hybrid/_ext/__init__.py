@@ -82,7 +82,6 @@ KERNELS: dict[str, Kernel] = {
     "posebit_fit": Kernel("fit_energy", isa="avx2"),
     "contours": Kernel("match"),
     "annealing": Kernel("ess_bracket"),
-    "nearest": Kernel("nearest", isa="avx2"),
 }
 # -fopenmp: ATen's at::parallel_for is an inline template that runs its loop on one thread unless
 # the including file is compiled with OpenMP (ATen/ParallelOpenMP.h); linked with it, the kernels

@@ -32,7 +32,6 @@ from typing import ClassVar
 import torch
 import torch.nn.functional as F
 
-from .. import _ext
 from ..body.mesh import BodyMesh
 from ..body.shape import BodyShape, ShapeModel
 from ..errors import ConfigError, ShapeError
@@ -183,10 +182,8 @@ class SilhouetteFitEnergy:
         fg = self.fg[None].expand(B, -1, -1, -1, -1).reshape(-1, self.fg.shape[2], 2)
         u = uv.reshape(-1, N, 2)
         if search or getattr(self, "_idx", None) is None or self._idx.shape[0] != u.shape[0]:
-            with torch.no_grad():     # (B·F·C, K); compiled: exact distances (_ext/nearest.cpp)
-                ops = _ext.load_for("nearest", u)
-                self._idx = ops.nearest(fg.float(), u.float()) if ops is not None else \
-                    torch.cdist(fg.float(), u.float()).argmin(-1)
+            with torch.no_grad():
+                self._idx = torch.cdist(fg.float(), u.detach().float()).argmin(-1)   # (B·F·C, K)
         idx = self._idx
         nearest = u.gather(1, idx[..., None].expand(-1, -1, 2))
         d = ((fg - nearest).square().sum(-1) + 1e-12).sqrt()
