@@ -95,9 +95,10 @@ def main(argv=None) -> str:
           "Forward kinematics (all 25 bone transforms of thesis31), ratio < 1 means faster than "
           f"pytorch_kinematics (goal at B ≥ 200: ≤ 0.33). Ours is {path}; the eager torch path "
           "(the reference it is tested equal to) beside it. Medians of interleaved calls "
-          f"(ours, eager, pk in turn), measured under load (1-min load average {load:.1f} at the "
-          "end on the shared 2-core machine: absolute times are inflated, the ratios are "
-          "from the same run):\n\n" + fk_table +
+          f"(ours, eager, pk in turn); 1-min load average {load:.1f} at the end" +
+          (" (other jobs shared the 2-core machine: absolute times are inflated, the ratios "
+           "are from the same run)" if not load <= 1.5 else " (this benchmark alone)") +
+          ":\n\n" + fk_table +
           "\n\nPose Jacobian of the 30 joint positions, 31 DoF (goal at B = 200: analytic ≥ 10× "
           "faster than the best autograd route):\n\n" + jac_table + "\n")
     print(md)
