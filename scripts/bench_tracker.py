@@ -1,15 +1,18 @@
 """Speed of the local hybrid tracker: frames per second, and batched hypotheses vs a loop over them.
 
-    python scripts/bench_tracker.py [--frames 20] [--hypotheses 4] [--write BENCHMARKS.md]
+    python scripts/bench_tracker.py [--frames 20] [--hypotheses 4] [--repeats 5] [--write BENCHMARKS.md]
 
 Indoor suite settings of ../shared/BENCHMARK.md (8 cameras, 320×240, 31 DoF) on
 a built-in procedural walk (no external data), configs/lht.yaml settings. The
 peer for the batched path is the same tracker called once per hypothesis.
+Each tracker first tracks two untimed frames (loading the compiled ops), then the
+frames/s of ``--repeats`` interleaved runs give the median and the range.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from pathlib import Path
 
@@ -27,6 +30,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--hypotheses", type=int, default=4)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs of each tracker (median, range)")
     ap.add_argument("--config", type=Path, default=Path("configs/lht.yaml"))
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
@@ -34,10 +38,17 @@ def main(argv=None):
     seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.2), suite="indoor", seed=0)
     rows = []
     trackers = ("video-local", "lht")
-    exp = run_experiment([seq], trackers, configs=dict.fromkeys(trackers, args.config), frames=args.frames,
-                         progress=False)
+    configs = dict.fromkeys(trackers, args.config)
+    for name in trackers:     # untimed: the first call in a process loads the compiled ops
+        make_tracker(name, seq, args.config).track(seq, x0=seq.ground_truth.poses[0].double(), frames=2,
+                                                   progress=False)
+    fps = {name: [] for name in trackers}
+    for _ in range(max(1, args.repeats)):
+        exp = run_experiment([seq], trackers, configs=configs, frames=args.frames, progress=False)
+        for name in trackers:
+            fps[name].append(exp.get(seq.name, name).result.fps)
     for name in trackers:
-        res = exp.get(seq.name, name).result
+        med = statistics.median(fps[name])
         trk = make_tracker(name, seq, args.config)
         x0 = seq.ground_truth.poses[0].double().expand(args.hypotheses, -1).clone()
         x0[1:, 6:] += 0.02 * torch.randn(args.hypotheses - 1, x0.shape[1] - 6,
@@ -49,12 +60,16 @@ def main(argv=None):
         for b in range(args.hypotheses):
             trk.track(seq, x0=x0[b], frames=args.frames, progress=False)
         loop = time.perf_counter() - t0
-        rows.append(f"| {name} | {res.fps:.2f} | {1000 / res.fps:.0f} | {args.hypotheses} | "
+        rows.append(f"| {name} | {med:.2f} ({min(fps[name]):.2f}–{max(fps[name]):.2f}) | {1000 / med:.0f} | "
+                    f"{args.hypotheses} | "
                     f"{batched:.1f} | {loop:.1f} | {loop / batched:.2f} |")
-    cmd = f"python scripts/bench_tracker.py --frames {args.frames} --hypotheses {args.hypotheses}"
+    cmd = (f"python scripts/bench_tracker.py --frames {args.frames} --hypotheses {args.hypotheses}"
+           f" --repeats {args.repeats}" + (f" --threads {args.threads}" if args.threads != 1 else "")
+           + (f" --config {args.config}" if args.config != Path("configs/lht.yaml") else ""))
     md = (f"Command: `{cmd}`\n\nIndoor suite: 8 cameras, 320×240, 31 DoF, {args.frames} frames of a "
-          f"procedural walk, {args.threads} torch thread(s). Goal: ≥ 25 frames/s.\n\n"
-          "| tracker | frames/s (1 hypothesis) | ms/frame | hypotheses | batched (s) | loop over "
+          f"procedural walk, {args.threads} torch thread(s); frames/s: median (range) of "
+          f"{args.repeats} runs after an untimed warm-up. Goal: ≥ 25 frames/s.\n\n"
+          "| tracker | frames/s (1 hypothesis) | ms/frame (median) | hypotheses | batched (s) | loop over "
           "hypotheses (s) | loop / batched |\n|---|---:|---:|---:|---:|---:|---:|\n"
           + "\n".join(rows) + "\n")
     print(md)
