@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import torch
 
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
-from posenet_hybrid.evaluation.benchmarks import update_benchmarks_section
+from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
 from posenet_hybrid.evaluation.runner import run_experiment
 from posenet_hybrid.tracking.registry import make_tracker
 
@@ -63,9 +64,7 @@ def main(argv=None):
         rows.append(f"| {name} | {med:.2f} ({min(fps[name]):.2f}–{max(fps[name]):.2f}) | {1000 / med:.0f} | "
                     f"{args.hypotheses} | "
                     f"{batched:.1f} | {loop:.1f} | {loop / batched:.2f} |")
-    cmd = (f"python scripts/bench_tracker.py --frames {args.frames} --hypotheses {args.hypotheses}"
-           f" --repeats {args.repeats}" + (f" --threads {args.threads}" if args.threads != 1 else "")
-           + (f" --config {args.config}" if args.config != Path("configs/lht.yaml") else ""))
+    cmd = command_line("bench_tracker.py", sys.argv[1:] if argv is None else argv)
     md = (f"Command: `{cmd}`\n\nIndoor suite: 8 cameras, 320×240, 31 DoF, {args.frames} frames of a "
           f"procedural walk, {args.threads} torch thread(s); frames/s: median (range) of "
           f"{args.repeats} runs after an untimed warm-up. Goal: ≥ 25 frames/s.\n\n"

@@ -254,9 +254,13 @@ def load(name: str):
     Raises:
         KeyError: ``name`` is not a known kernel.
     """
+    _check_known(name)
+    return _load_enabled(name) if enabled() else None
+
+
+def _check_known(name: str) -> None:
     if name not in KERNELS:
         raise KeyError(f"unknown compiled op {name!r}; known: {', '.join(KERNELS)}")
-    return _load_enabled(name) if enabled() else None
 
 
 def _load_enabled(name: str):
@@ -276,8 +280,7 @@ def load_for(name: str, *tensors: torch.Tensor | None):
     on) or a ``torch.func`` wrapper sends the caller to the eager torch path, which stays the
     reference and the differentiable one. ``None`` entries are skipped.
     """
-    if name not in KERNELS:
-        raise KeyError(f"unknown compiled op {name!r}; known: {', '.join(KERNELS)}")
+    _check_known(name)
     if not enabled():
         return None
     grad = torch.is_grad_enabled()

@@ -142,21 +142,21 @@ def adaptive_beta(energies: torch.Tensor, survival: float, iters: int = 3, grid:
     if ops is not None:      # the compiled search: the same grid, bisected (_ext/annealing.cpp)
         lo, hi = ops.ess_bracket(torch.from_numpy(np.ascontiguousarray(dE)), float(target), lo, hi,
                                  int(iters), int(grid))
-        return torch.tensor(math.exp(0.5 * (lo + hi)) / float(scale), **out)
-    for _ in range(iters):
-        logb = np.linspace(lo, hi, grid, dtype=e.dtype)
-        a = -np.exp(logb)[:, None] * dE[None]                           # (grid, N), -inf: weight 0
-        w = np.exp(a - a.max(1, keepdims=True))
-        w /= w.sum(1, keepdims=True)
-        ess = 1.0 / np.square(w).sum(1)
-        k = int((ess > target).sum()) - 1                          # last grid point above target
-        if k < 0:
-            lo, hi = float(logb[0]) - (hi - lo), float(logb[0])
-            break
-        if k >= grid - 1:
-            lo = hi = float(logb[-1])
-            break
-        lo, hi = float(logb[k]), float(logb[k + 1])
+    else:
+        for _ in range(iters):
+            logb = np.linspace(lo, hi, grid, dtype=e.dtype)
+            a = -np.exp(logb)[:, None] * dE[None]                           # (grid, N), -inf: weight 0
+            w = np.exp(a - a.max(1, keepdims=True))
+            w /= w.sum(1, keepdims=True)
+            ess = 1.0 / np.square(w).sum(1)
+            k = int((ess > target).sum()) - 1                          # last grid point above target
+            if k < 0:
+                lo, hi = float(logb[0]) - (hi - lo), float(logb[0])
+                break
+            if k >= grid - 1:
+                lo = hi = float(logb[-1])
+                break
+            lo, hi = float(logb[k]), float(logb[k + 1])
     return torch.tensor(math.exp(0.5 * (lo + hi)) / float(scale), **out)
 
 
