@@ -251,6 +251,12 @@ class ShapeModel(nn.Module):
 
     def posed(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Posed joints ``(B, J, 3)`` and samples ``(B, N, 3)`` of poses ``x (B, D)`` on the shape."""
+        q, posed, _ = self.posed_with_rotations(x)
+        return q, posed
+
+    def posed_with_rotations(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`posed` and the bones' world rotations ``(B, n_bones, 3, 3)`` (``skeleton.bone_names``
+        order; they do not depend on the shape) from the same forward kinematics."""
         st = self.chain.state(x, axes=False)
         rest = self.rest()
         t_root = st.positions[:, 0] - (st.R[:, 0] @ self.rest0[0])
@@ -260,7 +266,7 @@ class ShapeModel(nn.Module):
         jb = self.bone_joint
         pts = self.points(rest)
         posed = q[:, jb] + (st.R[:, jb] * (pts - rest[jb])[None, :, None, :]).sum(-1)
-        return q, posed
+        return q, posed, st.R[:, self.chain.bone_joints]
 
     def shape(self) -> BodyShape:
         """The current parameters as a :class:`BodyShape`."""

@@ -18,6 +18,12 @@ plus weak priors keeping the shape near the template (log-factors, Gaussian). Po
 free per frame (joint limits by projection after every step), the shape is shared. The
 optimiser is Adam over the pose vectors and the log shape factors.
 
+With IMU orientations (``imu=``), the sensor term of Eq. (4.10) is added per frame,
+``λ Σ_s ‖R_TB,s(x_f) R_BS,s − R_TS,s(f)‖²_F / (8 S)``, and the offsets ``R_BS`` (Eq. 4.9) are
+fitted with the poses: one constant offset per sensor for all frames, so the IMUs tie the
+frames together by their measured rotations between the frames (which do not depend on the
+offset), and each frame's silhouettes constrain the offsets of all.
+
 :func:`posenet_hybrid.evaluation.metrics.mask_iou` measures what a user looks at: the IoU
 of the rendered body with the masks, per camera.
 """
@@ -35,6 +41,7 @@ import torch.nn.functional as F
 from ..body.mesh import BodyMesh
 from ..body.shape import BodyShape, ShapeModel
 from ..errors import ConfigError, ShapeError
+from ..geometry import so3
 from ..geometry.camera import CameraRig
 from ..observations.silhouettes import distance_transform, silhouette_samples
 from ..settings import YAMLSettings
@@ -215,6 +222,7 @@ class FitResult:
         seconds: wall time.
         history: energy every 10 steps.
         robust: whether the robust image → model term was used (:class:`FitSettings`).
+        sensor_offsets: ``(S, 3, 3)`` float64 fitted offsets ``R_BS`` (a fit with ``imu``), else None.
     """
 
     shape: BodyShape
@@ -224,11 +232,13 @@ class FitResult:
     seconds: float
     history: list[float] = field(default_factory=list)
     robust: bool = False
+    sensor_offsets: torch.Tensor | None = None
 
 
 def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
              settings: FitSettings | None = None, fit_shape: bool = True,
-             shape: BodyShape | None = None, skeleton=None) -> FitResult:
+             shape: BodyShape | None = None, skeleton=None, imu: tuple | None = None,
+             sensor_weight: float = 0.5) -> FitResult:
     """Fit pose (per frame) and, with ``fit_shape``, the body shape to silhouettes.
 
     Args:
@@ -239,6 +249,11 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
         fit_shape: optimise the shape too (else only the poses, on ``shape``).
         shape: the starting shape (default: the template).
         skeleton: joint limits are those of this skeleton (default thesis31).
+        imu: optional ``(bones (S,) long, R_TS (F, S, 3, 3) float64, R_BS (S, 3, 3))``: the
+            sensors' bones (``skeleton.bone_names`` indices), their measured orientations in the
+            fitted frames (NaN blocks: no sample) and the offsets to start from; the sensor term
+            of the module docstring is added and the offsets are fitted too.
+        sensor_weight: λ of that term (0.5, as in Eq. 4.6).
 
     Returns:
         :class:`FitResult`.
@@ -269,19 +284,43 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
                                  cfg.trim if robust else 0.0)
     x = torch.nn.Parameter(x)
     params = [x]
+    sensors = None
+    if imu is not None:
+        bones, R_TS, R_BS0 = (torch.as_tensor(a) for a in imu)
+        R_TS = R_TS.to(torch.float64)
+        if R_TS.shape[:2] != (Fr, len(bones)) or R_BS0.shape != (len(bones), 3, 3):
+            raise ShapeError(f"imu must hold bones (S,), R_TS ({Fr}, S, 3, 3) and R_BS (S, 3, 3); got "
+                             f"{tuple(bones.shape)}, {tuple(R_TS.shape)}, {tuple(R_BS0.shape)}")
+        valid = torch.isfinite(R_TS).flatten(2).all(-1)                        # (F, S)
+        omega = torch.nn.Parameter(torch.zeros(len(bones), 3, dtype=torch.float64))
+        sensors = (bones, torch.nan_to_num(R_TS), valid.to(torch.float64), R_BS0.to(torch.float64), omega)
+        params.append(omega)
     if fit_shape:
         params += [model.log_scale, model.log_radii] + ([model.log_lengths] if cfg.fit_lengths else [])
     opt = torch.optim.Adam(params, lr=cfg.lr)
 
+    def offsets():
+        return sensors[3] @ so3.exp(sensors[4])
+
+    def sensor_term(R_TB):  # (F,) Eq. 4.10 per frame, the mean over the sensors with a sample
+        bones, R_TS, valid, _, _ = sensors
+        R = R_TB[:, bones] @ offsets()                                         # (F, S, 3, 3)
+        e = (R - R_TS).square().sum((-1, -2)) / 8.0 * valid
+        return sensor_weight * e.sum(-1) / valid.sum(-1).clamp_min(1)
+
     def total(search=True):
-        _, pts = model.posed(x)
+        _, pts, R_TB = model.posed_with_rotations(x)
         spacing = spacing0 * float(model.log_scale.detach().exp())
         if not fit_shape:  # independent frames: the sum of their energies, as if fitted one by one
             Ef = energy(pts[None], search, spacing, per_frame=True)[0]
+            if sensors is not None:   # frames tied by the shared offsets: the sum of the hybrid energies
+                return Ef.mean(), (Ef + sensor_term(R_TB)).sum()
             return Ef.mean(), Ef.sum()
         E = energy(pts[None], search, spacing)[0]
         prior = cfg.shape_prior * ((model.log_radii / 0.1).square().mean()
                                    + (model.log_lengths / 0.05).square().mean())
+        if sensors is not None:
+            prior = prior + sensor_term(R_TB).mean()
         return E, E + prior
 
     with torch.no_grad():
@@ -298,5 +337,6 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
             hist.append(float(E.detach()))
     with torch.no_grad():
         e_end = float(total()[0])
+    R_BS = offsets().detach().clone() if sensors is not None else None
     return FitResult(model.shape(), x.detach().clone(), e_end, e_start, time.perf_counter() - t0, hist,
-                     robust)
+                     robust, R_BS)

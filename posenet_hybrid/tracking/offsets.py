@@ -31,7 +31,15 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    too (:func:`search_limb_offset`) and replace the clusters' choice when they score lower by
    more than ``offset_check_margin``. Off by default: measured on the same sequences it fixed
    basketball_1 (lht 20 → 12°) but took a wrong hand on walking_1 (11 → 34°), where the arms
-   stay close to the body and the silhouettes cannot tell offsets apart.
+   stay close to the body and the silhouettes cannot tell offsets apart;
+6. where the masks hold clutter (``offset_refinement="auto"``; :func:`~.bodyfit.masks_have_clutter`),
+   the chosen offsets are fitted together with the poses of the fitted frames
+   (:func:`~.bodyfit.fit_body` with its sensor term): one offset per sensor shared by all
+   frames, so the IMUs' measured rotations between the frames, which do not depend on the
+   offset, tie the frames' silhouettes together (``offset_refinement_iterations`` Adam
+   steps). Measured on the outdoor v2 starts (8, the true mountings as the reference): the
+   mean offset error 31.5° → 24.5°; on the exact indoor masks, whose frames agree already,
+   16.5° → 21.1° (10 starts), so "auto" leaves them alone.
 
 Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 """
@@ -52,7 +60,7 @@ from ..geometry import quaternion, so3
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors.imu import consensus_offsets, estimate_offsets
 from . import ik
-from .bodyfit import FitSettings, fit_body
+from .bodyfit import FitSettings, fit_body, masks_have_clutter
 from .local import LHTConfig, LocalHybridTracker
 from .manifold import _is_ball_joint
 from .search import SearchSettings, limits_grid, locate_person, search_start_pose
@@ -204,6 +212,16 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
             if not torch.equal(R, R_BS[s]):
                 R_BS[s] = R
                 info["chosen"][names[s]] = "limb_search"
+    refine = cfg.offset_refinement == "on" or (cfg.offset_refinement == "auto" and masks_have_clutter(
+        torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])))
+    if refine and len(used) > 1 and bool(torch.isfinite(R_BS).all()):   # step 6
+        R_TS = torch.stack([quaternion.to_matrix(q.double()) for q in quats])      # (K, S, 3, 3)
+        masks = torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])
+        steps = dataclasses.replace(fit or FitSettings(), iterations=cfg.offset_refinement_iterations)
+        res = fit_body(seq.cameras, masks, torch.stack(poses), steps, fit_shape=False, shape=shape,
+                       skeleton=seq.skeleton, imu=(bones, R_TS, R_BS))
+        info["refined_deg"] = torch.rad2deg(so3.log(R_BS.mT @ res.sensor_offsets).norm(dim=-1)).tolist()
+        R_BS = res.sensor_offsets
     if cfg.start_refinement and bool(torch.isfinite(R_BS).all()):
         with_offsets = dataclasses.replace(seq, sensor_offsets=R_BS, start_pose=x0)
         lht.reset(with_offsets, x0[None])

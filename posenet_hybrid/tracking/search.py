@@ -75,17 +75,26 @@ class SearchSettings:
     offset_inlier_deg: float = 25.0   # estimates of one sensor that agree (consensus_offsets)
     offset_check_margin: float = 0.1  # relative energy by which another candidate must beat the largest
     offset_limb_candidates: int = 0   # limb sensors: offsets on SO(3) scored too (offsets.py step 5; 0: off)
+    # the chosen offsets fitted with the frames' poses (offsets.py step 6): "on", "off", or "auto":
+    # on where the masks hold clutter (bodyfit.masks_have_clutter), whose per-frame fits disagree
+    offset_refinement: str = "auto"
+    offset_refinement_iterations: int = 80   # its Adam steps (outdoor v2: 40/80/200 -> 25.1/24.5/24.6 deg)
     start_refinement: int = 3         # hybrid LM passes on frame 0 with the agreed offsets
 
     def __post_init__(self):
+        if self.offset_refinement not in ("auto", "on", "off"):
+            raise ConfigError(f"offset_refinement must be 'auto', 'on' or 'off', "
+                              f"got {self.offset_refinement!r}")
         if not 0 <= self.offset_check_margin < 1:
             raise ConfigError(f"offset_check_margin must be in [0, 1), got {self.offset_check_margin}")
         if self.sweep_budget < 0 or self.offset_limb_candidates < 0:
             raise ConfigError(f"sweep_budget and offset_limb_candidates must be >= 0, got "
                               f"{self.sweep_budget}, {self.offset_limb_candidates}")
-        if self.offset_frames < 1 or self.offset_window < 1 or self.start_refinement < 0:
-            raise ConfigError(f"offset_frames and offset_window must be >= 1 and start_refinement "
-                              f">= 0, got {self.offset_frames}, {self.offset_window}, "
+        if (self.offset_frames < 1 or self.offset_window < 1 or self.start_refinement < 0
+                or self.offset_refinement_iterations < 1):
+            raise ConfigError(f"offset_frames, offset_window and offset_refinement_iterations must be "
+                              f">= 1 and start_refinement >= 0, got {self.offset_frames}, "
+                              f"{self.offset_window}, {self.offset_refinement_iterations}, "
                               f"{self.start_refinement}")
 
 

@@ -52,6 +52,9 @@ def test_posed_equals_fk_of_the_shaped_skeleton(samples):
     assert torch.allclose(q, chain.joint_positions(x), atol=1e-10)
     ref = chain.transform_points(x, m.points().detach(), samples.bone_index)
     assert torch.allclose(p, ref, atol=1e-10)
+    q2, p2, R = m.posed_with_rotations(x)   # the bones' rotations of the same FK
+    assert torch.equal(q2, q) and torch.equal(p2, p)
+    assert torch.allclose(R, chain.bone_rotations(x), atol=1e-12)
 
 
 def test_samples_lie_on_the_shaped_mesh(samples):

@@ -12,6 +12,7 @@ from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.render import render_silhouettes
 from posenet_hybrid.data.rigs import indoor_rig
 from posenet_hybrid.errors import ConfigError, ShapeError
+from posenet_hybrid.geometry import so3
 from posenet_hybrid.tracking.bodyfit import FitSettings, SilhouetteFitEnergy, fit_body, masks_have_clutter
 
 CHEAP = dict(samples=500, observed=120, iterations=60, lr=0.02)
@@ -135,3 +136,60 @@ def test_trimmed_image_to_model_term_is_the_mean_of_the_nearest_pixels(scene):
     assert abs(got - float(torch.stack(want).mean())) < 1e-9
     plain = SilhouetteFitEnergy(rig, masks, 100, 20.0, (0.0, 1.0), 0, torch.float64)
     assert got < float(plain(pts[None])[0])
+
+
+def _angle_deg(A, B):
+    return torch.rad2deg(so3.log(A.mT @ B).norm(dim=-1))
+
+
+@pytest.fixture(scope="module")
+def imu_scene():
+    """Three frames of a walk with exact masks and four limb sensors at random mountings; the
+    sensors' orientations are the truth's, ``R_TS = R_TB(x) R_BS`` (Eq. 4.9)."""
+    truth = BodyShape(1.0, {}, {})
+    body = truth.body()
+    x = procedural_motion("walking", 1.0).poses[[4, 16, 28]].double()
+    rig = indoor_rig(seed=1, centre=(float(x[:, 0].mean()), float(x[:, 1].mean())), aim_height=0.9).double()
+    masks = torch.stack([render_silhouettes(body.posed_vertices(x[k:k + 1].float(), skinning=True),
+                                            body.faces, rig)[0] for k in range(3)])
+    sk = truth.skeleton()
+    bones = torch.tensor([sk.bone_names.index(n) for n in ("left_shin", "right_shin", "left_forearm",
+                                                          "right_forearm")])
+    g = torch.Generator().manual_seed(3)
+    R_BS = so3.exp(torch.randn(4, 3, generator=g, dtype=torch.float64) * 1.5)
+    R_TS = KinematicChain(sk, torch.float64).bone_rotations(x)[:, bones] @ R_BS
+    return truth, x, rig, masks, bones, R_BS, R_TS
+
+
+def test_sensor_term_fits_the_offsets_shared_by_the_frames(imu_scene):
+    """From offsets 25° off and limbs 0.15 rad off, the fit with the IMUs brings every offset
+    closer to the truth (brute-force reference: the true mounting of the synthetic sensors), and
+    the fitted frames' bones carry the sensors' measured orientations."""
+    truth, x, rig, masks, bones, R_BS, R_TS = imu_scene
+    g = torch.Generator().manual_seed(4)
+    axis = torch.nn.functional.normalize(torch.randn(4, 3, generator=g, dtype=torch.float64), dim=-1)
+    R0 = R_BS @ so3.exp(axis * math.radians(25.0))
+    start = x.clone()
+    start[:, 6:] += 0.15 * torch.randn(3, x.shape[1] - 6, generator=g, dtype=torch.float64)
+    cfg = FitSettings(samples=600, observed=150, iterations=150, lr=0.01)
+    sk = truth.skeleton()
+    res = fit_body(rig, masks, start, cfg, fit_shape=False, shape=truth, skeleton=sk, imu=(bones, R_TS, R0))
+    before, after = _angle_deg(R0, R_BS), _angle_deg(res.sensor_offsets, R_BS)
+    assert res.sensor_offsets.shape == (4, 3, 3) and bool((after < 0.5 * before).all()), (before, after)
+    R_fit = KinematicChain(sk, torch.float64).bone_rotations(res.poses)[:, bones] @ res.sensor_offsets
+    assert float(_angle_deg(R_fit, R_TS).mean()) < 8.0
+    plain = fit_body(rig, masks, start, cfg, fit_shape=False, shape=truth, skeleton=sk)
+    assert plain.sensor_offsets is None
+
+
+def test_sensor_term_skips_lost_samples_and_checks_shapes(imu_scene):
+    truth, x, rig, masks, bones, R_BS, R_TS = imu_scene
+    lost = R_TS.clone()
+    lost[1, 2] = float("nan")                       # one sensor without a sample in frame 1
+    cfg = FitSettings(samples=300, observed=80, iterations=5, lr=0.01)
+    res = fit_body(rig, masks, x, cfg, fit_shape=False, shape=truth, skeleton=truth.skeleton(),
+                   imu=(bones, lost, R_BS))
+    assert torch.isfinite(res.sensor_offsets).all() and torch.isfinite(res.poses).all()
+    assert float(_angle_deg(res.sensor_offsets, R_BS).max()) < 3.0   # started at the truth: stays
+    with pytest.raises(ShapeError, match="imu"):
+        fit_body(rig, masks, x, cfg, fit_shape=False, imu=(bones, R_TS[:2], R_BS))

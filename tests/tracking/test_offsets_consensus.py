@@ -195,3 +195,35 @@ def test_the_largest_cluster_stays_unless_clearly_beaten():
     assert _choose([0.84, 0.89, 0.81], 0.1) == 0          # 4 % lower: noise, the largest stays
     assert _choose([2.51, 1.96, 1.70], 0.1) == 2          # 32 % lower: that candidate
     assert _choose([1.0], 0.1) == 0 and _choose([1.0, 0.99], 0.0) == 1
+
+
+def test_offset_refinement_runs_where_the_masks_hold_clutter(indoor):
+    """Step 6: "auto" leaves exact masks alone; "on" fits the chosen offsets with the frames and
+    keeps the shins (whose frames agree at the truth) near their true mounting."""
+    import dataclasses
+
+    from posenet_hybrid.errors import ConfigError
+    from posenet_hybrid.geometry import so3
+    from posenet_hybrid.tracking.bodyfit import FitSettings
+    from posenet_hybrid.tracking.init import SearchSettings
+    from posenet_hybrid.tracking.offsets import offsets_over_frames
+
+    seq = indoor.observed()
+    cheap = SearchSettings(n_particles=60, n_layers=3, samples=200, offset_frames=3, offset_window=5,
+                           start_refinement=0)
+    fit = FitSettings(samples=300, observed=80, iterations=30)
+    x0 = indoor.ground_truth.poses[0].double()
+    R_auto, _, info_auto = offsets_over_frames(seq, x0, cheap, fit)
+    assert "refined_deg" not in info_auto                      # exact masks: off
+    on = dataclasses.replace(cheap, offset_refinement="on")
+    R_on, _, info_on = offsets_over_frames(seq, x0, on, fit)
+    moved = torch.tensor(info_on["refined_deg"], dtype=torch.float64)
+    assert moved.shape == (5,) and bool(torch.isfinite(moved).all())
+    assert bool(so3.is_rotation(R_on, atol=1e-9).all())
+    angle = torch.rad2deg(so3.log(R_auto.mT @ R_on).norm(dim=-1))
+    assert torch.allclose(angle, moved, atol=1e-6)             # the report says how far each moved
+    R_true = indoor.ground_truth.R_BS[:5].double()
+    for s in (0, 1):
+        assert _angle_deg(R_on[s].numpy(), R_true[s].numpy()) < 15.0
+    with pytest.raises(ConfigError, match="offset_refinement"):
+        SearchSettings(offset_refinement="yes")
