@@ -73,6 +73,10 @@ class FitSettings(YAMLSettings):
             apart from the person (:func:`masks_have_clutter`).
         trim: see ``robust``.
         robust_weights: ``(w_model→image, w_image→model)`` of the robust term.
+        robust_frames: first frames the shape is fitted on where the robust term is on (instead
+            of ``frames``): each noisy mask is eroded or dilated by its own pixel or two, which
+            more frames average out (outdoor v2 starts: radii 15.4 → 14.8 %, bone lengths
+            4.2 → 3.3 %, height 3.9 → 2.0 % from 2 to 6 frames).
         seed: surface and pixel sampling.
     """
 
@@ -91,12 +95,14 @@ class FitSettings(YAMLSettings):
     robust: str = "auto"
     trim: float = 0.35
     robust_weights: list[float] = field(default_factory=lambda: [0.7, 0.3])
+    robust_frames: int = 6
     seed: int = 0
 
     def __post_init__(self):
-        if (self.frames < 1 or self.samples < 10 or self.observed < 10 or self.iterations < 0
-                or self.nn_every < 1):
-            raise ConfigError("need frames ≥ 1, samples ≥ 10, observed ≥ 10, iterations ≥ 0, nn_every ≥ 1")
+        if (self.frames < 1 or self.robust_frames < 1 or self.samples < 10 or self.observed < 10
+                or self.iterations < 0 or self.nn_every < 1):
+            raise ConfigError("need frames ≥ 1, robust_frames ≥ 1, samples ≥ 10, observed ≥ 10, "
+                              "iterations ≥ 0, nn_every ≥ 1")
         if not (self.tau_px > 0 and self.lr > 0 and self.shape_prior >= 0 and 0 <= self.trim < 1):
             raise ConfigError("need tau_px > 0, lr > 0, shape_prior ≥ 0, 0 ≤ trim < 1")
         for name in ("weights", "robust_weights"):

@@ -41,7 +41,7 @@ from ..body.mesh import BodyMesh
 from ..body.presets import thesis31
 from ..body.shape import BodyShape
 from ..errors import ConfigError
-from .bodyfit import FitSettings, fit_body
+from .bodyfit import FitSettings, fit_body, masks_have_clutter
 from .offsets import offsets_over_frames
 from .search import SearchSettings, locate_person, search_start_pose
 
@@ -117,6 +117,10 @@ def prepare(sequence, body: str = "auto", start: str = "auto", fit: FitSettings 
     if start == "given" and not do_body:
         return Prepared(seq, None, x0, {**report, "seconds": time.perf_counter() - t0})
     F = min(cfg.frames, seq.n_frames)
+    if do_body and cfg.robust != "off":   # noisy masks: the shape from more frames (FitSettings)
+        R = min(cfg.robust_frames, seq.n_frames)
+        if cfg.robust == "on" or masks_have_clutter(seq.silhouettes[:R]):
+            F = R
     masks = seq.silhouettes[:F]
     template_body = BodyMesh(seq.skeleton, shape=seq.radius_scale) if not do_body else BodyMesh(thesis31())
     if start == "search":
@@ -132,7 +136,7 @@ def prepare(sequence, body: str = "auto", start: str = "auto", fit: FitSettings 
     if do_body:  # then shape and poses of the first frames together
         res = fit_body(seq.cameras, masks, x0, cfg, fit_shape=True, skeleton=seq.skeleton)
         report.update(energy_start=res.energy_start, energy=res.energy, fit_seconds=res.seconds,
-                      robust_fit=res.robust)
+                      robust_fit=res.robust, shape_frames=F)
         x0, shape = res.poses[0], res.shape
         report["shape"] = shape.to_dict()
     if shape is not None:

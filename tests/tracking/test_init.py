@@ -51,6 +51,15 @@ def test_version_2_start_and_body_are_fitted(v2):
                               .norm(dim=-1).mean())
     assert err(p.sequence.skeleton, p.start_pose) < err(v2.skeleton, v2.start_pose)
     assert torch.isfinite(p.start_pose).all() and math.isfinite(p.report["seconds"])
+    assert p.report["shape_frames"] == 2 and not p.report["robust_fit"]   # exact masks: `frames`
+
+
+def test_noisy_masks_fit_the_shape_on_more_frames(v2):
+    import dataclasses
+
+    p = prepare(v2, fit=dataclasses.replace(FAST_FIT, robust="on", robust_frames=3, iterations=10),
+                search=FAST_SEARCH)
+    assert p.report["shape_frames"] == 3 and p.report["robust_fit"]
 
 
 def test_bad_modes(v2):
