@@ -22,6 +22,7 @@ import torch
 from posenet_hybrid.data.procedural import procedural_motion
 from posenet_hybrid.data.synth import make_sequence
 from posenet_hybrid.evaluation.benchmarks import command_line, update_benchmarks_section
+from posenet_hybrid.tracking.bodyfit import FitSettings
 from posenet_hybrid.tracking.init import prepare
 from posenet_hybrid.tracking.registry import make_tracker
 from posenet_hybrid.tracking.search import SearchSettings
@@ -49,11 +50,15 @@ def main(argv=None):
         offsets = rep.get("sensor_offsets", {}).get("seconds", 0.0)
         runs.append((wall, wall - fit - offsets, fit, offsets))
     total, search, fit, offsets = (statistics.median(r[i] for r in runs) for i in range(4))
-    # step 6 of tracking.offsets runs where the masks hold clutter (not these exact ones): its
-    # cost on the same 8 cameras, forced on
-    forced = SearchSettings(offset_refinement="on")
-    refine = statistics.median(prepare(seq, search=forced).report["sensor_offsets"]["seconds"]
-                               for _ in range(args.repeats)) - offsets
+    # masks that hold clutter (not these exact ones) take the robust path: the trimmed fit on
+    # FitSettings.robust_frames frames and the offsets fitted with their frames (tracking.offsets
+    # step 6); its cost on the same 8 cameras, forced on
+    noisy = []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        prepare(seq, fit=FitSettings(robust="on"), search=SearchSettings(offset_refinement="on"))
+        noisy.append(time.perf_counter() - t0)
+    noisy_total = statistics.median(noisy)
     trk = make_tracker("lht", p.sequence)
     res = trk.track(p.sequence, frames=6, progress=False)
     frame_s = float(res.seconds[1:].median())
@@ -66,8 +71,8 @@ def main(argv=None):
           f"| sensor offsets: {len(rep.get('sensor_offsets', {}).get('frames', []))} frames fitted, "
           f"candidates checked (`tracking.offsets`) | {offsets:.2f} |\n"
           f"| **prepare in all** | **{total:.2f}** |\n"
-          f"| with masks that hold clutter, also: the offsets fitted with the frames (step 6) | "
-          f"{refine:.2f} |\n"
+          f"| masks that hold clutter (forced here): robust fit on {FitSettings().robust_frames} "
+          f"frames, offsets fitted with their frames; prepare in all | {noisy_total:.2f} |\n"
           f"| peer: one lht frame (default settings) | {frame_s:.3f} |\n\n"
           f"The initialisation costs {total / frame_s:.0f} tracked lht frames; goal 10 s "
           f"({'met' if total <= 10 else 'not met'}). Each stage is the median over the repeats; "
