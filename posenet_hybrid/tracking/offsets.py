@@ -108,7 +108,9 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     Frames ``0 … offset_window − 1`` are sampled evenly (``offset_frames`` of them). Frame 0
     keeps ``x0``; every other frame is located (:func:`~.search.locate_person`) and searched
     around the heading of the previous sampled frame's search; these frames are then fitted
-    (pose only, each on its own, in one batch) on the sequence's body.
+    (pose only, each on its own, in one batch) on the sequence's body. Where the masks hold
+    clutter (``offset_refinement``), the chosen offsets are then fitted with those frames'
+    poses (step 6).
 
     Args:
         seq: a :class:`~posenet_hybrid.data.types.Sequence` with its (fitted) body, IMUs and rig.
@@ -124,7 +126,8 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         "candidates" (per sensor: the member frames and the energy of each cluster),
         "chosen" (per sensor: the index of the winning cluster, or ``"limb_search"``),
         "limb_search" (per limb sensor, with ``offset_limb_candidates``: the score of step 5's
-        offset), "seconds"}``.
+        offset), "refined_deg" (with step 6: per sensor how far its offset moved, degrees),
+        "seconds"}``.
     """
     cfg = settings or SearchSettings()
     t0 = time.perf_counter()
