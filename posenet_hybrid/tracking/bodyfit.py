@@ -290,26 +290,25 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
                                  cfg.trim if robust else 0.0)
     x = torch.nn.Parameter(x)
     params = [x]
-    sensors = None
-    if imu is not None:
+    sensors = imu is not None
+    if sensors:
         bones, R_TS, R_BS0 = (torch.as_tensor(a) for a in imu)
         R_TS = R_TS.to(torch.float64)
         if R_TS.shape[:2] != (Fr, len(bones)) or R_BS0.shape != (len(bones), 3, 3):
             raise ShapeError(f"imu must hold bones (S,), R_TS ({Fr}, S, 3, 3) and R_BS (S, 3, 3); got "
                              f"{tuple(bones.shape)}, {tuple(R_TS.shape)}, {tuple(R_BS0.shape)}")
-        valid = torch.isfinite(R_TS).flatten(2).all(-1)                        # (F, S)
-        omega = torch.nn.Parameter(torch.zeros(len(bones), 3, dtype=torch.float64))
-        sensors = (bones, torch.nan_to_num(R_TS), valid.to(torch.float64), R_BS0.to(torch.float64), omega)
+        valid = torch.isfinite(R_TS).flatten(2).all(-1).to(torch.float64)     # (F, S)
+        R_TS, R_BS0 = torch.nan_to_num(R_TS), R_BS0.to(torch.float64)
+        omega = torch.nn.Parameter(torch.zeros(len(bones), 3, dtype=torch.float64))  # R_BS = R_BS0 exp(ω̂)
         params.append(omega)
     if fit_shape:
         params += [model.log_scale, model.log_radii] + ([model.log_lengths] if cfg.fit_lengths else [])
     opt = torch.optim.Adam(params, lr=cfg.lr)
 
     def offsets():
-        return sensors[3] @ so3.exp(sensors[4])
+        return R_BS0 @ so3.exp(omega)
 
     def sensor_term(R_TB):  # (F,) Eq. 4.10 per frame, the mean over the sensors with a sample
-        bones, R_TS, valid, _, _ = sensors
         R = R_TB[:, bones] @ offsets()                                         # (F, S, 3, 3)
         e = (R - R_TS).square().sum((-1, -2)) / 8.0 * valid
         return sensor_weight * e.sum(-1) / valid.sum(-1).clamp_min(1)
@@ -319,13 +318,13 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
         spacing = spacing0 * float(model.log_scale.detach().exp())
         if not fit_shape:  # independent frames: the sum of their energies, as if fitted one by one
             Ef = energy(pts[None], search, spacing, per_frame=True)[0]
-            if sensors is not None:   # frames tied by the shared offsets: the sum of the hybrid energies
+            if sensors:   # frames tied by the shared offsets: the sum of the hybrid energies
                 return Ef.mean(), (Ef + sensor_term(R_TB)).sum()
             return Ef.mean(), Ef.sum()
         E = energy(pts[None], search, spacing)[0]
         prior = cfg.shape_prior * ((model.log_radii / 0.1).square().mean()
                                    + (model.log_lengths / 0.05).square().mean())
-        if sensors is not None:
+        if sensors:
             prior = prior + sensor_term(R_TB).mean()
         return E, E + prior
 
@@ -343,6 +342,6 @@ def fit_body(cameras: CameraRig, masks: torch.Tensor, x_init: torch.Tensor,
             hist.append(float(E.detach()))
     with torch.no_grad():
         e_end = float(total()[0])
-    R_BS = offsets().detach().clone() if sensors is not None else None
+    R_BS = offsets().detach().clone() if sensors else None
     return FitResult(model.shape(), x.detach().clone(), e_end, e_start, time.perf_counter() - t0, hist,
                      robust, R_BS)

@@ -215,11 +215,10 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
             if not torch.equal(R, R_BS[s]):
                 R_BS[s] = R
                 info["chosen"][names[s]] = "limb_search"
-    refine = cfg.offset_refinement == "on" or (cfg.offset_refinement == "auto" and masks_have_clutter(
-        torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])))
+    masks = torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])   # (K, C, H, W), K ≥ 1
+    refine = cfg.offset_refinement == "on" or (cfg.offset_refinement == "auto" and masks_have_clutter(masks))
     if refine and len(used) > 1 and bool(torch.isfinite(R_BS).all()):   # step 6
         R_TS = torch.stack([quaternion.to_matrix(q.double()) for q in quats])      # (K, S, 3, 3)
-        masks = torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])
         steps = dataclasses.replace(fit or FitSettings(), iterations=cfg.offset_refinement_iterations)
         res = fit_body(seq.cameras, masks, torch.stack(poses), steps, fit_shape=False, shape=shape,
                        skeleton=seq.skeleton, imu=(bones, R_TS, R_BS))
