@@ -82,6 +82,7 @@ KERNELS: dict[str, Kernel] = {
     "posebit_fit": Kernel("fit_energy", isa="avx2"),
     "contours": Kernel("match"),
     "annealing": Kernel("ess_bracket"),
+    "normal_equations": Kernel("twist_rows"),
 }
 # -fopenmp: ATen's at::parallel_for is an inline template that runs its loop on one thread unless
 # the including file is compiled with OpenMP (ATen/ParallelOpenMP.h); linked with it, the kernels

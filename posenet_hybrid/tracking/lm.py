@@ -20,19 +20,40 @@ class LinearSystem:
 
     Attributes:
         residuals: ``(B, M)`` stacked residual vector ``e(x)``.
-        jacobian: ``(B, M, D)`` ``∂e/∂dx`` at ``dx = 0`` (tangent-space Jacobian).
+        jacobian: ``(B, M, D)`` ``∂e/∂dx`` at ``dx = 0`` (tangent-space Jacobian); None where
+            the caller gives the normal equations instead.
         weights: optional ``(B, M)`` non-negative weights (0 removes a row), e.g. robust
             kernel weights or normalisation (Eq. 4.7).
+        normal: optional ``(JᵀWJ (B, D, D), JᵀWe (B, D))``, the normal equations of Eq. (2.81),
+            where the caller accumulates them without the dense Jacobian; else
+            :meth:`normal_equations` computes them from ``jacobian`` once.
+        objective: optional ``(B,)`` value of the objective ``cost(x)`` at this estimate, where
+            the linearisation has it (it must equal ``cost(x)``); saves the LM one evaluation.
     """
 
     residuals: torch.Tensor
-    jacobian: torch.Tensor
+    jacobian: torch.Tensor | None
     weights: torch.Tensor | None = None
+    normal: tuple[torch.Tensor, torch.Tensor] | None = None
+    objective: torch.Tensor | None = None
 
     def cost(self) -> torch.Tensor:
         """``(B,)`` weighted sum of squares ``Σ w e²``."""
         r2 = self.residuals.square()
         return (r2 if self.weights is None else self.weights * r2).sum(-1)
+
+    def normal_equations(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(JᵀWJ (B, D, D), JᵀWe (B, D))``, computed once per system (a rejected LM step
+        re-solves the same system with another damping)."""
+        if self.normal is None:
+            if self.jacobian is None:
+                raise ValueError("a LinearSystem needs a jacobian or its normal equations")
+            J, e = self.jacobian, self.residuals
+            Jw = J if self.weights is None else J * self.weights[..., None]
+            H = Jw.transpose(-1, -2) @ J
+            g = (Jw.transpose(-1, -2) @ e[..., None])[..., 0]
+            self.normal = (H, g)
+        return self.normal
 
 
 @dataclass
@@ -56,10 +77,7 @@ class LMResult:
 
 def solve_step(system: LinearSystem, damping: torch.Tensor) -> torch.Tensor:
     """Damped normal equations ``(JᵀWJ + λ diag(JᵀWJ) + λ·ε I) δ = −JᵀW e`` (Eq. 2.81): ``(B, D)``."""
-    J, e = system.jacobian, system.residuals
-    Jw = J if system.weights is None else J * system.weights[..., None]
-    H = Jw.transpose(-1, -2) @ J
-    g = (Jw.transpose(-1, -2) @ e[..., None])[..., 0]
+    H, g = system.normal_equations()
     diag = H.diagonal(dim1=-2, dim2=-1)
     scale = diag.mean(-1, keepdim=True).clamp_min(torch.finfo(H.dtype).tiny)
     reg = damping[:, None] * (diag + 1e-6 * scale)
@@ -86,7 +104,8 @@ def levenberg_marquardt(
         cost: ``x -> (B,)`` cost to accept/reject a trial step (same weights as ``linearize``).
         retract: ``(x, dx) -> x'`` applies a tangent step.
         project: optional ``x -> x`` onto the constraints (joint limits).
-        max_iter: iterations (linearisations).
+        max_iter: iterations (steps solved); a new linearisation follows each step that some
+            estimate accepted, except the last.
         damping: initial λ; multiplied by 10 on rejection, divided by 10 on acceptance.
         step_tol, cost_tol: convergence when ``|δ|∞ < step_tol`` or the relative cost decrease
             is below ``cost_tol``.
@@ -101,8 +120,9 @@ def levenberg_marquardt(
     done = torch.zeros(B, dtype=torch.bool, device=x.device)
     history = []
     system = linearize(x)
-    c = cost(x)  # the objective itself; the linear system's weighted cost may differ (IRLS)
-    for _ in range(max_iter):
+    # the objective itself; the linear system's weighted cost may differ (IRLS)
+    c = cost(x) if system.objective is None else system.objective
+    for it in range(max_iter):
         dx = solve_step(system, lam)
         dx = torch.where(done[:, None], torch.zeros_like(dx), dx)
         x_try = retract(x, dx)
@@ -118,7 +138,8 @@ def levenberg_marquardt(
         lam = torch.where(accept, lam / 10, lam * 10).clamp(1e-9, 1e9)
         c = torch.where(accept, c_try, c)
         history.append({"cost": c.clone(), "damping": lam.clone(), "accepted": accept.clone()})
-        if bool(done.all()):
+        if bool(done.all()) or it == max_iter - 1:  # no linearisation the last step cannot use
             break
-        system = linearize(x)
+        if bool(accept.any()):  # where every step was rejected, x and its system are unchanged
+            system = linearize(x)
     return LMResult(x, c, iters, done, history)

@@ -35,6 +35,7 @@ from typing import ClassVar
 
 import torch
 
+from .. import _ext
 from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..errors import ConfigError, ShapeError
@@ -120,21 +121,25 @@ class LocalHybridTracker:
         self.last = None
 
     # ----------------------------------------------------------------- energies
-    def _video_terms(self, x, sample, n, m, valid, G=None):
+    def _video_terms(self, x, sample, n, m, valid, G=None, with_points=False):
         """Point-to-line residuals ``(B, M, 3)`` of fixed correspondences at poses ``x``
-        (``G``: the bone transforms ``chain(x)`` where the caller has them)."""
+        (``G``: the bone transforms ``chain(x)`` where the caller has them); with
+        ``with_points`` also the posed samples ``(B, M, 3)``."""
         pts = self.matcher.points[sample.clamp_min(0)]  # (B, M, 3)
         bone = self.matcher.bone_index[sample.clamp_min(0)]
         G = self.chain(x) if G is None else G  # (B, n_bones, 4, 4)
         Gs = G.gather(1, bone[..., None, None].expand(-1, -1, 4, 4))
         p = (Gs[..., :3, :3] @ pts[..., None])[..., 0] + Gs[..., :3, 3]
-        e = torch.cross(p, n, dim=-1) - m
-        return e * valid[..., None]
+        e = (torch.cross(p, n, dim=-1) - m) * valid[..., None]
+        return (e, p) if with_points else e
 
-    def _sensor_terms(self, x, R_meas, G=None):
+    def _sensor_terms(self, x, R_meas, G=None, with_orientations=False):
+        """Orientation residuals ``(B, S, 9)`` (Eq. 4.25); with ``with_orientations`` also the
+        predicted tracking orientations ``R̂_TS(x) (B, S, 3, 3)``."""
         R_pred = imu_mod.sensor_orientations(self.chain, x, self.sensor_bones, self.R_BS,
                                              bone_rotations=None if G is None else G[..., :3, :3])
-        return imu_mod.orientation_residual(R_pred, R_meas)  # (B, S, 9)
+        e = imu_mod.orientation_residual(R_pred, R_meas)  # (B, S, 9)
+        return (e, R_pred) if with_orientations else e
 
     def _weights(self, d2_video, n_valid, sensor_ok):
         """Row weights of the stacked system (IRLS for the kernel, Eq. 4.7 normalisation)."""
@@ -146,16 +151,25 @@ class LocalHybridTracker:
             ws = self.cfg.lambda_sensor * sensor_ok.double() / (8.0 * S_ok)  # (S,)
         return wv, ws
 
+    def _video_energy(self, d2, valid) -> torch.Tensor:
+        """``E_video (B,)``: the mean Geman–McClure kernel ``d²/(d² + s²)`` of the squared
+        point-to-line distances ``d2 (B, M)`` over the ``valid`` matches (Eq. 4.3–4.7)."""
+        s2 = self.cfg.kernel_scale_m ** 2
+        return (valid * d2 / (d2 + s2)).sum(-1) / valid.sum(-1).clamp_min(1)
+
+    @staticmethod
+    def _sensor_energy(r, sensor_ok) -> torch.Tensor:
+        """``E_sens (B,)``: the mean of ``‖R̂_TS − R_TS‖²_F / 8`` (Eq. 4.10) over the sensors
+        ``sensor_ok (S,)``, from the residuals ``r (B, S, 9)`` of Eq. (4.25)."""
+        return (r.square().sum(-1) * sensor_ok).sum(-1) / (8.0 * sensor_ok.sum().clamp_min(1))
+
     def energy_terms(self, x, corr, R_meas, sensor_ok) -> tuple[torch.Tensor, torch.Tensor]:
         """``(E_video, E_sens)``, each ``(B,)`` in [0, 1] (Eq. 4.7, 4.10) at poses ``x (B, D)``;
         ``E_sens`` is 0 without sensors (``sensor_ok`` None)."""
         sample, n, m, valid = corr
         G = self.chain(x)                                   # one FK for both terms
         e = self._video_terms(x, sample, n, m, valid, G)
-        d2 = e.square().sum(-1)
-        s2 = self.cfg.kernel_scale_m ** 2
-        nv = valid.sum(-1).clamp_min(1)
-        E_video = (valid * d2 / (d2 + s2)).sum(-1) / nv
+        E_video = self._video_energy(e.square().sum(-1), valid)
         if sensor_ok is None:
             return E_video, torch.zeros_like(E_video)
         return E_video, self.sensor_energy(x, R_meas, sensor_ok, G)
@@ -164,8 +178,7 @@ class LocalHybridTracker:
         """``E_sens (B,)`` in [0, 1]: the mean over the sensors ``sensor_ok (S,)`` of
         ``‖R̂_TS(x) − R_TS‖²_F / 8`` (Eq. 4.10) for measured rotations ``R_meas (S, 3, 3)``
         (``G``: the bone transforms ``chain(x)`` where the caller has them)."""
-        r = self._sensor_terms(x, R_meas, G)
-        return (r.square().sum(-1) * sensor_ok).sum(-1) / (8.0 * sensor_ok.sum().clamp_min(1))
+        return self._sensor_energy(self._sensor_terms(x, R_meas, G), sensor_ok)
 
     def energy(self, x, corr, R_meas, sensor_ok) -> torch.Tensor:
         """``E = E_video + λ E_sens`` (Eq. 4.6–4.7, both in [0, 1]) at poses ``(B, D)``."""
@@ -186,24 +199,41 @@ class LocalHybridTracker:
         sample, n, m, valid = corr
         use_s = sensor_ok is not None
         G = self.chain(x)                                   # one FK for both terms
-        e_v = self._video_terms(x, sample, n, m, valid, G)
+        e_v, p = self._video_terms(x, sample, n, m, valid, G, with_points=True)
         d2 = e_v.square().sum(-1)
         wv, ws = self._weights(d2, valid.sum(-1), sensor_ok)
         B, M = sample.shape
         r = [e_v.reshape(B, -1)]
         w = [(wv * valid)[..., None].expand(B, M, 3).reshape(B, -1)]
+        e_s = R_pred = None
+        E_video = self._video_energy(d2, valid)
+        E_sens = torch.zeros_like(E_video)
         if use_s:
-            e_s = self._sensor_terms(x, R_meas, G)
+            e_s, R_pred = self._sensor_terms(x, R_meas, G, with_orientations=True)
             r.append(e_s.reshape(B, -1))
             w.append(ws[None, :, None].expand(B, -1, 9).reshape(B, -1))
-        r = torch.cat(r, 1)
+            E_sens = self._sensor_energy(e_s, sensor_ok)
+        r, w = torch.cat(r, 1), torch.cat(w, 1)
+        objective = E_video + self.cfg.lambda_sensor * E_sens  # = energy(x), bit for bit
         if self.cfg.jacobian == "autograd":
             f = torch.func.jacfwd(self._residuals_of_step)
             J = torch.stack([f(torch.zeros_like(x[b]), x[b], (sample[b], n[b], m[b], valid[b]),
                                R_meas, use_s) for b in range(B)])
-        else:
-            J = self.analytic_jacobian(x, corr, use_s, G)
-        return LinearSystem(r, J, torch.cat(w, 1))
+            return LinearSystem(r, J, w, objective=objective)
+        ops = _ext.load_for("normal_equations", x, p, n)
+        if ops is not None:  # the analytic rows summed into JᵀWJ, JᵀWe without the dense J
+            st = self.chain.state(x)
+            joint = self.chain.bone_joints[self.matcher.bone_index[sample.clamp_min(0)]]
+            if use_s:
+                sjoint = self.chain.bone_joints[self.sensor_bones]
+            else:
+                R_pred, e_s = x.new_zeros(B, 0, 3, 3), x.new_zeros(B, 0, 9)
+                ws, sjoint = x.new_zeros(0), sample.new_zeros(0)
+            normal = ops.twist_rows(p, n, e_v, wv * valid, joint, R_pred, e_s, ws, sjoint,
+                                    st.positions[:, self.chain.dof_joint], st.axes,
+                                    self.chain.ancestor)
+            return LinearSystem(r, None, w, normal=normal, objective=objective)
+        return LinearSystem(r, self.analytic_jacobian(x, corr, use_s, G), w, objective=objective)
 
     def analytic_jacobian(self, x, corr, use_sensors: bool, G=None) -> torch.Tensor:
         """Twist Jacobians: ``−n̂ J_p`` (Eq. 2.58, 4.4) and the sensor blocks (Eq. 4.26–4.28)

@@ -63,3 +63,41 @@ def test_pose_fit_to_joint_positions_reaches_zero():
     assert (res.cost < 1e-12).all()
     lo, hi = skel.limits()
     assert (res.x[:, 6:] >= lo[6:]).all() and (res.x[:, 6:] <= hi[6:]).all()
+
+
+def test_linearises_once_per_step_it_can_use():
+    """max_iter steps need at most max_iter linearisations: none after the last step, none after
+    a step every estimate rejected (x unchanged); the normal equations are computed once per
+    linearisation (a rejected step re-solves them with more damping)."""
+    t = torch.linspace(0, 1, 20, dtype=torch.float64)
+    y = 2.0 * torch.exp(-1.5 * t)
+
+    def run(sign):
+        calls = {"lin": 0, "normal": 0}
+
+        class Counting(LinearSystem):
+            def normal_equations(self):
+                if self.normal is None:
+                    calls["normal"] += 1
+                return super().normal_equations()
+
+        def linearize(p):
+            calls["lin"] += 1
+            e = torch.exp(p[:, 1:2] * t)
+            return Counting(p[:, :1] * e - y, sign * torch.stack([e, p[:, :1] * t * e], -1))
+
+        def cost(p):
+            return (p[:, :1] * torch.exp(p[:, 1:2] * t) - y).square().sum(-1)
+
+        x0 = torch.tensor([[1.0, 0.0]], dtype=torch.float64)
+        res = levenberg_marquardt(x0, linearize, cost, lambda p, d: p + d, max_iter=4,
+                                  step_tol=0, cost_tol=0)
+        return res, calls
+
+    res, calls = run(1.0)                     # every step accepted
+    assert len(res.history) == 4 and bool(torch.stack([h["accepted"] for h in res.history]).all())
+    assert calls == {"lin": 4, "normal": 4}
+    res, calls = run(-1.0)                    # a Jacobian of the wrong sign: every step uphill
+    assert len(res.history) == 4 and not bool(torch.stack([h["accepted"] for h in res.history]).any())
+    assert calls == {"lin": 1, "normal": 1}
+    assert torch.equal(res.x, torch.tensor([[1.0, 0.0]], dtype=torch.float64))

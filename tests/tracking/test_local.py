@@ -27,24 +27,67 @@ def _tracker(seq, **kw):
     return LocalHybridTracker(BodyMesh(seq.skeleton), seq.cameras, seq.rig, LHTConfig(**{**FAST, **kw}))
 
 
-def test_analytic_jacobian_equals_autograd_on_real_residuals(seq):
+def _linearisation_inputs(seq, sensors_ok=(True,) * 5):
+    """A tracker with offsets from frame 0, frame 2's masks and IMU rotations, three hypotheses
+    near frame 1's truth and their correspondences."""
     trk = _tracker(seq)
     gt = seq.ground_truth.poses.double()
     R_TB0 = trk.chain.bone_rotations(gt[:1])[0, trk.sensor_bones]
     trk.R_BS = imu_mod.estimate_offsets(seq.imu.quats[0].double(), R_TB0)
     trk.matcher.set_masks(seq.silhouettes[2])
-    x = torch.stack([gt[1], gt[1] + 0.01])  # two hypotheses
+    x = torch.stack([gt[1], gt[1] + 0.01, gt[1] - 0.02])
     corr = trk.correspondences(x)
+    R_meas = quaternion.to_matrix(seq.imu.quats[2].double())
+    return trk, x, corr, R_meas, torch.tensor(sensors_ok)
+
+
+def test_analytic_jacobian_equals_autograd_on_real_residuals(seq):
+    trk, x, corr, R_meas, ok = _linearisation_inputs(seq)
     assert corr[3].sum() > 100
-    q = seq.imu.quats[2].double()
-    ok = torch.ones(q.shape[0], dtype=torch.bool)
-    R_meas = quaternion.to_matrix(q)
     trk.cfg.jacobian = "autograd"
     Ja = trk.linearize(x, corr, R_meas, ok)
     trk.cfg.jacobian = "analytic"
-    Jn = trk.linearize(x, corr, R_meas, ok)
-    assert torch.allclose(Ja.residuals, Jn.residuals)
-    assert torch.allclose(Ja.jacobian, Jn.jacobian, atol=1e-10, rtol=1e-8)
+    Jn = trk.analytic_jacobian(x, corr, True)
+    assert torch.allclose(Ja.jacobian, Jn, atol=1e-10, rtol=1e-8)
+    # the default linearisation: the same residuals, and normal equations equal to JᵀWJ, JᵀWe
+    # of the autograd Jacobian (compiled: summed from the twist rows without the dense J)
+    lin = trk.linearize(x, corr, R_meas, ok)
+    assert torch.allclose(Ja.residuals, lin.residuals)
+    for a, b in zip(lin.normal_equations(), Ja.normal_equations(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-9 * float(b.abs().max()), rtol=1e-8)
+
+
+@pytest.mark.parametrize("sensors", ["all", "some", "none"])
+def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compiled_op):
+    """The normal_equations op (_ext/normal_equations.cpp) against JᵀWJ and JᵀWe of the eager
+    dense twist Jacobians (line Jacobian, Eq. 4.26–4.28), with unmatched slots and lost sensors;
+    the same bits on 1 and 2 threads; the objective it returns is energy(x), bit for bit."""
+    from posenet_hybrid import _ext
+
+    compiled_op("normal_equations")
+    ok = {"all": (True,) * 5, "some": (True, False, True, True, False), "none": None}[sensors]
+    trk, x, corr, R_meas, sok = _linearisation_inputs(seq, ok or (True,) * 5)
+    sok = None if ok is None else sok
+    assert not bool(corr[3].all())                     # some slots are unmatched
+    old = torch.get_num_threads()
+    try:
+        runs = []
+        for t in (1, 2):
+            torch.set_num_threads(t)
+            runs.append(trk.linearize(x, corr, R_meas, sok))
+    finally:
+        torch.set_num_threads(old)
+    lin = runs[0]
+    assert lin.jacobian is None
+    assert all(torch.equal(a, b) for a, b in zip(lin.normal, runs[1].normal, strict=True))
+    with _ext.disabled():
+        ref = trk.linearize(x, corr, R_meas, sok)
+    assert ref.jacobian is not None
+    for a, b in zip(lin.normal_equations(), ref.normal_equations(), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-11 * float(b.abs().max()), rtol=1e-10)
+    H = lin.normal[0]
+    assert torch.equal(H, H.transpose(-1, -2))
+    assert torch.equal(lin.objective, trk.energy(x, corr, R_meas, sok))
 
 
 def test_tracks_a_walking_sequence_with_sensors(seq):
