@@ -6,17 +6,29 @@
 // (Euclidean pixel distance; padding points excluded), the nearest one within max_distance whose
 // unit normal has a dot product ≥ cos_min with the model point's normal is its match; a model
 // point that is not valid, or has no such neighbour, is unmatched (index 0). Only the search
-// differs: a running list of the k best per point instead of a (C, B·K, L) distance tensor and
-// its top-k. Equal distances keep the lower image index first.
+// differs: a running list of the k best per point (by squared distance) instead of a (C, B·K, L)
+// distance tensor and its top-k. Equal distances keep the lower image index first.
 //
 // Op (namespace posenet_hybrid_contours):
 //   match(model_uv (B, C, K, 2), model_normals (B, C, K, 2), valid (B, C, K) bool,
 //         image_uv (C, L, 2), image_normals (C, L, 2), image_valid (C, L) bool,
 //         max_distance, cos_min, k) -> [index (B, C, K) long, matched (B, C, K) bool]
+//   posed_contour_scores(G (B, nb, 4, 4), points (N, 3), normals (N, 3), bone (N,) long,
+//                        centers (C, 3)) -> [p (B, N, 3), n (B, N, 3), score (B, C, N)]
+//     the rigidly posed surface samples p = R_b x + t_b, n = R_b n_0 of bone transforms G
+//     (ContourMatcher._rigid) and the occluding-contour score |n · (p − c)| / ‖p − c‖ of every
+//     sample in every camera (Eq. 2.74, occluding_contour_score; the distance clamped below at
+//     √tiny), in one pass instead of the eager (B, C, N, 3) ray tensor.
+//   chain_normals(points (N, 2) float64, lengths (n,) long, weights (2r + 1,) float64) -> (N, 2)
+//     outward unit normals of closed pixel chains laid end to end (silhouettes._chain_normals):
+//     the chain smoothed circularly by the window (index modulo the chain's length), the central
+//     difference of the smoothed chain as the tangent (of the raw chain where that is ≤ 1e-3
+//     long), turned by 90°; chains of fewer than 3 points get zero normals.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -55,7 +67,7 @@ void match_kernel(const at::Tensor& muv, const at::Tensor& mn, const at::Tensor&
       for (int64_t l = 0; l < L; ++l) {
         if (!ivc[l]) continue;
         const T du = u - ic[2 * l], dv = v - ic[2 * l + 1];
-        const T d = std::sqrt(du * du + dv * dv);
+        const T d = du * du + dv * dv;  // squared: the same order, no square root per pair
         if (n == kk && !(d < bd[n - 1])) continue;
         int64_t j = n < kk ? n++ : n - 1;
         while (j > 0 && bd[j - 1] > d) {
@@ -69,7 +81,7 @@ void match_kernel(const at::Tensor& muv, const at::Tensor& mn, const at::Tensor&
       const T nu = MN[2 * r], nv = MN[2 * r + 1];
       const T* inc = IN + c * L * 2;
       for (int64_t j = 0; j < n; ++j) {
-        if (!(bd[j] <= T(max_distance))) break;  // ascending: no later one is nearer
+        if (!(std::sqrt(bd[j]) <= T(max_distance))) break;  // ascending: no later one is nearer
         const int64_t l = bi[j];
         if (inc[2 * l] * nu + inc[2 * l + 1] * nv >= T(cos_min)) {
           out_i[r] = l;
@@ -109,6 +121,117 @@ std::vector<at::Tensor> match(const at::Tensor& model_uv, const at::Tensor& mode
   return {index, matched};
 }
 
+template <typename T>
+void posed_scores_kernel(const at::Tensor& G, const at::Tensor& pts, const at::Tensor& nrm,
+                         const at::Tensor& bone, const at::Tensor& centers, at::Tensor& P,
+                         at::Tensor& Nn, at::Tensor& S) {
+  const int64_t B = G.size(0), nb = G.size(1), N = pts.size(0), C = centers.size(0);
+  const T* g = G.data_ptr<T>();
+  const T* x0 = pts.data_ptr<T>();
+  const T* n0 = nrm.data_ptr<T>();
+  const int64_t* bi = bone.data_ptr<int64_t>();
+  const T* cc = centers.data_ptr<T>();
+  T* po = P.data_ptr<T>();
+  T* no = Nn.data_ptr<T>();
+  T* so = S.data_ptr<T>();
+  const T floor = std::sqrt(std::numeric_limits<T>::min());
+  at::parallel_for(0, B * N, 256, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t b = r / N, i = r % N;
+      const T* Gb = g + (b * nb + bi[i]) * 16;
+      const T* x = x0 + 3 * i;
+      const T* n = n0 + 3 * i;
+      T p[3], q[3];
+      for (int k = 0; k < 3; ++k) {
+        p[k] = Gb[4 * k] * x[0] + Gb[4 * k + 1] * x[1] + Gb[4 * k + 2] * x[2] + Gb[4 * k + 3];
+        q[k] = Gb[4 * k] * n[0] + Gb[4 * k + 1] * n[1] + Gb[4 * k + 2] * n[2];
+        po[3 * r + k] = p[k];
+        no[3 * r + k] = q[k];
+      }
+      for (int64_t c = 0; c < C; ++c) {
+        const T rx = p[0] - cc[3 * c], ry = p[1] - cc[3 * c + 1], rz = p[2] - cc[3 * c + 2];
+        const T d = std::max(std::sqrt(rx * rx + ry * ry + rz * rz), floor);
+        so[(b * C + c) * N + i] = std::abs(q[0] * rx + q[1] * ry + q[2] * rz) / d;
+      }
+    }
+  });
+}
+
+std::vector<at::Tensor> posed_contour_scores(const at::Tensor& G, const at::Tensor& points,
+                                             const at::Tensor& normals, const at::Tensor& bone,
+                                             const at::Tensor& centers) {
+  TORCH_CHECK(G.dim() == 4 && G.size(2) == 4 && G.size(3) == 4, "posed_contour_scores: G (B, nb, 4, 4)");
+  TORCH_CHECK(points.dim() == 2 && points.size(1) == 3 && normals.sizes() == points.sizes(),
+              "posed_contour_scores: points, normals (N, 3)");
+  TORCH_CHECK(bone.numel() == points.size(0), "posed_contour_scores: bone (N,)");
+  TORCH_CHECK(centers.dim() == 2 && centers.size(1) == 3, "posed_contour_scores: centers (C, 3)");
+  auto st = G.scalar_type();
+  TORCH_CHECK(st == at::kFloat || st == at::kDouble, "posed_contour_scores: float32 or float64");
+  auto c = [&](const at::Tensor& t) { return t.to(st).contiguous(); };
+  at::Tensor Gc = c(G), pc = c(points), nc = c(normals), cc = c(centers);
+  at::Tensor bc = bone.to(at::kLong).contiguous();
+  TORCH_CHECK(bc.numel() == 0 || (bc.min().item<int64_t>() >= 0 && bc.max().item<int64_t>() < G.size(1)),
+              "posed_contour_scores: bone index out of range");
+  const int64_t B = G.size(0), N = points.size(0), C = centers.size(0);
+  auto P = at::empty({B, N, 3}, G.options());
+  auto Nn = at::empty({B, N, 3}, G.options());
+  auto S = at::empty({B, C, N}, G.options());
+  AT_DISPATCH_FLOATING_TYPES(st, "posed_contour_scores", [&] {
+    posed_scores_kernel<scalar_t>(Gc, pc, nc, bc, cc, P, Nn, S);
+  });
+  return {P, Nn, S};
+}
+
+at::Tensor chain_normals(const at::Tensor& points, const at::Tensor& lengths,
+                         const at::Tensor& weights) {
+  TORCH_CHECK(points.dim() == 2 && points.size(1) == 2 && points.scalar_type() == at::kDouble,
+              "chain_normals: points (N, 2) float64");
+  TORCH_CHECK(lengths.dim() == 1 && weights.dim() == 1 && weights.size(0) % 2 == 1 &&
+              weights.scalar_type() == at::kDouble, "chain_normals: lengths (n,), weights (2r + 1,) float64");
+  at::Tensor pc = points.contiguous(), wc = weights.contiguous();
+  at::Tensor lc = lengths.to(at::kLong).contiguous();
+  const int64_t N = pc.size(0), nch = lc.size(0), r = (wc.size(0) - 1) / 2;
+  const int64_t* len = lc.data_ptr<int64_t>();
+  int64_t total = 0;
+  for (int64_t i = 0; i < nch; ++i) {
+    TORCH_CHECK(len[i] >= 1, "chain_normals: every chain needs a point");
+    total += len[i];
+  }
+  TORCH_CHECK(total == N, "chain_normals: the lengths must sum to N");
+  const double* P = pc.data_ptr<double>();
+  const double* w = wc.data_ptr<double>();
+  auto out = at::zeros({N, 2}, pc.options());
+  double* O = out.data_ptr<double>();
+  std::vector<double> sm;
+  int64_t s0 = 0;
+  for (int64_t ch = 0; ch < nch; s0 += len[ch], ++ch) {
+    const int64_t L = len[ch];
+    if (L < 3) continue;
+    const double* c = P + 2 * s0;
+    sm.assign(static_cast<size_t>(2 * L), 0.0);
+    for (int64_t i = 0; i < L; ++i) {
+      double sx = 0, sy = 0;
+      for (int64_t o = -r; o <= r; ++o) {
+        int64_t j = (i + o) % L;
+        if (j < 0) j += L;
+        sx += w[o + r] * c[2 * j];
+        sy += w[o + r] * c[2 * j + 1];
+      }
+      sm[2 * i] = sx, sm[2 * i + 1] = sy;
+    }
+    for (int64_t i = 0; i < L; ++i) {
+      const int64_t a = (i + 1) % L, b = (i + L - 1) % L;
+      double tx = sm[2 * a] - sm[2 * b], ty = sm[2 * a + 1] - sm[2 * b + 1];
+      if (!(std::sqrt(tx * tx + ty * ty) > 1e-3)) {          // a cusp: the raw chain's tangent
+        tx = c[2 * a] - c[2 * b], ty = c[2 * a + 1] - c[2 * b + 1];
+      }
+      const double nx = -ty, ny = tx, nn = std::sqrt(nx * nx + ny * ny);
+      if (nn > 0) O[2 * (s0 + i)] = nx / nn, O[2 * (s0 + i) + 1] = ny / nn;
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(posenet_hybrid_contours, m) {
@@ -116,4 +239,9 @@ TORCH_LIBRARY(posenet_hybrid_contours, m) {
         "Tensor image_normals, Tensor image_valid, float max_distance, float cos_min, int k) "
         "-> Tensor[]");
   m.impl("match", c10::DispatchKey::CPU, TORCH_FN(match));
+  m.def("posed_contour_scores(Tensor G, Tensor points, Tensor normals, Tensor bone, "
+        "Tensor centers) -> Tensor[]");
+  m.impl("posed_contour_scores", c10::DispatchKey::CPU, TORCH_FN(posed_contour_scores));
+  m.def("chain_normals(Tensor points, Tensor lengths, Tensor weights) -> Tensor");
+  m.impl("chain_normals", c10::DispatchKey::CPU, TORCH_FN(chain_normals));
 }

@@ -61,6 +61,8 @@ class ContourCorrespondences(NamedTuple):
         sample: ``(B, M)`` index of the model surface sample (−1 where invalid).
         model_uv: ``(B, M, 2)`` projected model contour points (pixels).
         image_uv: ``(B, M, 2)`` matched image contour points (pixels).
+        rays: ``(n, m)``, each ``(B, M, 3)``: the Plücker lines (world frame, unit ``n``) of the
+            pixels ``image_uv`` (:func:`~posenet_hybrid.geometry.camera.pixel_rays`).
     """
 
     residuals: torch.Tensor
@@ -70,6 +72,7 @@ class ContourCorrespondences(NamedTuple):
     sample: torch.Tensor
     model_uv: torch.Tensor
     image_uv: torch.Tensor
+    rays: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 def occluding_contour_score(points: torch.Tensor, normals: torch.Tensor, centers: torch.Tensor
@@ -258,8 +261,13 @@ class ContourMatcher(nn.Module):
         Returns ``sample (B, C, K)`` indices, ``valid (B, C, K)``, posed points
         ``(B, C, K, 3)``, their pixels ``(B, C, K, 2)`` and unit 2D outward normals.
         """
-        p, n = self._rigid(x)
-        score = occluding_contour_score(p, n, self.rig.centers)             # (B, C, N)
+        ops = _ext.load_for("contours", x, self.points)
+        if ops is not None:   # the same posed samples and scores in one compiled pass
+            p, n, score = ops.posed_contour_scores(self.chain(x), self.points, self.normals,
+                                                   self.bone_index, self.rig.centers)
+        else:
+            p, n = self._rigid(x)
+            score = occluding_contour_score(p, n, self.rig.centers)         # (B, C, N)
         K = min(self.per_camera, score.shape[-1])
         val, idx = score.topk(K, dim=-1, largest=False)
         valid = val < self.threshold
@@ -296,7 +304,7 @@ class ContourMatcher(nn.Module):
             res.reshape(B, C * K, 3), J, w.reshape(B, C * K),
             torch.arange(C, device=x.device).repeat_interleave(K),
             torch.where(ok, idx, -1).reshape(B, C * K), uv.reshape(B, C * K, 2),
-            q.reshape(B, C * K, 2))
+            q.reshape(B, C * K, 2), (n_ray.reshape(B, C * K, 3), m_ray.reshape(B, C * K, 3)))
 
     def _jacobian(self, x, idx, ok, n_ray, w) -> torch.Tensor:
         """``−n̂ J_p`` ``(B, C·K, 3, D)`` of the matched slots, 0 elsewhere

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 import torch
 
+from .. import _ext
 from ..errors import ShapeError
 
 __all__ = [
@@ -520,7 +521,9 @@ def _chain_normals(chains: list[torch.Tensor], sigma: float) -> torch.Tensor:
 
     Chain by chain in numpy/scipy (the chains come from OpenCV on the CPU, a few per mask; there
     torch's per-op cost would dominate): a circular Gaussian window (``correlate1d``, periodic),
-    central differences; chains of fewer than 3 points get zero normals.
+    central differences; chains of fewer than 3 points get zero normals. On the CPU the compiled
+    op (``_ext/contours.cpp``, ``chain_normals``: every chain of the mask in one pass) computes
+    the same normals; this loop is its tested reference.
     """
     from scipy.ndimage import correlate1d
 
@@ -528,6 +531,12 @@ def _chain_normals(chains: list[torch.Tensor], sigma: float) -> torch.Tensor:
     offs = np.arange(-r, r + 1)
     w = np.exp(-0.5 * (offs / max(sigma, 1e-6)) ** 2)
     w /= w.sum()
+    c0 = chains[0]
+    ops = _ext.load_for("contours", c0)
+    if ops is not None and c0.is_cpu:   # all chains in one compiled pass (tested equal)
+        pts = torch.cat(chains).to(torch.float64)
+        lens = torch.tensor([len(ch) for ch in chains], dtype=torch.long)
+        return ops.chain_normals(pts, lens, torch.from_numpy(w)).to(c0.dtype)
     out = []
     for ch in chains:
         c = ch.detach().cpu().numpy().astype(np.float64)
@@ -541,7 +550,6 @@ def _chain_normals(chains: list[torch.Tensor], sigma: float) -> torch.Tensor:
         normal = np.stack([-t[:, 1], t[:, 0]], -1)   # foreground stays on the other side
         norm = np.linalg.norm(normal, axis=1, keepdims=True)
         out.append(np.where(norm > 0, normal / np.maximum(norm, 1e-12), 0.0))
-    c0 = chains[0]
     return torch.from_numpy(np.concatenate(out)).to(c0.device, c0.dtype)
 
 

@@ -256,19 +256,8 @@ class LocalHybridTracker:
     def correspondences(self, x):
         """Current contour correspondences as ``(sample, n, m, valid)`` tensors ``(B, M, …)``."""
         c = self.matcher(x, jacobian=False)  # linearize() builds its own Jacobian
-        n, m = self._rays(c)
+        n, m = c.rays                        # each slot's ray is the one of its camera
         return c.sample, n, m, c.weights > 0
-
-    def _rays(self, c):
-        # each slot's ray is the one of its camera
-        C = len(self.cameras)
-        B, M = c.sample.shape
-        K = M // C
-        uv = c.image_uv.view(B, C, K, 2).transpose(0, 1).reshape(C, B * K, 2)
-        n, m = self.cameras.pixel_rays(uv)  # (C, B*K, 3)
-        n = n.view(C, B, K, 3).transpose(0, 1).reshape(B, M, 3)
-        m = m.view(C, B, K, 3).transpose(0, 1).reshape(B, M, 3)
-        return n, m
 
     def measured_rotations(self, sensor_quats: torch.Tensor | None):
         """``(R_meas (S, 3, 3), ok (S,))`` of one frame's tracking-sensor quaternions ``(S, 4)``

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import math
 import os
 from pathlib import Path
@@ -276,3 +277,50 @@ def test_compiled_match_equals_eager_on_a_real_frame(scene, dtype):
     with _ext.disabled():
         s2 = match_contour_points(*few)
     assert torch.equal(f2[1], s2[1]) and torch.equal(f2[0][f2[1]], s2[0][s2[1]])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_compiled_contour_scores_equal_the_eager_posed_samples_and_scores(scene, dtype, compiled_op):
+    """posed_contour_scores (_ext/contours.cpp) against ContourMatcher._rigid and
+    occluding_contour_score, on three hypotheses; bit-equal on 1 and 2 threads."""
+    ops = compiled_op("contours")
+    body, rig, x, masks = scene
+    chain = KinematicChain(body.skeleton, dtype)
+    cm = ContourMatcher((chain, body.surface_samples(2000, 0)),
+                        copy.deepcopy(rig).double() if dtype == torch.float64 else rig, masks)
+    xs = torch.cat([x, x + 0.02, x - 0.03]).to(dtype)
+    G = chain(xs)
+    p_ref, n_ref = cm._rigid(xs)
+    s_ref = occluding_contour_score(p_ref, n_ref, cm.rig.centers)
+    old = torch.get_num_threads()
+    try:
+        outs = []
+        for t in (1, 2):
+            torch.set_num_threads(t)
+            outs.append(ops.posed_contour_scores(G, cm.points, cm.normals, cm.bone_index,
+                                                 cm.rig.centers))
+    finally:
+        torch.set_num_threads(old)
+    assert all(torch.equal(a, b) for a, b in zip(*outs, strict=True))
+    p, n, s = outs[0]
+    tol = dict(atol=1e-5, rtol=1e-5) if dtype == torch.float32 else dict(atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(p, p_ref, **tol)
+    torch.testing.assert_close(n, n_ref, **tol)
+    torch.testing.assert_close(s, s_ref, **tol)
+    with pytest.raises(RuntimeError, match="bone index"):
+        ops.posed_contour_scores(G, cm.points, cm.normals, cm.bone_index + 100, cm.rig.centers)
+
+
+def test_matcher_contour_equal_on_compiled_and_eager_paths(scene):
+    """ContourMatcher.contour picks the same occluding-contour samples on both paths."""
+    from posenet_hybrid import _ext
+
+    body, rig, x, masks = scene
+    cm = ContourMatcher(body, rig, masks)
+    xs = torch.cat([x, x + 0.02])
+    fast = cm.contour(xs)
+    with _ext.disabled():
+        slow = cm.contour(xs)
+    assert torch.equal(fast[0], slow[0]) and torch.equal(fast[1], slow[1])
+    for a, b in zip(fast[2:], slow[2:], strict=True):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)  # float32 scene

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import cv2
 import numpy as np
 import pytest
@@ -433,16 +435,23 @@ def test_contour_and_sample_errors():
         contour_normals(_disc(), sigma=-1.0)
 
 
-def test_contour_normals_equal_a_per_chain_numpy_reference():
-    """The normals (scipy's periodic correlate1d per chain) equal the definition written out in numpy:
-    circular Gaussian smoothing, central difference (unsmoothed at a cusp), turned towards the
-    background; zero for chains of < 3 points."""
+@pytest.mark.parametrize("path", ["compiled", "eager"])
+def test_contour_normals_equal_a_per_chain_numpy_reference(path, compiled_op):
+    """The normals (the compiled chain_normals op, or scipy's periodic correlate1d per chain)
+    equal the definition written out in numpy: circular Gaussian smoothing, central difference
+    (unsmoothed at a cusp), turned towards the background; zero for chains of < 3 points."""
+    from posenet_hybrid import _ext
+
+    if path == "compiled":
+        compiled_op("contours")
     mask = _blobs(70, 90, 21, count=5)
     mask[30:40, 40:50] = False
     mask[2, 2] = True                                  # a one-pixel chain
     mask[5, 60:62] = True                              # a two-pixel chain
+    mask[60:63, 5:8] = True                            # a short chain (8 < the window of sigma 2)
     for sigma in (0.0, 1.0, 2.0):
-        pts, normals = contour_normals(mask, sigma=sigma, dtype=torch.float64)
+        with _ext.disabled() if path == "eager" else contextlib.nullcontext():
+            pts, normals = contour_normals(mask, sigma=sigma, dtype=torch.float64)
         ref = []
         for ch in extract_contours(mask, torch.float64):
             c = ch.numpy()
