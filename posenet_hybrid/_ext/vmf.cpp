@@ -128,7 +128,10 @@ inline __attribute__((always_inline)) void draw_block_body(const Wood& wd, uint6
     for (; j + 4 <= K; j += 4) {
       const __mmask8 k = _mm_cmpneq_epi32_mask(_mm_load_si128(reinterpret_cast<const __m128i*>(acc + j)),
                                                _mm_setzero_si128());
-      _mm256_mask_compressstoreu_pd(keep + have, k, _mm256_load_pd(cand + j));
+      // compress in a register, then a plain store: the memory form of vcompresspd is
+      // microcoded on Zen 4 (tens of cycles); the 4 lanes written past the kept ones stay
+      // inside `keep` (have + 4 <= before + K <= kBlock + kMaxCand) and are overwritten later
+      _mm256_storeu_pd(keep + have, _mm256_maskz_compress_pd(k, _mm256_load_pd(cand + j)));
       have += __builtin_popcount(unsigned(k));
     }
 #endif
@@ -255,6 +258,22 @@ at::Tensor sample(int64_t n, int64_t p, double two_b, double b, double neg_kappa
           if (p == 4) j = interleave4(r, m, ob);
           for (; j < m; ++j)
             for (int64_t c = 0; c < p; ++c) ob[j * p + c] = scalar_t(r[c][j]);
+        } else if (p == 4) {  // x = H x₀ row by row (vectorised over the samples), then interleaved
+          alignas(64) double hr[4][kBlock];
+          for (int c = 0; c < 4; ++c) {
+            const double h0 = h[4 * c], h1 = h[4 * c + 1], h2 = h[4 * c + 2], h3 = h[4 * c + 3];
+            for (int j = 0; j < m; ++j) {
+              double acc = 0.0;
+              acc += h0 * r[0][j];
+              acc += h1 * r[1][j];
+              acc += h2 * r[2][j];
+              acc += h3 * r[3][j];
+              hr[c][j] = acc;
+            }
+          }
+          int j = interleave4(hr, m, ob);
+          for (; j < m; ++j)
+            for (int c = 0; c < 4; ++c) ob[j * 4 + c] = scalar_t(hr[c][j]);
         } else {
           for (int j = 0; j < m; ++j) {
             for (int64_t c = 0; c < p; ++c) {

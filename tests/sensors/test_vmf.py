@@ -233,6 +233,25 @@ def test_compiled_and_eager_samplers_agree():
         assert stats.ks_2samp(fast[:, k], ref[:, k]).pvalue > 1e-3
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("n", [1, 7, 256, 1001])
+def test_compiled_samples_about_mu_are_the_householder_image_of_those_about_e1(dtype, n):
+    """The compiled sampler draws about e1 and maps by H (H e1 = μ): with the same seed, the samples
+    about μ equal H times the samples about e1, H formed here in NumPy (float64), block tails
+    (n not a multiple of 4 or of the 256-sample block) included."""
+    if _ext.load("vmf") is None:
+        pytest.skip("no C++ compiler for the compiled sampler (the eager one is tested)")
+    mu = torch.tensor([0.1, -0.7, 0.7, 0.1], dtype=torch.float64)
+    mu = mu / mu.norm()
+    about_mu = VonMisesFisher(mu.to(dtype), 1000.0).sample(n, generator=_gen(5)).double().numpy()
+    e1 = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=dtype)
+    about_e1 = VonMisesFisher(e1, 1000.0).sample(n, generator=_gen(5)).double().numpy()
+    v = np.array([1.0, 0, 0, 0]) - mu.numpy()
+    H = np.eye(4) - np.outer(v, v) / (0.5 * v @ v)
+    np.testing.assert_allclose(about_mu, about_e1 @ H.T, rtol=0,
+                               atol=1e-14 if dtype == torch.float64 else 2e-7)
+
+
 def test_compiled_sampler_keeps_subnormals():
     """The sampler is built with -ffast-math at compile time only: loading it must not switch on
     flush-to-zero / denormals-are-zero for the process (crtfastmath)."""
