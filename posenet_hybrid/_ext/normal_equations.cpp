@@ -22,10 +22,15 @@
 //              R (B, S, 3, 3), es (B, S, 9), ws (S,), sjoint (S,) long,
 //              q (B, nd, 3), axes (B, nd, 3), ancestor (J, nd) bool) -> (H (B, D, D), g (B, D))
 // with D = 6 + nd, H = Σ w JᵀJ and g = Σ w Jᵀe over all rows (S may be 0).
+//   line_residuals(G (B, nb, 4, 4), points (P, 3), bone (P,) long, sample (B, M) long,
+//                  n (B, M, 3), m (B, M, 3), valid (B, M) bool) -> [e (B, M, 3), p (B, M, 3)]
+// the point-to-line residuals e = (p × n − m)·valid (Eq. 4.3) of the posed surface samples
+// p = R_b x + t_b (sample −1: sample 0, weight 0), LocalHybridTracker._video_terms in one pass.
 #include <ATen/ATen.h>
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <tuple>
 #include <vector>
 
@@ -201,10 +206,75 @@ std::tuple<at::Tensor, at::Tensor> twist_rows(
   return {H, g};
 }
 
+template <typename T>
+void line_residuals_kernel(const at::Tensor& G, const at::Tensor& pts, const at::Tensor& bone,
+                           const at::Tensor& sample, const at::Tensor& n, const at::Tensor& m,
+                           const at::Tensor& valid, at::Tensor& E, at::Tensor& P) {
+  const int64_t B = sample.size(0), M = sample.size(1), nb = G.size(1);
+  const T* g = G.data_ptr<T>();
+  const T* x0 = pts.data_ptr<T>();
+  const int64_t* bi = bone.data_ptr<int64_t>();
+  const int64_t* sm = sample.data_ptr<int64_t>();
+  const T* Nn = n.data_ptr<T>();
+  const T* Mm = m.data_ptr<T>();
+  const bool* V = valid.data_ptr<bool>();
+  T* eo = E.data_ptr<T>();
+  T* po = P.data_ptr<T>();
+  at::parallel_for(0, B * M, 256, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const int64_t b = r / M, i = std::max<int64_t>(sm[r], 0);
+      const T* Gb = g + (b * nb + bi[i]) * 16;
+      const T* x = x0 + 3 * i;
+      T p[3];
+      for (int k = 0; k < 3; ++k)
+        p[k] = Gb[4 * k] * x[0] + Gb[4 * k + 1] * x[1] + Gb[4 * k + 2] * x[2] + Gb[4 * k + 3];
+      const T* nn = Nn + 3 * r;
+      const T* mm = Mm + 3 * r;
+      const T v = V[r] ? T(1) : T(0);
+      eo[3 * r] = (p[1] * nn[2] - p[2] * nn[1] - mm[0]) * v;
+      eo[3 * r + 1] = (p[2] * nn[0] - p[0] * nn[2] - mm[1]) * v;
+      eo[3 * r + 2] = (p[0] * nn[1] - p[1] * nn[0] - mm[2]) * v;
+      po[3 * r] = p[0], po[3 * r + 1] = p[1], po[3 * r + 2] = p[2];
+    }
+  });
+}
+
+std::vector<at::Tensor> line_residuals(const at::Tensor& G, const at::Tensor& points,
+                                       const at::Tensor& bone, const at::Tensor& sample,
+                                       const at::Tensor& n, const at::Tensor& m,
+                                       const at::Tensor& valid) {
+  TORCH_CHECK(G.dim() == 4 && G.size(2) == 4 && G.size(3) == 4, "line_residuals: G (B, nb, 4, 4)");
+  TORCH_CHECK(points.dim() == 2 && points.size(1) == 3 && bone.numel() == points.size(0),
+              "line_residuals: points (P, 3), bone (P,)");
+  TORCH_CHECK(sample.dim() == 2 && sample.size(0) == G.size(0), "line_residuals: sample (B, M)");
+  const int64_t B = sample.size(0), M = sample.size(1);
+  TORCH_CHECK(n.numel() == B * M * 3 && m.numel() == B * M * 3 && valid.numel() == B * M,
+              "line_residuals: n, m (B, M, 3), valid (B, M)");
+  auto st = G.scalar_type();
+  TORCH_CHECK(st == at::kFloat || st == at::kDouble, "line_residuals: float32 or float64");
+  auto c = [&](const at::Tensor& t) { return t.to(st).contiguous(); };
+  at::Tensor Gc = c(G), pc = c(points), nc = c(n), mc = c(m);
+  at::Tensor bc = bone.to(at::kLong).contiguous(), sc = sample.to(at::kLong).contiguous();
+  at::Tensor vc = valid.to(at::kBool).contiguous();
+  TORCH_CHECK(bc.numel() == 0 || (bc.min().item<int64_t>() >= 0 && bc.max().item<int64_t>() < G.size(1)),
+              "line_residuals: bone index out of range");
+  TORCH_CHECK(sc.numel() == 0 || sc.max().item<int64_t>() < points.size(0),
+              "line_residuals: sample index out of range");
+  auto E = at::empty({B, M, 3}, G.options());
+  auto P = at::empty({B, M, 3}, G.options());
+  AT_DISPATCH_FLOATING_TYPES(st, "line_residuals", [&] {
+    line_residuals_kernel<scalar_t>(Gc, pc, bc, sc, nc, mc, vc, E, P);
+  });
+  return {E, P};
+}
+
 }  // namespace
 
 TORCH_LIBRARY(posenet_hybrid_normal_equations, m) {
   m.def("twist_rows(Tensor p, Tensor n, Tensor e, Tensor w, Tensor joint, Tensor R, Tensor es, "
         "Tensor ws, Tensor sjoint, Tensor q, Tensor axes, Tensor ancestor) -> (Tensor, Tensor)");
   m.impl("twist_rows", c10::DispatchKey::CPU, TORCH_FN(twist_rows));
+  m.def("line_residuals(Tensor G, Tensor points, Tensor bone, Tensor sample, Tensor n, Tensor m, "
+        "Tensor valid) -> Tensor[]");
+  m.impl("line_residuals", c10::DispatchKey::CPU, TORCH_FN(line_residuals));
 }

@@ -125,9 +125,14 @@ class LocalHybridTracker:
         """Point-to-line residuals ``(B, M, 3)`` of fixed correspondences at poses ``x``
         (``G``: the bone transforms ``chain(x)`` where the caller has them); with
         ``with_points`` also the posed samples ``(B, M, 3)``."""
+        G = self.chain(x) if G is None else G  # (B, n_bones, 4, 4)
+        ops = _ext.load_for("normal_equations", G, n, m)
+        if ops is not None:   # the same residuals and posed samples in one compiled pass
+            e, p = ops.line_residuals(G, self.matcher.points, self.matcher.bone_index, sample,
+                                      n, m, valid)
+            return (e, p) if with_points else e
         pts = self.matcher.points[sample.clamp_min(0)]  # (B, M, 3)
         bone = self.matcher.bone_index[sample.clamp_min(0)]
-        G = self.chain(x) if G is None else G  # (B, n_bones, 4, 4)
         Gs = G.gather(1, bone[..., None, None].expand(-1, -1, 4, 4))
         p = (Gs[..., :3, :3] @ pts[..., None])[..., 0] + Gs[..., :3, 3]
         e = (torch.cross(p, n, dim=-1) - m) * valid[..., None]

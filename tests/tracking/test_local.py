@@ -59,8 +59,9 @@ def test_analytic_jacobian_equals_autograd_on_real_residuals(seq):
 
 @pytest.mark.parametrize("sensors", ["all", "some", "none"])
 def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compiled_op):
-    """The normal_equations op (_ext/normal_equations.cpp) against JᵀWJ and JᵀWe of the eager
-    dense twist Jacobians (line Jacobian, Eq. 4.26–4.28), with unmatched slots and lost sensors;
+    """The normal_equations ops (_ext/normal_equations.cpp) against the eager residuals and JᵀWJ,
+    JᵀWe of the eager dense twist Jacobians (line Jacobian, Eq. 4.26–4.28), with unmatched slots
+    and lost sensors;
     the same bits on 1 and 2 threads; the objective it returns is energy(x), bit for bit."""
     from posenet_hybrid import _ext
 
@@ -83,6 +84,10 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     with _ext.disabled():
         ref = trk.linearize(x, corr, R_meas, sok)
     assert ref.jacobian is not None
+    # the residuals (line_residuals: posed samples and p × n − m in one pass; unmatched slots 0)
+    torch.testing.assert_close(lin.residuals, ref.residuals, atol=1e-13, rtol=1e-12)
+    M = corr[3].shape[1]
+    assert bool((lin.residuals[:, :3 * M].reshape(3, M, 3)[~corr[3]] == 0).all())
     for a, b in zip(lin.normal_equations(), ref.normal_equations(), strict=True):
         torch.testing.assert_close(a, b, atol=1e-11 * float(b.abs().max()), rtol=1e-10)
     H = lin.normal[0]
