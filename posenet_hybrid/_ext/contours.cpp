@@ -6,8 +6,9 @@
 // (Euclidean pixel distance; padding points excluded), the nearest one within max_distance whose
 // unit normal has a dot product ≥ cos_min with the model point's normal is its match; a model
 // point that is not valid, or has no such neighbour, is unmatched (index 0). Only the search
-// differs: a running list of the k best per point (by squared distance) instead of a (C, B·K, L)
-// distance tensor and its top-k. Equal distances keep the lower image index first.
+// differs: a running list of the k best per point (by squared distance) among the image points of
+// the grid cells around it (CellGrid) instead of a (C, B·K, L) distance tensor and its top-k.
+// Equal distances keep the lower image index first.
 //
 // Op (namespace posenet_hybrid_contours):
 //   match(model_uv (B, C, K, 2), model_normals (B, C, K, 2), valid (B, C, K) bool,
@@ -37,6 +38,50 @@ namespace {
 
 constexpr int64_t kMaxK = 32;
 
+// The valid image points of one camera bucketed in a grid of cells a little larger than
+// max_distance: every point within max_distance of a model point lies in the 3 × 3 cells around
+// the model point's cell (|Δu|, |Δv| < one cell, so the cell indices differ by at most one).
+template <typename T>
+struct CellGrid {
+  T u0 = 0, v0 = 0, inv = 0;
+  int64_t nx = 1, ny = 1;
+  std::vector<int64_t> start, order;  // points of cell c: order[start[c] .. start[c + 1])
+
+  void build(const T* uv, const bool* ok, int64_t L, double max_distance) {
+    T umin = 0, umax = 0, vmin = 0, vmax = 0;
+    bool any = false;
+    for (int64_t l = 0; l < L; ++l) {
+      if (!ok[l]) continue;
+      const T u = uv[2 * l], v = uv[2 * l + 1];
+      if (!any) umin = umax = u, vmin = vmax = v, any = true;
+      umin = std::min(umin, u), umax = std::max(umax, u);
+      vmin = std::min(vmin, v), vmax = std::max(vmax, v);
+    }
+    // cells of max_distance (1 + 1e-4): a point that passes the final test (a float32 square
+    // root of d² <= max_distance, ~1e-7 relative rounding) is less than a cell away
+    double cell = max_distance * (1.0 + 1e-4) + 1e-9;
+    const double span = std::max(double(umax - umin), double(vmax - vmin));
+    if (!(span / cell < 4096.0)) cell = span / 4096.0 + 1e-9;  // a bounded grid for tiny radii
+    u0 = umin, v0 = vmin, inv = T(1.0 / cell);
+    nx = int64_t(double(umax - umin) / cell) + 1, ny = int64_t(double(vmax - vmin) / cell) + 1;
+    start.assign(size_t(nx * ny + 1), 0);
+    order.resize(size_t(L));
+    std::vector<int64_t> cell_of(size_t(L), -1);
+    for (int64_t l = 0; l < L; ++l) {
+      if (!ok[l]) continue;
+      cell_of[l] = cell_index(uv[2 * l], uv[2 * l + 1]);
+      ++start[cell_of[l] + 1];
+    }
+    for (int64_t c = 0; c < nx * ny; ++c) start[c + 1] += start[c];
+    std::vector<int64_t> fill(start.begin(), start.end() - 1);
+    for (int64_t l = 0; l < L; ++l)          // ascending l within each cell
+      if (cell_of[l] >= 0) order[fill[cell_of[l]]++] = l;
+  }
+  int64_t cx(T u) const { return std::min<int64_t>(nx - 1, std::max<int64_t>(0, int64_t((u - u0) * inv))); }
+  int64_t cy(T v) const { return std::min<int64_t>(ny - 1, std::max<int64_t>(0, int64_t((v - v0) * inv))); }
+  int64_t cell_index(T u, T v) const { return cy(v) * nx + cx(u); }
+};
+
 template <typename T>
 void match_kernel(const at::Tensor& muv, const at::Tensor& mn, const at::Tensor& valid,
                   const at::Tensor& iuv, const at::Tensor& in, const at::Tensor& ivalid,
@@ -52,6 +97,13 @@ void match_kernel(const at::Tensor& muv, const at::Tensor& mn, const at::Tensor&
   int64_t* out_i = index.data_ptr<int64_t>();
   bool* out_m = matched.data_ptr<bool>();
   const int64_t kk = std::min(k, L);
+  // Only image points within max_distance can be a match, and the k nearest of those are the
+  // within-max_distance prefix of the k nearest of all: searching the 3 × 3 cells around a model
+  // point gives the eager rule's match. The prefilter d² <= max_distance² (1 + 1e-5) keeps every
+  // point the final test sqrt(d²) <= max_distance accepts (in float32 too).
+  std::vector<CellGrid<T>> grids(static_cast<size_t>(C));
+  for (int64_t c = 0; c < C; ++c) grids[c].build(I + c * L * 2, IV + c * L, L, max_distance);
+  const T d2max = T(max_distance * max_distance * (1.0 + 1e-5));
   at::parallel_for(0, B * C * K, 64, [&](int64_t r0, int64_t r1) {
     T bd[kMaxK];
     int64_t bi[kMaxK];
@@ -61,22 +113,32 @@ void match_kernel(const at::Tensor& muv, const at::Tensor& mn, const at::Tensor&
       out_m[r] = false;
       if (!V[r]) continue;
       const T u = M[2 * r], v = M[2 * r + 1];
-      int64_t n = 0;  // bd/bi: the n ≤ kk nearest so far, ascending (ties: lower index first)
+      int64_t n = 0;  // bd/bi: the n ≤ kk nearest so far, ascending by (d², index)
       const T* ic = I + c * L * 2;
-      const bool* ivc = IV + c * L;
-      for (int64_t l = 0; l < L; ++l) {
-        if (!ivc[l]) continue;
-        const T du = u - ic[2 * l], dv = v - ic[2 * l + 1];
-        const T d = du * du + dv * dv;  // squared: the same order, no square root per pair
-        if (n == kk && !(d < bd[n - 1])) continue;
-        int64_t j = n < kk ? n++ : n - 1;
-        while (j > 0 && bd[j - 1] > d) {
-          bd[j] = bd[j - 1];
-          bi[j] = bi[j - 1];
-          --j;
+      const CellGrid<T>& gr = grids[c];
+      // the model point's cell, unclamped: a point far outside the grid meets no cell
+      const T fx = (u - gr.u0) * gr.inv, fy = (v - gr.v0) * gr.inv;
+      if (!(fx > T(-2) && fy > T(-2) && fx < T(gr.nx + 1) && fy < T(gr.ny + 1))) continue;
+      const int64_t ix = int64_t(std::floor(fx)), iy = int64_t(std::floor(fy));
+      for (int64_t y = std::max<int64_t>(0, iy - 1); y <= std::min<int64_t>(gr.ny - 1, iy + 1); ++y) {
+        for (int64_t x = std::max<int64_t>(0, ix - 1); x <= std::min<int64_t>(gr.nx - 1, ix + 1); ++x) {
+          const int64_t cell = y * gr.nx + x;
+          for (int64_t o = gr.start[cell]; o < gr.start[cell + 1]; ++o) {
+            const int64_t l = gr.order[o];
+            const T du = u - ic[2 * l], dv = v - ic[2 * l + 1];
+            const T d = du * du + dv * dv;  // squared: the same order, no square root per pair
+            if (!(d <= d2max)) continue;
+            if (n == kk && !(d < bd[n - 1] || (d == bd[n - 1] && l < bi[n - 1]))) continue;
+            int64_t j = n < kk ? n++ : n - 1;
+            while (j > 0 && (bd[j - 1] > d || (bd[j - 1] == d && bi[j - 1] > l))) {
+              bd[j] = bd[j - 1];
+              bi[j] = bi[j - 1];
+              --j;
+            }
+            bd[j] = d;
+            bi[j] = l;
+          }
         }
-        bd[j] = d;
-        bi[j] = l;
       }
       const T nu = MN[2 * r], nv = MN[2 * r + 1];
       const T* inc = IN + c * L * 2;

@@ -192,6 +192,30 @@ def test_match_contour_points_equals_brute_force(mutual, path):
     np.testing.assert_array_equal(idx.numpy()[rh], ri[rh])
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize(("max_d", "k"), [(0.5, 5), (5.0, 1), (20.0, 32), (1e3, 5)])
+def test_compiled_match_equals_brute_force_with_ties(dtype, max_d, k, compiled_op):
+    """The compiled matcher's grid search (only the cells around a model point) against the brute
+    force rule on integer pixels, where many image points are equally far or coincide (the lower
+    index wins), model points on and off the image points' box, radii below a pixel to above the
+    image, k = 1 to 32."""
+    compiled_op("contours")
+    g = torch.Generator().manual_seed(int(max_d * 10) + k)
+    for trial in range(6):
+        B, C, K, L = 2, 3, 40, int(torch.randint(1, 300, (1,), generator=g))
+        P = torch.randint(0, 60, (C, L, 2), generator=g).to(dtype)
+        q = torch.rand(B, C, K, 2, generator=g, dtype=torch.float64) * 80 - 10
+        q = (q.round() if trial % 2 else q).to(dtype)
+        qn = torch.nn.functional.normalize(torch.randn(B, C, K, 2, generator=g), dim=-1).to(dtype)
+        Pn = torch.nn.functional.normalize(torch.randn(C, L, 2, generator=g), dim=-1).to(dtype)
+        valid, Pv = torch.rand(B, C, K, generator=g) > 0.1, torch.rand(C, L, generator=g) > 0.1
+        idx, hit = match_contour_points(q, qn, valid, P, Pn, Pv, max_d, math.radians(60), k)
+        ri, rh = _brute_match(*(t.double().numpy() if t.is_floating_point() else t.numpy()
+                                for t in (q, qn, valid, P, Pn, Pv)), max_d, math.radians(60), k, False)
+        np.testing.assert_array_equal(hit.numpy(), rh)
+        np.testing.assert_array_equal(idx.numpy()[rh], ri[rh])
+
+
 def test_gauss_newton_steps_converge(scene):
     body, rig, x_gt, masks = scene
     chain = KinematicChain(body.skeleton)
