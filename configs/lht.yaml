@@ -2,7 +2,7 @@
 lht:
   lambda_sensor: 0.5      # λ of Eq. 4.6 (both terms normalised to [0, 1])
   use_sensors: true
-  icp_rounds: 3           # correspondence searches per frame
+  icp_rounds: 4           # correspondence searches per frame (at most; 4 measured best, RESULTS.md)
   lm_iterations: 3        # Levenberg-Marquardt iterations per correspondence set
   samples: 3000           # surface samples of the body model
   per_camera: 80          # occluding-contour points per camera

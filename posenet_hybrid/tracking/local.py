@@ -73,7 +73,7 @@ class LHTConfig(YAMLSettings):
 
     lambda_sensor: float = 0.5
     use_sensors: bool = True
-    icp_rounds: int = 3
+    icp_rounds: int = 4
     lm_iterations: int = 3
     samples: int = 3000
     per_camera: int = 80
