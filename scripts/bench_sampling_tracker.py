@@ -1,8 +1,10 @@
 """Speed of the IK sampling tracker (P) and the global video-only tracker (G): frames/s, where time goes.
 
-    python scripts/bench_sampling_tracker.py [--frames 20] [--threads 1] [--write BENCHMARKS.md]
+    python scripts/bench_sampling_tracker.py [--frames 20] [--threads 1] [--image-size 640 480]
+                                             [--write BENCHMARKS.md]
 
-Outdoor suite of ../shared/BENCHMARK.md (4 cameras, 320×240) on a built-in procedural walk,
+Outdoor suite of ../shared/BENCHMARK.md (4 cameras, 320×240 or ``--image-size``) on a built-in
+procedural walk,
 ``configs/ikst.yaml`` (200 particles × 15 layers: 3,000 cost evaluations per frame). The time
 per frame is split into IK manifold sampling (``ManifoldMap.sample_manifold``: vMF noise +
 Paden-Kahan g⁻¹), the silhouette cost (``SilhouetteCost.forward``), the per-frame maps of the
@@ -55,14 +57,18 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="8 frames")
+    ap.add_argument("--image-size", type=int, nargs=2, default=(320, 240), metavar=("W", "H"),
+                    help="camera image size (the benchmark's is 320 240)")
     ap.add_argument("--write", metavar="PATH")
     args = ap.parse_args(argv)
+    W, H = args.image_size
     if args.quick:
         args.frames = 8
     torch.set_num_threads(args.threads)
     command = command_line("bench_sampling_tracker.py", argv if argv is not None else sys.argv[1:])
     root = Path(__file__).resolve().parent.parent
-    seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.3), "outdoor", seed=0)
+    seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.3), "outdoor", seed=0,
+                        image_size=(W, H))
     spent = dict.fromkeys(TIMED, 0.0)
     timed(spent)
     rows = []
@@ -82,7 +88,7 @@ def main(argv=None) -> int:
                     + f" | {rest * 1e3:.0f} | `{command}` |")
     md = ("| tracker | particles × layers | frames/s | ms/frame | " + " | ".join(f"{k} ms" for k in TIMED)
           + " | rest ms | command |\n|" + " --- |" * (6 + len(TIMED)) + "\n" + "\n".join(rows)
-          + f"\n\nOutdoor suite, 4 cameras 320×240, {args.frames} frames of a procedural walk, "
+          + f"\n\nOutdoor suite, 4 cameras {W}×{H}, {args.frames} frames of a procedural walk, "
           f"`configs/ikst.yaml`, torch on {args.threads} thread(s); the first frames are a warm-up. "
           "Goal of the issue: ≥ 10 frames/s for P (200 × 15).")
     print(md)

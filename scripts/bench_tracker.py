@@ -1,8 +1,9 @@
 """Speed of the local hybrid tracker: frames per second, and batched hypotheses vs a loop over them.
 
-    python scripts/bench_tracker.py [--frames 20] [--hypotheses 4] [--repeats 5] [--write BENCHMARKS.md]
+    python scripts/bench_tracker.py [--frames 20] [--hypotheses 4] [--repeats 5] [--image-size 640 480]
+                                    [--write BENCHMARKS.md]
 
-Indoor suite settings of ../shared/BENCHMARK.md (8 cameras, 320×240, 31 DoF) on
+Indoor suite settings of ../shared/BENCHMARK.md (8 cameras, 320×240 or ``--image-size``, 31 DoF) on
 a built-in procedural walk (no external data), configs/lht.yaml settings. The
 peer for the batched path is the same tracker called once per hypothesis.
 Each tracker first tracks two untimed frames (loading the compiled ops), then the
@@ -33,10 +34,14 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=5, help="timed runs of each tracker (median, range)")
     ap.add_argument("--config", type=Path, default=Path("configs/lht.yaml"))
+    ap.add_argument("--image-size", type=int, nargs=2, default=(320, 240), metavar=("W", "H"),
+                    help="camera image size (the benchmark's is 320 240)")
     ap.add_argument("--write", type=Path)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.2), suite="indoor", seed=0)
+    W, H = args.image_size
+    seq = make_sequence(procedural_motion("walking", args.frames / 40 + 0.2), suite="indoor", seed=0,
+                        image_size=(W, H))
     rows = []
     trackers = ("video-local", "lht")
     configs = dict.fromkeys(trackers, args.config)
@@ -65,7 +70,7 @@ def main(argv=None):
                     f"{args.hypotheses} | "
                     f"{batched:.1f} | {loop:.1f} | {loop / batched:.2f} |")
     cmd = command_line("bench_tracker.py", sys.argv[1:] if argv is None else argv)
-    md = (f"Command: `{cmd}`\n\nIndoor suite: 8 cameras, 320×240, 31 DoF, {args.frames} frames of a "
+    md = (f"Command: `{cmd}`\n\nIndoor suite: 8 cameras, {W}×{H}, 31 DoF, {args.frames} frames of a "
           f"procedural walk, {args.threads} torch thread(s); frames/s: median (range) of "
           f"{args.repeats} runs after an untimed warm-up. Goal: ≥ 25 frames/s.\n\n"
           "| tracker | frames/s (1 hypothesis) | ms/frame (median) | hypotheses | batched (s) | loop over "

@@ -174,7 +174,8 @@ def approximate_start(x0: torch.Tensor, root_position: torch.Tensor, seed: int) 
 
 def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: int | None = None,
                   fps: float = 40.0, images: bool = False, source: str | None = None,
-                  skinning: bool = True, version: int = 1) -> SyntheticSequence:
+                  skinning: bool = True, version: int = 1,
+                  image_size: tuple[int, int] = (320, 240)) -> SyntheticSequence:
     """One synthetic benchmark sequence of ``motion`` (BENCHMARK.md, version 1 or 2).
 
     Args:
@@ -191,6 +192,9 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         version: 1 (the tracker gets the subject's body and the true first pose) or 2 (it gets
             the template body and an approximate start pose; the subject's body is drawn from
             the seed, :func:`subject_body`, and stored with the ground truth).
+        image_size: ``(width, height)`` pixels of every camera (focal lengths scaled with the
+            width). The benchmark's is 320×240; another size is not a benchmark suite (its
+            silhouette noise stays in pixels of that size) and serves speed measurements.
 
     Returns:
         A :class:`SyntheticSequence` (``save`` writes it to disk).
@@ -207,6 +211,10 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
         raise ConfigError(f"frames must be a positive integer or None, got {frames!r}")
     if version not in BENCHMARK_VERSIONS:
         raise ConfigError(f"version must be one of {BENCHMARK_VERSIONS}, got {version!r}")
+    if not (isinstance(image_size, (tuple, list)) and len(image_size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16 for v in image_size)):
+        raise ConfigError(f"image_size must be (width, height) ints >= 16, got {image_size!r}")
+    image_size = (int(image_size[0]), int(image_size[1]))
     cfg = SUITE_SETTINGS[suite]
     seeds = _seeds(seed)
     off = cfg["camera_imu_offset_frames"]
@@ -235,11 +243,11 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
     cx, cy = joints[:, 0, :2].mean(0).tolist()
     centre = (cx, cy, ground)
     if suite == "indoor":
-        rig_true = indoor_rig(seed=seeds["rig"], centre=centre, aim_height=height / 2)
+        rig_true = indoor_rig(image_size, seed=seeds["rig"], centre=centre, aim_height=height / 2)
         cams = rig_true
     else:
-        rig_true = outdoor_rig(seed=seeds["rig"], centre=centre, aim_height=height / 2,
-                               body_height=height)
+        rig_true = outdoor_rig(seed=seeds["rig"], image_size=image_size, centre=centre,
+                               aim_height=height / 2, body_height=height)
         cams = perturb_calibration(rig_true, **cfg["perturb"], generator=seeds["perturb"])
     C, W, H = len(rig_true), rig_true.widths[0], rig_true.heights[0]
 

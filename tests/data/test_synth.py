@@ -210,6 +210,30 @@ def test_make_sequence_errors():
     assert make_sequence(m, "outdoor").meta["frames"] == 9
 
 
+@pytest.mark.parametrize("suite", ["indoor", "outdoor"])
+def test_image_size_scales_the_cameras_and_the_masks(suite):
+    """A 640×480 sequence (speed measurements): masks of that size, focal lengths doubled against
+    the 320×240 rig of the same seed, the principal point at the image centre, the same camera
+    poses, and a body whose silhouette covers about 4× the pixels."""
+    m = procedural_motion("walking", 0.3, 40)
+    small = make_sequence(m, suite, seed=3, frames=4)
+    big = make_sequence(m, suite, seed=3, frames=4, image_size=(640, 480))
+    assert big.silhouettes.shape[-2:] == (480, 640) and big.meta["image_size"] == [640, 480]
+    torch.testing.assert_close(big.cameras.K[:, :2, :2], 2 * small.cameras.K[:, :2, :2], rtol=1e-6,
+                               atol=1e-3)                                 # focal lengths
+    centre = torch.tensor([319.5, 239.5])                                # pixel centres: (W - 1) / 2
+    torch.testing.assert_close(big.cameras.K[:, :2, 2], centre.expand(len(big.cameras), 2).to(big.cameras.K))
+    torch.testing.assert_close(big.cameras.R, small.cameras.R)
+    ratio = float(big.silhouettes[0].float().sum() / small.silhouettes[0].float().sum())
+    if suite == "indoor":     # exact masks
+        assert 3.5 < ratio < 4.5
+    else:                     # clutter blobs and holes keep their size in pixels (BENCHMARK.md)
+        assert 2.0 < ratio < 4.5
+    for bad in ((640,), (640, 8), (640.0, 480), "640x480"):
+        with pytest.raises(ConfigError, match="image_size"):
+            make_sequence(m, suite, frames=4, image_size=bad)
+
+
 def test_resamples_to_40_fps():
     m = procedural_motion("walking", 0.5, 120)
     s = make_sequence(m, "indoor", frames=12)
