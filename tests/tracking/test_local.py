@@ -93,6 +93,16 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     H = lin.normal[0]
     assert torch.equal(H, H.transpose(-1, -2))
     assert torch.equal(lin.objective, trk.energy(x, corr, R_meas, sok))
+    # bad indices are errors, not reads out of bounds
+    ops = compiled_op("normal_equations")
+    sample, n, m, valid = corr
+    G = trk.chain(x)
+    with pytest.raises(RuntimeError, match="sample index out of range"):
+        ops.line_residuals(G, trk.matcher.points, trk.matcher.bone_index,
+                           sample.clamp_min(0) + len(trk.matcher.points), n, m, valid)
+    with pytest.raises(RuntimeError, match="bone index out of range"):
+        ops.line_residuals(G, trk.matcher.points, trk.matcher.bone_index + G.shape[1], sample, n, m,
+                           valid)
 
 
 def test_tracks_a_walking_sequence_with_sensors(seq):
