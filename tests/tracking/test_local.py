@@ -97,6 +97,13 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     ops = compiled_op("normal_equations")
     sample, n, m, valid = corr
     G = trk.chain(x)
+    # float32 inputs give the float64 results to float32 precision
+    e64, p64 = ops.line_residuals(G, trk.matcher.points, trk.matcher.bone_index, sample, n, m, valid)
+    e32, p32 = ops.line_residuals(G.float(), trk.matcher.points.float(), trk.matcher.bone_index,
+                                  sample, n.float(), m.float(), valid)
+    assert e32.dtype == torch.float32
+    torch.testing.assert_close(e32.double(), e64, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(p32.double(), p64, atol=1e-5, rtol=1e-4)
     with pytest.raises(RuntimeError, match="sample index out of range"):
         ops.line_residuals(G, trk.matcher.points, trk.matcher.bone_index,
                            sample.clamp_min(0) + len(trk.matcher.points), n, m, valid)
