@@ -226,8 +226,15 @@ class Skeleton:
 
     def clamp_to_limits(self, x: torch.Tensor) -> torch.Tensor:
         """Project ``(..., D)`` poses onto the joint limits (§2.7.1)."""
-        lo, hi = self.limits(x.dtype)
-        return torch.maximum(torch.minimum(x, hi.to(x.device)), lo.to(x.device))
+        # the limit vectors per dtype and device, kept while ``dofs`` is the same tuple (the
+        # trackers clamp every LM step; building them took ~50 µs a call)
+        cache = self.__dict__.setdefault("_clamp_limits", {})
+        key = (x.dtype, x.device)
+        hit = cache.get(key)
+        if hit is None or hit[0] is not self.dofs:
+            lo, hi = self.limits(x.dtype)
+            hit = cache[key] = (self.dofs, lo.to(x.device), hi.to(x.device))
+        return torch.maximum(torch.minimum(x, hit[2]), hit[1])
 
     def bone_lengths(self) -> torch.Tensor:
         """``(J,)`` distance of each joint to its parent in the rest pose (0 for the root)."""

@@ -1,5 +1,6 @@
 """Skeleton validation, thesis31 layout (25 bones, 31 DoF), limits, URDF export, Motion resampling."""
 
+import dataclasses
 import math
 
 import pytest
@@ -55,6 +56,13 @@ def test_limits_and_clamp():
     x = torch.full((2, 31), 10.0, dtype=torch.float64)
     c = s.clamp_to_limits(x)
     assert (c[:, :6] == 10).all() and (c[:, 6:] <= hi[6:]).all()
+    assert torch.equal(c[:, 6:], hi[6:].expand(2, -1))
+    assert torch.equal(s.clamp_to_limits(-x)[:, 6:], lo[6:].expand(2, -1))
+    assert s.clamp_to_limits(x.float()).dtype == torch.float32
+    # the clamp follows a new set of DoFs (its limit vectors are cached per dofs tuple)
+    s.dofs = tuple(dataclasses.replace(d, upper=0.5) if d.name == "left_knee_flexion" else d
+                   for d in s.dofs)
+    assert float(s.clamp_to_limits(x)[0, knee]) == 0.5
 
 
 def test_validation_errors():
