@@ -21,7 +21,7 @@
 //     sample in every camera (Eq. 2.74, occluding_contour_score; the distance clamped below at
 //     √tiny), in one pass instead of the eager (B, C, N, 3) ray tensor.
 //   chain_normals(points (N, 2) float64, lengths (n,) long, weights (2r + 1,) float64) -> (N, 2)
-//     outward unit normals of closed pixel chains laid end to end (silhouettes._chain_normals):
+//     outward unit normals of closed pixel chains laid end to end (mask_points._chain_normals):
 //     the chain smoothed circularly by the window (index modulo the chain's length), the central
 //     difference of the smoothed chain as the tangent (of the raw chain where that is ≤ 1e-3
 //     long), turned by 90°; chains of fewer than 3 points get zero normals.

@@ -42,7 +42,7 @@ from ..errors import ShapeError
 from ..geometry import camera as cam
 from ..geometry import so3
 from ..geometry.camera import CameraRig
-from .silhouettes import contour_normals
+from .mask_points import contour_normals
 
 __all__ = ["ContourCorrespondences", "ContourMatcher", "occluding_contour_score",
            "match_contour_points", "point_to_line_jacobian"]
@@ -227,7 +227,7 @@ class ContourMatcher(nn.Module):
             self.set_masks(masks)
 
     def set_masks(self, masks) -> None:
-        """Extract the image contours and normals (:func:`~.silhouettes.contour_normals`)."""
+        """Extract the image contours and normals (:func:`~.mask_points.contour_normals`)."""
         m = torch.as_tensor(masks)
         C = len(self.rig)
         if m.dim() != 3 or m.shape[0] != C:

@@ -12,7 +12,7 @@ bidirectional silhouette term the thesis recommends after Eq. (2.66):
   nearest foreground pixel, 0 inside). Its (weighted) mean over the
   samples is 0 when the whole model projects inside the silhouette.
 * **image → model**: the observed foreground pixels (or
-  :func:`~.silhouettes.silhouette_samples` of them) are binned once per frame
+  :func:`~.mask_points.silhouette_samples` of them) are binned once per frame
   into coarse cells of ``cell`` px; per (particle, camera) the projected
   model points are splatted into that occupancy grid and the term is the
   share of foreground pixels whose cell holds no model point, averaged over
@@ -73,7 +73,8 @@ from ..geometry.camera import CameraRig
 from . import silhouette_compiled
 from .appearance import AppearanceCost
 from .blocks import SampleBlocks, blocks_from_samples, make_sample_blocks, rigid_groups
-from .silhouettes import distance_transform, foreground_samples
+from .mask_points import foreground_samples
+from .silhouettes import distance_transform
 
 __all__ = ["SampleBlocks", "rigid_groups", "make_sample_blocks", "blocks_from_samples",
            "SilhouetteCost", "AppearanceCost", "BACKENDS"]
@@ -172,7 +173,7 @@ class SilhouetteCost(nn.Module):
         levels: dilation levels of the image → model term (≥ 1).
         weights: ``(w_model→image, w_image→model)``, normalised to sum 1.
         n_observed: observed silhouette samples per camera
-            (:func:`~.silhouettes.silhouette_samples`); ``None``: every foreground pixel.
+            (:func:`~.mask_points.silhouette_samples`); ``None``: every foreground pixel.
         splat: samples per block splatted into the occupancy grid.
         chunk_samples: projected samples per chunk of the eager path (sets the particles
             per chunk).

@@ -43,7 +43,8 @@ from ..body.shape import BodyShape, ShapeModel
 from ..errors import ConfigError, ShapeError
 from ..geometry import so3
 from ..geometry.camera import CameraRig
-from ..observations.silhouettes import distance_transform, silhouette_samples
+from ..observations.mask_points import silhouette_samples
+from ..observations.silhouettes import distance_transform
 from ..settings import YAMLSettings
 
 __all__ = ["FitSettings", "FitResult", "SilhouetteFitEnergy", "fit_body", "masks_have_clutter"]
