@@ -129,3 +129,17 @@ def test_the_tracker_configs_resolve():
     assert lht.per_camera == 20 and lht.jacobian == "analytic"
     ikst = resolve(IKSTConfig, root / "configs" / "ikst.yaml", ["noise=gaussian", "sigma=0.05"])
     assert (ikst.noise, ikst.sigma, ikst.n_particles) == ("gaussian", 0.05, 200)
+
+
+def test_the_shipped_tracker_configs_equal_the_defaults():
+    """Defaults are the product: configs/lht.yaml and configs/ikst.yaml write out the dataclass
+    defaults (a user without --config gets the same tracker), so a changed default must be
+    changed in both places."""
+    from pathlib import Path
+
+    from posenet_hybrid.tracking.local import LHTConfig
+    from posenet_hybrid.tracking.sampling import IKSTConfig
+
+    root = Path(__file__).resolve().parent.parent
+    assert resolve(LHTConfig, root / "configs" / "lht.yaml") == LHTConfig()
+    assert resolve(IKSTConfig, root / "configs" / "ikst.yaml") == IKSTConfig()
