@@ -316,7 +316,6 @@ inline void block_samples<float>(const Tables& T, const float* __restrict map,
   constexpr int kTrunc = _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC;
   __m256 acc = _mm256_setzero_ps();
   alignas(32) int32_t ids[8];
-  alignas(32) float vals[8];
   for (int64_t s = 0; s < kp; ++s) {
     const __m256 x = _mm256_set1_ps(ox[s]), y = _mm256_set1_ps(oy[s]), z = _mm256_set1_ps(oz[s]);
     // u = ((x a0 + y a1) + z a2) + a3 with the scalar path's contractions
@@ -329,12 +328,14 @@ inline void block_samples<float>(const Tables& T, const float* __restrict map,
         _mm256_mullo_epi32(_mm256_cvttps_epi32(_mm256_round_ps(Y, kRound)), wr),
         _mm256_cvttps_epi32(_mm256_round_ps(X, kRound)));
     _mm256_store_si256(reinterpret_cast<__m256i*>(ids), id);
-    for (int l = 0; l < 8; ++l) vals[l] = map[ids[l]];      // scalar loads, not vgatherdps
-    const __m256 cv = _mm256_load_ps(vals);
+    // scalar loads, not vgatherdps; the vector built in registers (scalar stores read back as
+    // one vector would miss store-to-load forwarding)
+    const __m256 cv = _mm256_setr_ps(map[ids[0]], map[ids[1]], map[ids[2]], map[ids[3]],
+                                     map[ids[4]], map[ids[5]], map[ids[6]], map[ids[7]]);
     acc = _mm256_fmadd_ps(_mm256_set1_ps(ws[s]), _mm256_sub_ps(cv, _mm256_round_ps(cv, kTrunc)), acc);
     if (s < splat) {
       for (int64_t p = 0; p < n; ++p) {
-        const int32_t bit = T.cell_lut[static_cast<int32_t>(vals[p])];
+        const int32_t bit = T.cell_lut[static_cast<int32_t>(map[ids[p]])];
         bits[(bit >> 6) * L + p] |= uint64_t(1) << (bit & 63);
       }
     }
