@@ -214,7 +214,7 @@ def make_sequence(motion: Motion, suite: str = "indoor", seed: int = 0, frames: 
     if not (isinstance(image_size, (tuple, list)) and len(image_size) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16 for v in image_size)):
         raise ConfigError(f"image_size must be (width, height) ints >= 16, got {image_size!r}")
-    image_size = (int(image_size[0]), int(image_size[1]))
+    image_size = tuple(image_size)
     cfg = SUITE_SETTINGS[suite]
     seeds = _seeds(seed)
     off = cfg["camera_imu_offset_frames"]

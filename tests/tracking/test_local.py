@@ -65,7 +65,7 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     the same bits on 1 and 2 threads; the objective it returns is energy(x), bit for bit."""
     from posenet_hybrid import _ext
 
-    compiled_op("normal_equations")
+    ops = compiled_op("normal_equations")
     ok = {"all": (True,) * 5, "some": (True, False, True, True, False), "none": None}[sensors]
     trk, x, corr, R_meas, sok = _linearisation_inputs(seq, ok or (True,) * 5)
     sok = None if ok is None else sok
@@ -93,8 +93,6 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     H = lin.normal[0]
     assert torch.equal(H, H.transpose(-1, -2))
     assert torch.equal(lin.objective, trk.energy(x, corr, R_meas, sok))
-    # bad indices are errors, not reads out of bounds
-    ops = compiled_op("normal_equations")
     sample, n, m, valid = corr
     G = trk.chain(x)
     # float32 inputs give the float64 results to float32 precision
@@ -104,6 +102,7 @@ def test_compiled_normal_equations_equal_the_dense_jacobians(seq, sensors, compi
     assert e32.dtype == torch.float32
     torch.testing.assert_close(e32.double(), e64, atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(p32.double(), p64, atol=1e-5, rtol=1e-4)
+    # bad indices are errors, not reads out of bounds
     with pytest.raises(RuntimeError, match="sample index out of range"):
         ops.line_residuals(G, trk.matcher.points, trk.matcher.bone_index,
                            sample.clamp_min(0) + len(trk.matcher.points), n, m, valid)
