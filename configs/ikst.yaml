@@ -13,6 +13,7 @@ ikst:
   schedule: adaptive
   spread: 0.02            # initial particle spread around the first pose (rad / m)
   prediction_noise: 0.3   # scale of the AR(3) prediction std when moving particles to the next frame
+  diffusion_floor: null   # least diffusion std per frame [root m, root rad, joints rad]; null: the method's (video-global 0.02, 0.02, 0.03; the others 0.0003)
   samples: 500            # surface samples per camera of the silhouette cost
   cost_backend: auto      # silhouette cost: auto (compiled C++ op where it builds, else eager), eager, compiled
   appearance_weight: 0.3  # lambda2/lambda1 of Eq. 5.36: E_im = E_silh + w E_app (0: colour images unread; best measured, RESULTS.md)

@@ -54,6 +54,10 @@ def register(subparsers):
                    help="the pose of frame 0: as given, refined on frame 0, searched (around the given "
                         "one, or everywhere without one), or auto (default): given when exact "
                         "(\"exact\": true in start_pose.json; benchmark v1), else searched")
+    p.add_argument("--iou-every", type=int, default=10, metavar="K",
+                   help="score the tracked body's mask IoU with the silhouettes every K-th frame "
+                        "(info.json 'mask_iou', OUT/mask_iou.png; rendering takes ~15 ms a camera "
+                        "and frame at 320x240); 0: off. Default 10")
     add_set(p, "the chosen tracker's settings (LHTConfig or IKSTConfig; HybridConfig for hybrid, "
                "with lht.KEY=V / ikst.KEY=V for the trackers inside), e.g. --set seed=1")
     add_common(p, config_help="the tracker's settings YAML (section lht: or ikst:, e.g. "
@@ -101,15 +105,19 @@ def frames_note(frames: int, fps: float, prepare: dict | None = None) -> str:
 
 def run(args) -> int:
     from ..data.real import find_sequences
+    from ..errors import ConfigError
     from ..evaluation.batch import track_many
 
+    if args.iou_every < 0:
+        raise ConfigError(f"--iou-every must be ≥ 0, got {args.iou_every}")
     seqs = find_sequences(args.sequence)
     config = tracker_settings(args.tracker, args.config, args.set)
     load_kwargs = {**({"fps": args.fps} if args.fps is not None else {}),
                    **({"clean_masks": True} if args.clean_masks else {})} or None
     items = track_many(seqs, args.tracker, args.out, config=config, frames=args.frames,
                        workers=args.workers, threads=args.threads, load_kwargs=load_kwargs,
-                       progress=True, prepare={"body": body_option(args.body), "start": args.start})
+                       progress=True, prepare={"body": body_option(args.body), "start": args.start},
+                       iou_every=args.iou_every)
     for k, it in enumerate(items):
         rep = it.prepare or {}
         speed = frames_note(it.frames, it.fps, rep)
@@ -120,4 +128,11 @@ def run(args) -> int:
                   f"mask IoU of frame 0 per camera: {before}{iou(rep['iou_after'])}")
         print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frame{'s' * (it.frames != 1)} {speed} "
               f"-> {it.out}")
+        if it.mask_iou is not None and it.mask_iou["mean"] is not None:
+            m = it.mask_iou
+            cams = " ".join("–" if v is None else f"{v:.2f}" for v in m["per_camera"])
+            print(f"    tracked mask IoU ({len(m['frames'])} frames, every {m['every']}) per camera: "
+                  f"{cams}; mean "
+                  f"{m['mean']:.2f}, worst frame {m['worst_frame']}: {m['worst']:.2f} "
+                  f"({it.out / 'mask_iou.png'})")
     return 0

@@ -18,6 +18,7 @@ thread count may change float rounding in parallel reductions).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import warnings
@@ -33,7 +34,7 @@ from ..tracking.result import TrackResult
 from .metrics import mask_iou
 
 __all__ = ["SequenceFolders", "TrackingModule", "track_sequence", "write_result",  # noqa: F822
-           "output_dirs", "track_many", "BatchItem"]
+           "output_dirs", "track_many", "BatchItem", "tracked_mask_iou", "plot_mask_iou"]
 
 
 @dataclass
@@ -46,6 +47,7 @@ class BatchItem:
         frames: number of tracked frames.
         fps: tracking speed (frames per second of wall-clock time, mean over frames 1..T-1).
         prepare: what the body and start-pose fit did (:func:`prepare_and_track`), or None.
+        mask_iou: the tracked body's mask IoU (:func:`tracked_mask_iou`), or None.
     """
 
     sequence: Path
@@ -53,6 +55,59 @@ class BatchItem:
     frames: int
     fps: float
     prepare: dict | None = None
+    mask_iou: dict | None = None
+
+
+def tracked_mask_iou(sequence, result, every: int = 10) -> dict:
+    """The mask IoU of the tracked body at the tracked poses, every ``every``-th frame: the one
+    measure of a track that a recording without ground truth has.
+
+    Returns ``{"every", "frames", "per_frame" (F × C), "per_camera" (C,), "mean", "worst_frame",
+    "worst"}`` (IoU in [0, 1]; ``None`` for a camera or frame where body and mask are empty),
+    :func:`~.runner.mask_iou_metrics` without the start and truth terms.
+    """
+    import math
+
+    from .runner import mask_iou_metrics
+
+    plain = sequence.observed() if hasattr(sequence, "observed") else sequence
+    m = mask_iou_metrics(dataclasses.replace(plain, start_pose=None), result, every)
+    per = torch.tensor(m["mask_iou_per_frame"], dtype=torch.float64).reshape(len(m["mask_iou_frames"]), -1)
+    frame_mean = torch.nanmean(per, 1) if per.numel() else per.new_empty(0)
+    ok = torch.isfinite(frame_mean)
+    worst = int(torch.where(ok, frame_mean, torch.inf).argmin()) if bool(ok.any()) else None
+    clean = lambda v: None if isinstance(v, float) and math.isnan(v) else v  # noqa: E731
+    return {"every": int(every), "frames": m["mask_iou_frames"],
+            "per_frame": [[clean(v) for v in row] for row in per.tolist()],
+            "per_camera": [clean(v) for v in m["mask_iou_per_camera"]], "mean": clean(m["mask_iou"]),
+            "worst_frame": None if worst is None else m["mask_iou_frames"][worst],
+            "worst": None if worst is None else float(frame_mean[worst])}
+
+
+def plot_mask_iou(iou: dict, path: str | Path, names=None,
+                  title: str = "mask IoU of the tracked body") -> Path:
+    """Per camera the IoU of :func:`tracked_mask_iou` over the frames (one line per camera, the
+    mean dashed); returns ``path`` (PNG)."""
+    from .report import pyplot, save_figure
+
+    plt = pyplot()
+    per = torch.tensor([[_nan(v) for v in row] for row in iou["per_frame"]], dtype=torch.float64)
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for c in range(per.shape[1] if per.dim() == 2 else 0):
+        ax.plot(iou["frames"], per[:, c].numpy(), lw=1, label=names[c] if names else f"camera {c}")
+    if per.numel():
+        ax.plot(iou["frames"], torch.nanmean(per, 1).numpy(), "k--", lw=1.5, label="mean")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("IoU")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(fontsize=7, ncol=4, loc="lower left")
+    return save_figure(fig, path)
+
+
+def _nan(v):
+    """``None`` → NaN (the JSON form of :func:`tracked_mask_iou` back to numbers)."""
+    return float("nan") if v is None else float(v)
 
 
 def track_sequence(path: str | Path, tracker: str, config=None, frames: int | None = None,
@@ -156,10 +211,16 @@ def _first(batch):
 
 
 def _run_one(path: str, out: Path, tracker: str, config, frames, load_kwargs,
-             progress: bool = False, prepare: dict | None = None) -> BatchItem:
+             progress: bool = False, prepare: dict | None = None, iou_every: int = 0) -> BatchItem:
     seq, res = track_sequence(path, tracker, config, frames, load_kwargs, progress, prepare)
+    if iou_every:
+        res.info["mask_iou"] = tracked_mask_iou(seq, res, iou_every)
     write_result(out, res, seq)
-    return BatchItem(Path(path), out, len(res.poses), res.fps, res.info.get("prepare"))
+    if iou_every:
+        plot_mask_iou(res.info["mask_iou"], out / "mask_iou.png", getattr(seq, "camera_names", None),
+                      f"{Path(path).name}: mask IoU of the tracked body ({tracker})")
+    return BatchItem(Path(path), out, len(res.poses), res.fps, res.info.get("prepare"),
+                     res.info.get("mask_iou"))
 
 
 def _tracking_module_class():
@@ -178,11 +239,11 @@ def _tracking_module_class():
 
         def __init__(self, tracker: str, outs, config=None, frames: int | None = None,
                      load_kwargs: dict | None = None, threads: int | None = None,
-                     prepare: dict | None = None):
+                     prepare: dict | None = None, iou_every: int = 0):
             super().__init__()
             self.tracker, self.outs, self.config = tracker, [Path(o) for o in outs], config
             self.frames, self.load_kwargs, self.threads = frames, load_kwargs, threads
-            self.prepare = prepare
+            self.prepare, self.iou_every = prepare, iou_every
 
         def on_predict_start(self) -> None:
             if self.threads is not None:
@@ -192,7 +253,7 @@ def _tracking_module_class():
             i, path = batch
             i = int(i)
             item = _run_one(path, self.outs[i], self.tracker, self.config, self.frames,
-                            self.load_kwargs, prepare=self.prepare)
+                            self.load_kwargs, prepare=self.prepare, iou_every=self.iou_every)
             return {"index": i, "frames": item.frames, "fps": item.fps}
 
     TrackingModule.__module__, TrackingModule.__qualname__ = __name__, "TrackingModule"
@@ -211,7 +272,7 @@ def __getattr__(name: str):
 
 def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames: int | None = None,
                workers: int = 1, threads: int | None = None, load_kwargs: dict | None = None,
-               progress: bool = False, prepare: dict | None = None) -> list[BatchItem]:
+               progress: bool = False, prepare: dict | None = None, iou_every: int = 0) -> list[BatchItem]:
     """Track every sequence folder and write its result under ``out`` (see :func:`output_dirs`).
 
     Args:
@@ -230,6 +291,8 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         progress: tqdm progress bars of the trackers (single process only).
         prepare: keyword arguments of :func:`~posenet_hybrid.tracking.init.prepare` (body and
             start-pose fit before tracking), or None.
+        iou_every: ≥ 1: score the tracked body's mask IoU every ``iou_every``-th frame
+            (:func:`tracked_mask_iou`: ``info.json``'s ``mask_iou``, ``OUT/mask_iou.png``); 0: not.
 
     Returns:
         One :class:`BatchItem` per sequence, in input order.
@@ -248,7 +311,7 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         if threads is not None:
             torch.set_num_threads(int(threads))
         try:
-            return [_run_one(str(s), o, tracker, config, frames, load_kwargs, progress, prepare)
+            return [_run_one(str(s), o, tracker, config, frames, load_kwargs, progress, prepare, iou_every)
                     for s, o in zip(seqs, outs, strict=True)]
         finally:
             torch.set_num_threads(old)
@@ -258,7 +321,8 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
 
     if threads is None:
         threads = max(1, (os.cpu_count() or 1) // n)
-    module = __getattr__("TrackingModule")(tracker, outs, config, frames, load_kwargs, threads, prepare)
+    module = __getattr__("TrackingModule")(tracker, outs, config, frames, load_kwargs, threads, prepare,
+                                           iou_every)
     loader = DataLoader(SequenceFolders(seqs), batch_size=1, shuffle=False, collate_fn=_first)
     log = logging.getLogger("lightning.pytorch")
     level = log.level
@@ -279,5 +343,5 @@ def track_many(sequences, tracker: str, out: str | Path, *, config=None, frames:
         if not (o / "poses.npz").is_file():
             raise FormatError(o / "poses.npz", "a worker did not write its result")
         r = TrackResult.load(o)
-        items.append(BatchItem(s, o, len(r), r.fps, r.info.get("prepare")))
+        items.append(BatchItem(s, o, len(r), r.fps, r.info.get("prepare"), r.info.get("mask_iou")))
     return items

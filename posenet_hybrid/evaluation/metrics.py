@@ -4,7 +4,8 @@
 - ``d_quat`` (Eq. 5.40): mean of that angle over the validation sensors and frames, ch. 5.
 - ``tau`` (Table 4.1): share of frames in which any sensor's error exceeds a threshold.
 - ``mpjpe``: mean per-joint position error.
-- ``mask_iou``: intersection over union of the rendered body and the silhouettes, per camera.
+- ``mask_iou``: intersection over union of the rendered body and the silhouettes, per camera;
+  ``mask_iou_frames`` the same over frames (the one measure a recording without ground truth has).
 
 Quaternions are (w, x, y, z); ``q`` and ``−q`` give the same error.
 """
@@ -93,3 +94,26 @@ def mask_iou(body, cameras, pose: torch.Tensor, masks: torch.Tensor,
     inter = (model & m).flatten(1).sum(-1).double()
     union = (model | m).flatten(1).sum(-1).double()
     return torch.where(union > 0, inter / union.clamp_min(1), torch.full_like(union, float("nan")))
+
+
+def mask_iou_frames(body, cameras, poses: torch.Tensor, masks: torch.Tensor,
+                    frames=None, skinning: bool = True) -> torch.Tensor:
+    """IoU ``(F, C)`` of the rendered body at ``poses[t]`` with ``masks[t]`` for ``t`` in ``frames``.
+
+    Args:
+        body: the :class:`~posenet_hybrid.body.mesh.BodyMesh` the poses were tracked with.
+        cameras: the ``C`` cameras of the masks.
+        poses: ``(T, D)`` poses (root twist in metres, joint angles in radians; Eq. 2.54).
+        masks: ``(T', C, H, W)`` boolean silhouettes, ``T' ≥ max(frames) + 1``.
+        frames: frame indices (default: all ``T``).
+
+    Returns:
+        ``(F, C)`` float64 IoU in ``[0, 1]``, NaN where the body and the mask are both empty.
+    """
+    T = poses.shape[0]
+    frames = list(range(T)) if frames is None else [int(t) for t in frames]
+    if any(t < 0 or t >= T or t >= masks.shape[0] for t in frames):
+        raise ShapeError(f"frames must lie in [0, {min(T, masks.shape[0])}), got {frames}")
+    if not frames:
+        return torch.empty(0, len(cameras), dtype=torch.float64)
+    return torch.stack([mask_iou(body, cameras, poses[t], masks[t], skinning) for t in frames])

@@ -40,7 +40,8 @@ from .report import (
     write_metrics,
 )
 
-__all__ = ["Experiment", "Run", "evaluate_result", "headline_error", "run_experiment"]
+__all__ = ["Experiment", "Run", "evaluate_result", "headline_error", "mask_iou_metrics", "run_experiment",
+           "tracked_body", "truth_mask_iou"]
 
 
 def headline_error(metrics: dict) -> tuple[str, float]:
@@ -61,9 +62,67 @@ def tracked_skeleton(result: TrackResult):
     return thesis31().with_rest_positions(torch.tensor(rest, dtype=torch.float64), name="thesis31_tracked")
 
 
-def evaluate_result(sequence, result: TrackResult) -> dict:
+def tracked_body(sequence, result: TrackResult):
+    """The :class:`~posenet_hybrid.body.mesh.BodyMesh` the result was tracked with
+    (``info["body"]``: rest positions and part radii ``{bone: factor}``, e.g. a fitted body),
+    else the sequence's."""
+    from ..body.mesh import BodyMesh
+
+    skel, radii = tracked_skeleton(result), result.info.get("body", {}).get("radius_scale")
+    if skel is None:
+        return sequence.body()
+    return BodyMesh(skel, shape=radii)
+
+
+def mask_iou_metrics(sequence, result: TrackResult, every: int = 5) -> dict:
+    """Mask IoU of the tracked body with the sequence's silhouettes (:func:`~.metrics.mask_iou_frames`).
+
+    Frames ``0, every, 2·every, …`` of the result. Keys: ``mask_iou`` (mean over those frames
+    and the cameras), ``mask_iou_per_camera``, ``mask_iou_min_frame`` (the worst frame's mean),
+    ``mask_iou_frames``, ``mask_iou_per_frame`` (``F × C``, NaN where body and mask are empty);
+    ``start_mask_iou`` (frame 0 of the sequence's own start pose and body,
+    what the tracker is given before any fit) where the sequence has a start pose; and on a
+    synthetic sequence ``truth_mask_iou`` (the subject's body at the true poses, the same
+    frames: what the noise of the masks leaves).
+    """
+    from .metrics import mask_iou, mask_iou_frames
+
+    if every < 1:
+        raise ConfigError(f"every must be ≥ 1, got {every}")
+    frames = list(range(0, result.poses.shape[0], every))
+    per = mask_iou_frames(tracked_body(sequence, result), sequence.cameras, result.poses,
+                          sequence.silhouettes, frames)
+    nanmean = lambda t, *d: (torch.nanmean(t, *d) if t.numel() else torch.tensor(math.nan))  # noqa: E731
+    out = {"mask_iou": float(nanmean(per)), "mask_iou_per_camera": nanmean(per, 0).tolist(),
+           "mask_iou_min_frame": float(nanmean(per, 1).min()) if frames else math.nan,
+           "mask_iou_frames": frames, "mask_iou_per_frame": per.tolist()}
+    if getattr(sequence, "start_pose", None) is not None:
+        out["start_mask_iou"] = float(nanmean(mask_iou(sequence.body(), sequence.cameras,
+                                                       sequence.start_pose, sequence.silhouettes[0])))
+    if getattr(sequence, "ground_truth", None) is not None:
+        out["truth_mask_iou"] = truth_mask_iou(sequence, frames)
+    return out
+
+
+def truth_mask_iou(sequence, frames) -> float:
+    """Mean mask IoU of a synthetic sequence's subject body at its true poses on ``frames``
+    (:func:`~.metrics.mask_iou_frames`): what the noise of its masks leaves of a perfect track."""
+    from ..body.mesh import BodyMesh
+    from ..body.presets import thesis31
+    from .metrics import mask_iou_frames
+
+    gt = sequence.ground_truth
+    sk = thesis31().with_rest_positions(gt.rest_positions.double(), name="subject")
+    subject = BodyMesh(sk, shape=dict(zip(sk.bone_names, gt.radius_scale.double().tolist(), strict=True)))
+    per = mask_iou_frames(subject, sequence.cameras, gt.poses.double(), sequence.silhouettes, frames)
+    return float(torch.nanmean(per)) if per.numel() else math.nan
+
+
+def evaluate_result(sequence, result: TrackResult, iou_every: int = 0) -> dict:
     """Metrics of ``result`` on ``sequence`` (:func:`~.report.evaluate_sequence`) plus the
-    tracker's name, the sequence's, the flagged frames and the events."""
+    tracker's name, the sequence's, the flagged frames and the events; with ``iou_every`` ≥ 1
+    also the mask IoU of every ``iou_every``-th frame (:func:`mask_iou_metrics`; rendering
+    costs ~15 ms a camera and frame at 320×240)."""
     if result.poses.shape[0] > sequence.n_frames:
         raise ConfigError(f"the result has {result.poses.shape[0]} frames, the sequence "
                           f"{sequence.n_frames}")
@@ -79,6 +138,8 @@ def evaluate_result(sequence, result: TrackResult) -> dict:
     m["loss_frames"] = sorted(int(k) for k, e in result.events.items() if "loss" in e)
     m["losses"] = len(m["loss_frames"])
     m["recoveries"] = sum(e.get("recovery") == "particles" for e in result.events.values())
+    if iou_every:
+        m.update(mask_iou_metrics(sequence, result, iou_every))
     return m
 
 
@@ -132,17 +193,25 @@ class Experiment:
         lines = [f"| sequence | tracker | frames | {kind} | MPJPE (mm) | τ(45°) % | frames/s |",
                  "|---|---|---:|---:|---:|---:|---:|"]
         fmt = lambda v, p=1: "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{p}f}"
+        iou = any("mask_iou" in r.metrics for r in self.runs)
+        if iou:
+            lines[0] += " mask IoU start → tracked (truth) |"
+            lines[1] += "---:|"
         for r in self.runs:
             m = r.metrics
             lines.append(f"| {r.sequence.name} | {tracker_label(r.tracker)} | {m['frames']} | "
                          f"{fmt(r.error)} | {fmt(m.get('mpjpe_mm'))} | {fmt(m.get('tau45_percent'))} | "
-                         f"{fmt(m.get('fps'), 2)} |")
+                         f"{fmt(m.get('fps'), 2)} |"
+                         + (f" {fmt(m.get('start_mask_iou'), 2)} → {fmt(m.get('mask_iou'), 2)} "
+                            f"({fmt(m.get('truth_mask_iou'), 2)}) |" if iou else ""))
         if average and len(self.sequences) > 1:
             for t in self.trackers:
                 err = [r.error for r in self.runs if r.tracker == t]
                 avg = lambda k, p=1, t=t: fmt(self.average(t, k), p)
                 lines.append(f"| **average** | {tracker_label(t)} | | {fmt(sum(err) / len(err))} | "
-                             f"{avg('mpjpe_mm')} | {avg('tau45_percent')} | {avg('fps', 2)} |")
+                             f"{avg('mpjpe_mm')} | {avg('tau45_percent')} | {avg('fps', 2)} |"
+                             + (f" {avg('start_mask_iou', 2)} → {avg('mask_iou', 2)} "
+                                f"({avg('truth_mask_iou', 2)}) |" if iou else ""))
         return "\n".join(lines)
 
     def curves(self, sequence, which: str | None = None) -> dict[str, torch.Tensor]:
@@ -186,7 +255,8 @@ class Experiment:
 
     def summary(self) -> dict:
         """JSON-ready: per sequence and tracker the metrics, and the per-tracker averages."""
-        keys = ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "validation_mean_deg", "fps")
+        keys = ("mean_deg", "std_deg", "tau45_percent", "mpjpe_mm", "validation_mean_deg", "fps",
+                "mask_iou", "start_mask_iou", "truth_mask_iou")
         return {"sequences": {s.name: {r.tracker: {**r.metrics, "wall_s": r.wall_s}
                                        for r in self.runs if r.sequence is s} for s in self.sequences},
                 "average": {t: {k: self.average(t, k) for k in keys} for t in self.trackers}}
@@ -209,7 +279,7 @@ def _finite(x):
 
 def run_experiment(sequences, trackers, out: str | Path | None = None, configs: dict | None = None,
                    frames: int | None = None, progress: bool = True, save: bool = True,
-                   prepare: dict | None = None) -> Experiment:
+                   prepare: dict | None = None, iou_every: int = 0) -> Experiment:
     """Track every sequence with every tracker and score each result.
 
     Args:
@@ -227,6 +297,8 @@ def run_experiment(sequences, trackers, out: str | Path | None = None, configs: 
             ``start``, ``fit``, ``search``): body and start pose fitted once per sequence before
             its trackers run (``info["prepare"]`` of each result says what was done); None: the
             sequence's own body and start pose.
+        iou_every: ≥ 1: also score the mask IoU of every ``iou_every``-th frame
+            (:func:`mask_iou_metrics`; the table gains its columns); 0: none.
 
     Returns:
         :class:`Experiment`.
@@ -250,7 +322,7 @@ def run_experiment(sequences, trackers, out: str | Path | None = None, configs: 
             wall = time.perf_counter() - t0
             if report is not None:
                 res.info["prepare"] = report
-            m = evaluate_result(seq, res)
+            m = evaluate_result(seq, res, iou_every)
             m["wall_s"] = wall
             if exp.out is not None and save:
                 d = exp.out / seq.name / name

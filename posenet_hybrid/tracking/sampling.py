@@ -48,6 +48,15 @@ from .strategies import STRATEGIES
 
 METHODS = tuple(STRATEGIES)
 
+#: method → least std per frame of the particles' diffusion, (root translation m, root rotation
+#: rad, joint angles rad), at the benchmark's 40 fps. G searches all 31 parameters with its
+#: particles alone: with 1e-3 it lagged a walking person from the exact start (mask IoU 0.57 →
+#: 0.78, MPJPE 137 → 55 mm on indoor walking_1 with (0.02, 0.02, 0.03); RESULTS.md, session 14).
+#: P gets the limbs from the IMUs, and the same floor made its validation error worse (24.3° →
+#: 30.6°, four tracker seeds); P, GS and RS (not measured with it) keep the earlier 3e-4.
+DIFFUSION_FLOORS = {"ikst": (3e-4, 3e-4, 3e-4), "video-global": (0.02, 0.02, 0.03),
+                    "global-sensor-cost": (3e-4, 3e-4, 3e-4), "rejection": (3e-4, 3e-4, 3e-4)}
+
 
 @dataclass
 class IKSTConfig(YAMLSettings):
@@ -63,6 +72,11 @@ class IKSTConfig(YAMLSettings):
         alpha, survival, resampling, schedule: annealing settings (see :class:`AnnealingConfig`).
         spread: std of the initial particle spread around the first pose (rad / m).
         prediction_noise: scale of the AR(3) prediction variance when diffusing the particles.
+        diffusion_floor: the least std of that diffusion per frame, ``[root translation (m), root
+            rotation (rad), joint angles (rad)]``, or None (default): the method's
+            (:data:`DIFFUSION_FLOORS`). The prediction variance comes from the tracker's own
+            recent estimates; a track that lags the person is smooth, so its variance
+            collapses and the particles can no longer reach where the person went.
         samples: surface samples per camera of the silhouette cost.
         cost_backend: evaluation path of the silhouette cost (:data:`~posenet_hybrid.
             observations.likelihoods.BACKENDS`): ``auto`` (the compiled CPU op where it
@@ -97,6 +111,7 @@ class IKSTConfig(YAMLSettings):
     schedule: str = "adaptive"
     spread: float = 0.02
     prediction_noise: float = 0.3
+    diffusion_floor: list[float] | None = None
     samples: int = 500
     cost_backend: str = "auto"
     appearance_weight: float = 0.3
@@ -127,6 +142,17 @@ class IKSTConfig(YAMLSettings):
             raise ConfigError(f"sensor_weight must be in [0, 1], got {self.sensor_weight}")
         if not (self.rejection_tol_deg > 0 and self.rejection_budget_s > 0):
             raise ConfigError("rejection_tol_deg and rejection_budget_s must be > 0")
+        if self.diffusion_floor is not None and not (
+                len(self.diffusion_floor) == 3 and all(float(v) >= 0 for v in self.diffusion_floor)):
+            raise ConfigError("diffusion_floor must be 3 numbers ≥ 0 (root translation m, root "
+                              f"rotation rad, joint angles rad) or null, got {self.diffusion_floor!r}")
+
+    def floor(self, pose_dim: int) -> torch.Tensor:
+        """``(pose_dim,)`` float64 least diffusion std per frame (:attr:`diffusion_floor`)."""
+        m, r, j = self.diffusion_floor if self.diffusion_floor is not None else DIFFUSION_FLOORS[self.method]
+        f = torch.full((pose_dim,), float(j), dtype=torch.float64)
+        f[:3], f[3:6] = float(m), float(r)
+        return f
 
     @property
     def use_sensors(self) -> bool:
@@ -236,6 +262,7 @@ class IKSamplingTracker:
                 n_samples=cfg.appearance_samples, sigma=cfg.appearance_sigma,
                 chromaticity=cfg.appearance_chromaticity, seed=cfg.seed)
         N, D = cfg.n_particles, self.skeleton.pose_dim
+        self._floor = cfg.floor(D)
         self.particles = x[None] + cfg.spread * torch.randn(N, D, generator=self.gen, dtype=torch.float64)
         self.history = [x]
         self.rs_stats: list[list] = []
@@ -260,7 +287,7 @@ class IKSamplingTracker:
         pred = predict(motion_history(self.history))
         # drift the particles to the prediction, diffuse with the prediction uncertainty
         drift = pred.mean - self.history[-1]
-        sd = cfg.prediction_noise * pred.variance.sqrt().clamp_min(1e-3)
+        sd = torch.maximum(cfg.prediction_noise * pred.variance.sqrt(), self._floor.to(pred.variance))
 
         def propose(p):
             return p + drift + sd * torch.randn(p.shape, generator=self.gen, dtype=torch.float64)

@@ -41,3 +41,32 @@ def test_one_frame_summary_line(recording, tmp_path, monkeypatch, capsys):
     assert main(["track", "--sequence", str(recording), "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert "1 frame (the start pose only)" in out and "nan" not in out
+
+
+def test_track_reports_the_tracked_mask_iou(tmp_path, capsys):
+    """A worked-example recording tracked end to end: info.json holds the tracked body's mask IoU
+    every --iou-every frames (checked against mask_iou of the saved poses), the summary prints it
+    and mask_iou.png is written; --iou-every 0 leaves it out."""
+    import torch
+
+    from posenet_hybrid.data.real import load_real_sequence, write_real_example
+    from posenet_hybrid.evaluation.metrics import mask_iou
+    from posenet_hybrid.tracking.result import TrackResult
+
+    rec = tmp_path / "rec"
+    write_real_example(rec, frames=6)
+    out = tmp_path / "o"
+    assert main(["track", "--sequence", str(rec), "--out", str(out), "--tracker", "video-local",
+                 "--iou-every", "2"]) == 0
+    printed = capsys.readouterr().out
+    info = json.loads((out / "info.json").read_text())["mask_iou"]
+    assert info["frames"] == [0, 2, 4] and (out / "mask_iou.png").is_file()
+    seq, res = load_real_sequence(rec), TrackResult.load(out)
+    ref = mask_iou(seq.body(), seq.cameras, res.poses[4], seq.silhouettes[4])
+    assert np.allclose(info["per_frame"][2], ref.numpy(), atol=1e-12)
+    assert info["mean"] == pytest.approx(float(torch.tensor(info["per_frame"], dtype=torch.float64).mean()), abs=1e-12)
+    assert f"mean {info['mean']:.2f}" in printed and "tracked mask IoU (3 frames, every 2)" in printed
+    assert main(["track", "--sequence", str(rec), "--out", str(tmp_path / "o2"), "--tracker",
+                 "video-local", "--iou-every", "0"]) == 0
+    assert "mask_iou" not in json.loads((tmp_path / "o2" / "info.json").read_text())
+    assert main(["track", "--sequence", str(rec), "--out", str(tmp_path / "o3"), "--iou-every", "-1"]) == 2

@@ -44,3 +44,53 @@ def test_bone_orientation_errors_match_scipy():
     ref = np.degrees(Rotation.from_matrix((Rx @ Ry.transpose(-1, -2)).reshape(-1, 3, 3).numpy())
                      .magnitude()).reshape(6, 2)
     assert np.allclose(e.numpy(), ref, atol=1e-8)
+
+
+def _rendered_walk(frames=3):
+    from posenet_hybrid.data.procedural import procedural_motion
+    from posenet_hybrid.data.synth import make_sequence
+
+    return make_sequence(procedural_motion("walking", seconds=1.0), "indoor", seed=0, frames=frames)
+
+
+def test_mask_iou_frames_against_numpy_counts():
+    """IoU per frame and camera = |A ∩ B| / |A ∪ B| of the rendered body and the masks (numpy
+    counts); the true poses on the indoor suite's exact masks give ~1, a shifted pose less."""
+    from posenet_hybrid.data.render import render_silhouettes
+    from posenet_hybrid.evaluation.metrics import mask_iou_frames
+
+    seq = _rendered_walk()
+    body, poses = seq.body(), seq.ground_truth.poses.double().clone()
+    poses[1, 0] += 0.08                                    # frame 1 shifted by 8 cm along x
+    per = mask_iou_frames(body, seq.cameras, poses, seq.silhouettes, frames=[0, 1])
+    assert per.shape == (2, seq.n_cameras)
+    for i, t in enumerate([0, 1]):
+        v = body.posed_vertices(poses[t][None].to(body.vertices.dtype), skinning=True)[0]
+        model = render_silhouettes(v, body.faces, seq.cameras).numpy()
+        m = seq.silhouettes[t].numpy().astype(bool)
+        ref = (model & m).sum((1, 2)) / (model | m).sum((1, 2))
+        assert np.allclose(per[i].numpy(), ref, atol=1e-12)
+    assert per[0].min() > 0.97             # the rendering of the truth on exact masks
+    assert per[1].mean() < per[0].mean() - 0.1
+    with pytest.raises(ShapeError, match="frames"):
+        mask_iou_frames(body, seq.cameras, poses, seq.silhouettes, frames=[3])
+
+
+def test_mask_iou_metrics_of_a_track():
+    """mask_iou_metrics on the ground truth as a track: tracked = truth IoU, start IoU of frame 0."""
+    from posenet_hybrid.evaluation.runner import mask_iou_metrics
+    from posenet_hybrid.tracking.result import TrackResult
+
+    seq = _rendered_walk(frames=5)
+    T, D = seq.ground_truth.poses.shape
+    poses = seq.ground_truth.poses.double()
+    res = TrackResult(poses=poses, poses_all=poses[:, None], energy=torch.zeros(T, 1),
+                      iterations=torch.zeros(T, 1, dtype=torch.long),
+                      converged=torch.ones(T, 1, dtype=torch.bool), flagged=torch.zeros(T, dtype=torch.bool),
+                      seconds=torch.zeros(T), fps=float("nan"), info={}, tracker="truth")
+    m = mask_iou_metrics(seq, res, every=2)
+    assert m["mask_iou_frames"] == [0, 2, 4]
+    assert len(m["mask_iou_per_camera"]) == seq.n_cameras
+    assert m["mask_iou"] == pytest.approx(m["truth_mask_iou"], abs=1e-12) and m["mask_iou"] > 0.97
+    assert m["start_mask_iou"] > 0.97      # version 1: the start pose is the truth
+    assert m["mask_iou_min_frame"] <= m["mask_iou"]

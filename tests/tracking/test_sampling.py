@@ -73,3 +73,39 @@ def test_config_errors():
         IKSTConfig(noise="uniform")
     with pytest.raises(ConfigError, match="bogus"):
         IKSTConfig.from_dict({"bogus": 1})
+
+
+def test_video_global_keeps_up_with_a_walking_person():
+    """G diffuses its particles by at least DIFFUSION_FLOORS per frame: a smooth track that lags
+    the person has a collapsed prediction variance, and with the earlier 3e-4 floor G fell behind
+    a person walking 3 cm/frame (measured: root 13–27 cm behind after 15 frames, seeds 0–2,
+    against 1–3.4 cm with the floor)."""
+    from posenet_hybrid.body.kinematics import KinematicChain
+    from posenet_hybrid.data.procedural import procedural_motion
+    from posenet_hybrid.data.synth import make_sequence
+    from posenet_hybrid.tracking.registry import make_tracker
+
+    seq = make_sequence(procedural_motion("walking", seconds=1.0), "indoor", seed=0, frames=16)
+    chain = KinematicChain(seq.skeleton, torch.float64)
+    truth = chain.joint_positions(seq.ground_truth.poses.double())[-1, 0]
+
+    def lag(floor, seed):
+        cfg = {"n_particles": 100, "n_layers": 8, "seed": seed, "appearance_weight": 0,
+               "diffusion_floor": floor}
+        r = make_tracker("video-global", seq, cfg).track(seq, progress=False)
+        return float((chain.joint_positions(r.poses)[-1, 0] - truth).norm())
+
+    assert max(lag(None, s) for s in range(3)) < 0.08
+    assert sum(lag([3e-4] * 3, s) for s in range(3)) / 3 > 0.08      # the collapse it prevents
+
+
+def test_diffusion_floor_setting():
+    from posenet_hybrid.tracking.sampling import DIFFUSION_FLOORS, IKSTConfig
+
+    f = IKSTConfig(method="video-global").floor(31)
+    assert f.shape == (31,) and f[:3].eq(DIFFUSION_FLOORS["video-global"][0]).all()
+    assert f[3:6].eq(DIFFUSION_FLOORS["video-global"][1]).all() and f[6:].eq(0.03).all()
+    assert IKSTConfig(diffusion_floor=[0.1, 0.2, 0.3]).floor(8).tolist() == [0.1] * 3 + [0.2] * 3 + [0.3] * 2
+    for bad in ([0.1, 0.2], [0.1, -1, 0.2]):
+        with pytest.raises(ConfigError, match="diffusion_floor"):
+            IKSTConfig(diffusion_floor=bad)
