@@ -27,11 +27,14 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    near it; this one places the limb anew in every frame. On the five indoor v2 sequences it
    keeps every choice of step 3 that was right and turns basketball_1's right hand from 102°
    to 23° off (the one frame that had it right among four that agreed on wrong ones);
-5. optionally (``offset_limb_candidates`` > 0) offsets drawn uniformly on SO(3) are scored
-   too (:func:`search_limb_offset`) and replace the clusters' choice when they score lower by
-   more than ``offset_check_margin``. Off by default: measured on the same sequences it fixed
-   basketball_1 (lht 20 → 12°) but took a wrong hand on walking_1 (11 → 34°), where the arms
-   stay close to the body and the silhouettes cannot tell offsets apart;
+5. where a limb sensor's fitted frames disagree (more than one cluster), ``offset_limb_candidates``
+   offsets drawn uniformly on SO(3) are scored too (:func:`search_limb_offset`) and replace the
+   clusters' choice when they score lower by more than ``offset_check_margin``: all the
+   clusters can be wrong (directing_traffic_1's left hand: six fitted frames, four clusters,
+   each 73–175° off, the chosen one 169°; the search found one 34° off). Measured on the
+   indoor v2 starts of session 14 (five sequences, start seeds 0 and 1) and eight outdoor ones, it
+   changed nothing else. In session 8, scored for every limb sensor, it took a wrong hand on
+   walking_1, where the arms stay close to the body and all frames agreed;
 6. where the masks hold clutter (``offset_refinement="auto"``; :func:`~.bodyfit.masks_have_clutter`),
    the chosen offsets are fitted together with the poses of the fitted frames
    (:func:`~.bodyfit.fit_body` with its sensor term): one offset per sensor shared by all
@@ -192,7 +195,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         q = torch.stack([qk[s] for qk in quats])                             # (K, 4), NaN: no sample
         have = torch.isfinite(q).all(-1).nonzero().flatten().tolist()
         score = None
-        if branch is not None and have and (len(found) > 1 or cfg.offset_limb_candidates):
+        if branch is not None and have and len(found) > 1:   # the fitted frames disagree
             score = LimbOffsetScore(body, seq.cameras, [seq.silhouettes[used[i]] for i in have],
                                     [poses[i] for i in have], quaternion.to_matrix(q[have].double()), branch,
                                     samples=cfg.samples, seed=cfg.seed,

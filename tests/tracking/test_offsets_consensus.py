@@ -5,6 +5,7 @@ every pair of estimates; the true mounting of the synthetic sensors.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -179,14 +180,48 @@ def test_offsets_over_frames_on_a_fitted_start(indoor):
     assert bool(so3.is_rotation(R, atol=1e-9).all()) and torch.isfinite(x0).all()
     names = seq.rig.names("tracking")
     assert set(info["chosen"]) == set(names)
-    for n in names:  # each frame in one cluster, the choice one of them (no SO(3) search by default)
+    for n in names:  # each frame in one cluster, the choice one of them or the SO(3) search's
         members = [f for c in info["candidates"][n] for f in c["frames"]]
         assert sorted(members) == sorted(set(members))
-        assert 0 <= info["chosen"][n] < len(info["candidates"][n]) and not info["limb_search"]
+        assert info["chosen"][n] == "limb_search" or 0 <= info["chosen"][n] < len(info["candidates"][n])
+    # the SO(3) search (step 5) runs only for a limb sensor whose fitted frames disagree
+    assert all(len(info["candidates"][n]) > 1 for n in info["limb_search"])
+    assert all(info["chosen"][n] != "limb_search" or n in info["limb_search"] for n in names)
     # the truth at frame 0: the shins' offsets agree with the true mounting
     R_true = indoor.ground_truth.R_BS[:5].double()
     for s in (0, 1):
         assert _angle_deg(R[s].numpy(), R_true[s].numpy()) < 15.0
+
+
+def test_so3_search_runs_only_where_the_frames_disagree(indoor, monkeypatch):
+    """Step 5 scores offsets on SO(3) for a limb sensor whose fitted frames fall into several
+    clusters (here the left hand's split in two, one of them turned 180°), and for no other."""
+    import posenet_hybrid.tracking.offsets as off
+    from posenet_hybrid.geometry import so3
+    from posenet_hybrid.tracking.bodyfit import FitSettings
+    from posenet_hybrid.tracking.init import SearchSettings
+
+    names = indoor.rig.names("tracking")
+    hand = names.index("left_hand")
+    real = off.offset_candidates
+
+    def split(E, deg, *a, **k):
+        out = real(E, deg, *a, **k)
+        (R, members), *rest = out[hand]
+        turn = so3.exp(torch.tensor([math.pi, 0.0, 0.0], dtype=torch.float64))
+        out[hand] = [(R, members[:-1]), (turn @ R, members[-1:]), *rest]
+        return out
+
+    monkeypatch.setattr(off, "offset_candidates", split)
+    cheap = SearchSettings(n_particles=60, n_layers=3, samples=200, offset_frames=3, offset_window=5,
+                           start_refinement=0, offset_limb_candidates=16)
+    fit = FitSettings(samples=300, observed=80, iterations=10)
+    _, _, info = off.offsets_over_frames(indoor.observed(), indoor.ground_truth.poses[0].double(), cheap, fit)
+    assert len(info["candidates"]["left_hand"]) == 2
+    assert set(info["limb_search"]) == {"left_hand"}
+    off_ = dataclasses.replace(cheap, offset_limb_candidates=0)
+    _, _, info = off.offsets_over_frames(indoor.observed(), indoor.ground_truth.poses[0].double(), off_, fit)
+    assert not info["limb_search"]
 
 
 def test_the_largest_cluster_stays_unless_clearly_beaten():
