@@ -30,6 +30,7 @@ of the rendered body with the masks, per camera.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -150,7 +151,7 @@ class SilhouetteFitEnergy:
         m = torch.as_tensor(masks).bool()
         if m.dim() != 4 or m.shape[1] != len(cameras):
             raise ShapeError(f"masks must be (F, {len(cameras)}, H, W), got {tuple(m.shape)}")
-        self.cameras = cameras.to(dtype)
+        self.cameras = copy.deepcopy(cameras).to(dtype)   # Module.to converts in place: not the caller's
         self.F, self.C, self.H, self.W = m.shape
         self.tau = float(tau_px)
         self.keep = max(1, int(round((1.0 - float(trim)) * observed)))

@@ -30,6 +30,7 @@ in that frame). Several hypotheses ``x0 (B, D)`` run in one call through the sam
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 from typing import ClassVar
 
@@ -108,7 +109,9 @@ class LocalHybridTracker:
         self.body = body
         self.skeleton = body.skeleton
         self.chain = KinematicChain(self.skeleton, torch.float64)
-        self.cameras = cameras.double() if cameras.K.dtype != torch.float64 else cameras
+        # a float64 copy: Module.double() converts in place, and the caller's rig is shared (other
+        # trackers on the same sequence would run on float64 cameras after this one)
+        self.cameras = copy.deepcopy(cameras).double() if cameras.K.dtype != torch.float64 else cameras
         self.matcher = ContourMatcher((self.chain, body.surface_samples(self.cfg.samples,
                                                                         self.cfg.seed)),
                                       self.cameras, per_camera=self.cfg.per_camera,

@@ -49,6 +49,7 @@ Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -138,7 +139,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     K = max(1, min(cfg.offset_frames, W))
     frames = sorted({round(i * (W - 1) / max(K - 1, 1)) for i in range(K)})
     body = seq.body()
-    chain = body.chain.double()
+    chain = copy.deepcopy(body.chain).double()   # Module.double() converts in place
     bones = seq.rig.bone_index(seq.skeleton, "tracking")
     S = len(bones)
     shape = BodyShape.from_skeleton(seq.skeleton, seq.radius_scale)
@@ -377,7 +378,8 @@ class LimbOffsetScore:
     def __init__(self, body, cameras, masks: list, poses: list, R_TS: torch.Tensor, branch: LimbBranch,
                  samples: int = 500, levels: int = 5, seed: int = 0, chunk: int = 8192,
                  costs: list | None = None):
-        self.skel, self.chain, self.branch, self.chunk = body.skeleton, body.chain.double(), branch, chunk
+        self.skel, self.branch, self.chunk = body.skeleton, branch, chunk
+        self.chain = copy.deepcopy(body.chain).double()   # not the caller's chain (Module.double is in place)
         self.poses, self.R_TS = poses, torch.as_tensor(R_TS, dtype=torch.float64)
         lo, hi = self.skel.limits(torch.float64)
         b = list(branch.below)

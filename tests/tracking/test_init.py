@@ -69,3 +69,18 @@ def test_bad_modes(v2):
 
     with pytest.raises(ConfigError, match="start pose"):
         prepare(dataclasses.replace(v2.observed(), start_pose=None), start="refine")
+
+
+def test_prepare_leaves_its_inputs_alone_and_repeats_itself(v2):
+    """prepare and the trackers do not convert the caller's cameras in place (Module.double() and
+    .to() do): a second prepare on the same sequence gives the same start and offsets bit for bit,
+    and the cameras stay float32, so the trackers run on what the user handed in."""
+    from posenet_hybrid.tracking.registry import make_tracker
+
+    dtype = v2.cameras.K.dtype
+    runs = [prepare(v2, fit=FAST_FIT, search=FAST_SEARCH) for _ in range(2)]
+    assert v2.cameras.K.dtype == dtype == runs[0].sequence.cameras.K.dtype
+    assert torch.equal(runs[0].start_pose, runs[1].start_pose)
+    assert torch.equal(runs[0].sequence.sensor_offsets, runs[1].sequence.sensor_offsets)
+    make_tracker("lht", runs[0].sequence)
+    assert runs[0].sequence.cameras.K.dtype == dtype and v2.cameras.K.dtype == dtype
