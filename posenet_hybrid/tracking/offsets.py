@@ -27,13 +27,14 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    near it; this one places the limb anew in every frame. On the five indoor v2 sequences it
    keeps every choice of step 3 that was right and turns basketball_1's right hand from 102°
    to 23° off (the one frame that had it right among four that agreed on wrong ones);
-5. where a limb sensor's fitted frames disagree (more than one cluster), ``offset_limb_candidates``
-   offsets drawn uniformly on SO(3) are scored too (:func:`search_limb_offset`) and replace the
-   clusters' choice when they score lower by more than ``offset_check_margin``: all the
-   clusters can be wrong (directing_traffic_1's left hand: six fitted frames, four clusters,
-   each 73–175° off, the chosen one 169°; the search found one 34° off). Measured on the
-   indoor v2 starts of session 14 (five sequences, start seeds 0 and 1) and eight outdoor ones, it
-   changed nothing else. In session 8, scored for every limb sensor, it took a wrong hand on
+5. optionally (``offset_limb_candidates`` > 0), where a limb sensor's fitted frames disagree
+   (more than one cluster), offsets drawn uniformly on SO(3) are scored too
+   (:func:`search_limb_offset`) and replace the clusters' choice when they score lower by more
+   than ``offset_check_margin``: all the clusters can be wrong (directing_traffic_1's left hand:
+   six fitted frames, four clusters, each 73–175° off, the chosen one 169°). Off by default:
+   on 10 indoor and 8 outdoor v2 starts it changed only that hand, and whether for the better
+   depended on the random candidates (lht 26.3° with one draw, 47.1° with another, 39.5° without;
+   RESULTS.md, session 14). In session 8, scored for every limb sensor, it took a wrong hand on
    walking_1, where the arms stay close to the body and all frames agreed;
 6. where the masks hold clutter (``offset_refinement="auto"``; :func:`~.bodyfit.masks_have_clutter`),
    the chosen offsets are fitted together with the poses of the fitted frames
@@ -135,6 +136,10 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     """
     cfg = settings or SearchSettings()
     t0 = time.perf_counter()
+    # float64 cameras for every cost of this stage: the candidates' scores differ by a few percent,
+    # and the float32 silhouette cost's rounding moved the choices (indoor v2 lht 16.9 → 19.0°
+    # mean, RESULTS.md session 14). A copy: the caller's rig keeps its dtype.
+    seq = dataclasses.replace(seq, cameras=copy.deepcopy(seq.cameras).double())
     W = min(cfg.offset_window, seq.n_frames)
     K = max(1, min(cfg.offset_frames, W))
     frames = sorted({round(i * (W - 1) / max(K - 1, 1)) for i in range(K)})

@@ -76,8 +76,8 @@ class SearchSettings:
     offset_inlier_deg: float = 25.0   # estimates of one sensor that agree (consensus_offsets)
     offset_check_margin: float = 0.1  # relative energy by which another candidate must beat the largest
     # limb sensors whose fitted frames disagree: this many offsets on SO(3) scored too
-    # (offsets.py step 5; 0: off)
-    offset_limb_candidates: int = 256
+    # (offsets.py step 5; 0: off, the default: measured a lottery, RESULTS.md session 14)
+    offset_limb_candidates: int = 0
     # the chosen offsets fitted with the frames' poses (offsets.py step 6): "on", "off", or "auto":
     # on where the masks hold clutter (bodyfit.masks_have_clutter), whose per-frame fits disagree
     offset_refinement: str = "auto"
