@@ -64,7 +64,8 @@ def test_track_reports_the_tracked_mask_iou(tmp_path, capsys):
     seq, res = load_real_sequence(rec), TrackResult.load(out)
     ref = mask_iou(seq.body(), seq.cameras, res.poses[4], seq.silhouettes[4])
     assert np.allclose(info["per_frame"][2], ref.numpy(), atol=1e-12)
-    assert info["mean"] == pytest.approx(float(torch.tensor(info["per_frame"], dtype=torch.float64).mean()), abs=1e-12)
+    per_frame = torch.tensor(info["per_frame"], dtype=torch.float64)
+    assert info["mean"] == pytest.approx(float(per_frame.mean()), abs=1e-12)
     assert f"mean {info['mean']:.2f}" in printed and "tracked mask IoU (3 frames, every 2)" in printed
     assert main(["track", "--sequence", str(rec), "--out", str(tmp_path / "o2"), "--tracker",
                  "video-local", "--iou-every", "0"]) == 0
