@@ -58,6 +58,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ..body.kinematics import KinematicChain
 from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
 from ..errors import ConfigError
@@ -144,7 +145,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     K = max(1, min(cfg.offset_frames, W))
     frames = sorted({round(i * (W - 1) / max(K - 1, 1)) for i in range(K)})
     body = seq.body()
-    chain = copy.deepcopy(body.chain).double()   # Module.double() converts in place
+    chain = KinematicChain(seq.skeleton, torch.float64)
     bones = seq.rig.bone_index(seq.skeleton, "tracking")
     S = len(bones)
     shape = BodyShape.from_skeleton(seq.skeleton, seq.radius_scale)
@@ -384,7 +385,7 @@ class LimbOffsetScore:
                  samples: int = 500, levels: int = 5, seed: int = 0, chunk: int = 8192,
                  costs: list | None = None):
         self.skel, self.branch, self.chunk = body.skeleton, branch, chunk
-        self.chain = copy.deepcopy(body.chain).double()   # not the caller's chain (Module.double is in place)
+        self.chain = KinematicChain(body.skeleton, torch.float64)
         self.poses, self.R_TS = poses, torch.as_tensor(R_TS, dtype=torch.float64)
         lo, hi = self.skel.limits(torch.float64)
         b = list(branch.below)

@@ -8,12 +8,12 @@ together on the rendering-free silhouette cost (:func:`search_start_pose`, the G
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 
 import torch
 
+from ..body.kinematics import KinematicChain
 from ..body.mesh import BodyMesh
 from ..body.pose import heading, upright_pose
 from ..errors import ConfigError
@@ -124,7 +124,7 @@ def search_start_pose(body: BodyMesh, cameras, masks: torch.Tensor, approx: torc
     gen = torch.Generator().manual_seed(cfg.seed)
     if approx is not None:
         x_ap = torch.as_tensor(approx, dtype=torch.float64)
-        root = torch.as_tensor(copy.deepcopy(body.chain).double().joint_positions(x_ap[None])[0, 0])
+        root = KinematicChain(skel, torch.float64).joint_positions(x_ap[None])[0, 0]
         y0 = float(heading(x_ap))
         k = int(cfg.yaw_range_deg // cfg.yaw_step_deg)
         yaws = [y0 + math.radians(cfg.yaw_step_deg * i) for i in range(-k, k + 1)]
