@@ -18,7 +18,6 @@ thread count may change float rounding in parallel reductions).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import warnings
@@ -64,23 +63,22 @@ def tracked_mask_iou(sequence, result, every: int = 10) -> dict:
 
     Returns ``{"every", "frames", "per_frame" (F × C), "per_camera" (C,), "mean", "worst_frame",
     "worst"}`` (IoU in [0, 1]; ``None`` for a camera or frame where body and mask are empty),
-    :func:`~.runner.mask_iou_metrics` without the start and truth terms.
+    the JSON form of :func:`~.runner.tracked_iou_frames`.
     """
     import math
 
-    from .runner import mask_iou_metrics
+    from .runner import tracked_iou_frames
 
-    plain = sequence.observed() if hasattr(sequence, "observed") else sequence
-    m = mask_iou_metrics(dataclasses.replace(plain, start_pose=None), result, every)
-    per = torch.tensor(m["mask_iou_per_frame"], dtype=torch.float64).reshape(len(m["mask_iou_frames"]), -1)
-    frame_mean = torch.nanmean(per, 1) if per.numel() else per.new_empty(0)
+    frames, per = tracked_iou_frames(sequence, result, every)
+    nanmean = lambda *d: torch.nanmean(per, *d) if per.numel() else torch.tensor(math.nan)  # noqa: E731
+    frame_mean = nanmean(1) if per.numel() else per.new_empty(0)
     ok = torch.isfinite(frame_mean)
     worst = int(torch.where(ok, frame_mean, torch.inf).argmin()) if bool(ok.any()) else None
     clean = lambda v: None if isinstance(v, float) and math.isnan(v) else v  # noqa: E731
-    return {"every": int(every), "frames": m["mask_iou_frames"],
+    return {"every": int(every), "frames": frames,
             "per_frame": [[clean(v) for v in row] for row in per.tolist()],
-            "per_camera": [clean(v) for v in m["mask_iou_per_camera"]], "mean": clean(m["mask_iou"]),
-            "worst_frame": None if worst is None else m["mask_iou_frames"][worst],
+            "per_camera": [clean(v) for v in nanmean(0).tolist()], "mean": clean(float(nanmean())),
+            "worst_frame": None if worst is None else frames[worst],
             "worst": None if worst is None else float(frame_mean[worst])}
 
 

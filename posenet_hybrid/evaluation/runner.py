@@ -41,7 +41,7 @@ from .report import (
 )
 
 __all__ = ["Experiment", "Run", "evaluate_result", "headline_error", "mask_iou_metrics", "run_experiment",
-           "tracked_body", "truth_mask_iou"]
+           "tracked_body", "tracked_iou_frames", "truth_mask_iou"]
 
 
 def headline_error(metrics: dict) -> tuple[str, float]:
@@ -74,6 +74,18 @@ def tracked_body(sequence, result: TrackResult):
     return BodyMesh(skel, shape=radii)
 
 
+def tracked_iou_frames(sequence, result: TrackResult, every: int) -> tuple[list[int], torch.Tensor]:
+    """Frames ``0, every, 2·every, …`` of ``result`` and the IoU ``(F, C)`` of the tracked body
+    (:func:`tracked_body`) at them with the sequence's silhouettes (:func:`~.metrics.mask_iou_frames`)."""
+    from .metrics import mask_iou_frames
+
+    if every < 1:
+        raise ConfigError(f"every must be ≥ 1, got {every}")
+    frames = list(range(0, result.poses.shape[0], every))
+    return frames, mask_iou_frames(tracked_body(sequence, result), sequence.cameras, result.poses,
+                                   sequence.silhouettes, frames)
+
+
 def mask_iou_metrics(sequence, result: TrackResult, every: int = 5) -> dict:
     """Mask IoU of the tracked body with the sequence's silhouettes (:func:`~.metrics.mask_iou_frames`).
 
@@ -85,13 +97,9 @@ def mask_iou_metrics(sequence, result: TrackResult, every: int = 5) -> dict:
     synthetic sequence ``truth_mask_iou`` (the subject's body at the true poses, the same
     frames: what the noise of the masks leaves).
     """
-    from .metrics import mask_iou, mask_iou_frames
+    from .metrics import mask_iou
 
-    if every < 1:
-        raise ConfigError(f"every must be ≥ 1, got {every}")
-    frames = list(range(0, result.poses.shape[0], every))
-    per = mask_iou_frames(tracked_body(sequence, result), sequence.cameras, result.poses,
-                          sequence.silhouettes, frames)
+    frames, per = tracked_iou_frames(sequence, result, every)
     nanmean = lambda t, *d: (torch.nanmean(t, *d) if t.numel() else torch.tensor(math.nan))  # noqa: E731
     out = {"mask_iou": float(nanmean(per)), "mask_iou_per_camera": nanmean(per, 0).tolist(),
            "mask_iou_min_frame": float(nanmean(per, 1).min()) if frames else math.nan,
