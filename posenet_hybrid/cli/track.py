@@ -107,6 +107,7 @@ def run(args) -> int:
     from ..data.real import find_sequences
     from ..errors import ConfigError
     from ..evaluation.batch import track_many
+    from ..tracking.offsets import uncertain_message
 
     if args.iou_every < 0:
         raise ConfigError(f"--iou-every must be ≥ 0, got {args.iou_every}")
@@ -126,6 +127,8 @@ def run(args) -> int:
             before = f"{iou(rep['iou_before'])} -> " if "iou_before" in rep else ""
             print(f"    body {rep.get('body')}, start {rep.get('start')} ({rep.get('seconds', 0):.1f} s); "
                   f"mask IoU of frame 0 per camera: {before}{iou(rep['iou_after'])}")
+        if rep.get("sensor_offsets", {}).get("uncertain"):
+            print(f"    {uncertain_message(rep['sensor_offsets'])} (info.json: prepare.sensor_offsets)")
         print(f"[{k + 1}/{len(items)}] {it.sequence}: {it.frames} frame{'s' * (it.frames != 1)} {speed} "
               f"-> {it.out}")
         if it.mask_iou is not None and it.mask_iou["mean"] is not None:

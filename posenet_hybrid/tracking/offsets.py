@@ -46,6 +46,16 @@ the IMU holds the limb where the fit put it. The offset is constant (§4.4.2), s
    16.5° → 21.1° (10 starts), so "auto" leaves them alone.
 
 Frame 0 is then refined by the hybrid tracker with the chosen offsets.
+
+How well the fitted frames support each kept offset is reported (:func:`offset_agreement`): the
+share of the frames with a sample whose own estimate lies within ``offset_inlier_deg`` of it.
+Below one half the sensor is listed as ``uncertain`` (a warning, and ``posenet-hybrid track``
+prints it): on the indoor v2 starts the gross errors are there (directing_traffic_1's hands,
+104° and 169° off, are held by 1 and 2 of 6 frames), and with the true offsets lht's mean error
+there falls from 39.5° to 5.3° (RESULTS.md, session 15). With noisy masks the frames' own
+estimates scatter and every limb sensor may be listed, right or wrong (outdoor v2 walking_1 and
+soccer_1: all eight limb sensors held by 0–2 of 6 frames, 2–36° off). An exact start pose (a calibration pose,
+``"exact": true``) fixes the offsets from frame 0 instead.
 """
 
 from __future__ import annotations
@@ -54,6 +64,7 @@ import copy
 import dataclasses
 import math
 import time
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -61,7 +72,7 @@ import torch
 from ..body.kinematics import KinematicChain
 from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
-from ..errors import ConfigError
+from ..errors import ConfigError, PosenetWarning
 from ..geometry import quaternion, so3
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors.imu import consensus_offsets, estimate_offsets
@@ -71,8 +82,11 @@ from .local import LHTConfig, LocalHybridTracker
 from .manifold import _is_ball_joint
 from .search import SearchSettings, limits_grid, locate_person, search_start_pose
 
-__all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_candidates",
-           "offsets_over_frames", "search_limb_offset"]
+__all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_agreement",
+           "offset_candidates", "offsets_over_frames", "search_limb_offset", "uncertain_message"]
+
+UNCERTAIN_BELOW = 0.5
+"""A kept offset held by fewer than this share of the fitted frames is reported as uncertain."""
 
 
 def offset_candidates(estimates: torch.Tensor, inlier_deg: float, max_candidates: int = 4
@@ -107,6 +121,26 @@ def offset_candidates(estimates: torch.Tensor, inlier_deg: float, max_candidates
     return out
 
 
+def offset_agreement(estimates: torch.Tensor, R_BS: torch.Tensor, inlier_deg: float
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per sensor, how many fitted frames support its kept offset.
+
+    Args:
+        estimates: ``(K, S, 3, 3)`` the frames' own estimates (Eq. 4.9; NaN blocks: no sample).
+        R_BS: ``(S, 3, 3)`` the kept offsets (NaN block: none).
+        inlier_deg: the largest angle between an estimate and the offset it supports.
+
+    Returns:
+        ``(agree (S,) long, have (S,) long)``: the frames whose estimate lies within
+        ``inlier_deg`` of ``R_BS`` and the frames with an estimate.
+    """
+    E, R = torch.as_tensor(estimates), torch.as_tensor(R_BS).to(estimates.dtype)
+    have = torch.isfinite(E.flatten(2)).all(-1)                                   # (K, S)
+    cos = ((R[None].transpose(-1, -2) @ E).diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
+    within = have & torch.isfinite(cos) & (cos >= math.cos(math.radians(inlier_deg)))
+    return within.sum(0), have.sum(0)
+
+
 def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None = None,
                         fit: FitSettings | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """Sensor-to-bone offsets of ``seq``'s tracking sensors from an approximate start (module docstring).
@@ -131,6 +165,9 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         without any sample in those frames), the refined frame-0 pose, and ``{"frames",
         "candidates" (per sensor: the member frames and the energy of each cluster),
         "chosen" (per sensor: the index of the winning cluster, or ``"limb_search"``),
+        "agreement" (per sensor: ``[frames that support the kept offset, frames with a sample]``,
+        :func:`offset_agreement`), "uncertain" (the sensors supported by fewer than half; a
+        :class:`~posenet_hybrid.errors.PosenetWarning` names them),
         "limb_search" (per limb sensor, with ``offset_limb_candidates``: the score of step 5's
         offset), "refined_deg" (with step 6: per sensor how far its offset moved, degrees),
         "seconds"}``.
@@ -234,6 +271,11 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
                        skeleton=seq.skeleton, imu=(bones, R_TS, R_BS))
         info["refined_deg"] = torch.rad2deg(so3.log(R_BS.mT @ res.sensor_offsets).norm(dim=-1)).tolist()
         R_BS = res.sensor_offsets
+    agree, have_n = offset_agreement(torch.stack(ests), R_BS, cfg.offset_inlier_deg)
+    info["agreement"] = {names[s]: [int(agree[s]), int(have_n[s])] for s in range(S) if int(have_n[s])}
+    info["uncertain"] = [n for n, (a, h) in info["agreement"].items() if a < UNCERTAIN_BELOW * h]
+    if info["uncertain"]:
+        warnings.warn(uncertain_message(info), PosenetWarning, stacklevel=3)
     if cfg.start_refinement and bool(torch.isfinite(R_BS).all()):
         with_offsets = dataclasses.replace(seq, sensor_offsets=R_BS, start_pose=x0)
         lht.reset(with_offsets, x0[None])
@@ -244,6 +286,16 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         x0 = x[0].clone()
     info["seconds"] = time.perf_counter() - t0
     return R_BS, x0, info
+
+
+def uncertain_message(info: dict) -> str:
+    """One line naming the sensors of ``info["uncertain"]`` (:func:`offsets_over_frames`) with
+    how many fitted frames support each kept offset, and what fixes them."""
+    agree = info["agreement"]
+    parts = ", ".join(f"{n} ({agree[n][0]}/{agree[n][1]})" for n in info["uncertain"])
+    return (f"sensor offsets uncertain: fewer than half of the fitted frames agree with the kept offset of "
+            f"{parts}; the IMU holds that bone where this offset puts it for the whole sequence. "
+            f"A start pose marked \"exact\" (a calibration pose) fixes the offsets from frame 0")
 
 
 def _choose(energies: list[float], margin: float) -> int:

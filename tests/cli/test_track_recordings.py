@@ -71,3 +71,17 @@ def test_track_reports_the_tracked_mask_iou(tmp_path, capsys):
                  "video-local", "--iou-every", "0"]) == 0
     assert "mask_iou" not in json.loads((tmp_path / "o2" / "info.json").read_text())
     assert main(["track", "--sequence", str(rec), "--out", str(tmp_path / "o3"), "--iou-every", "-1"]) == 2
+
+
+def test_uncertain_sensor_offsets_are_printed(recording, tmp_path, monkeypatch, capsys):
+    """A sensor whose kept offset few fitted frames support is named in the summary, with its count."""
+    rep = {"body": "fit", "start": "search",
+           "sensor_offsets": {"agreement": {"left_hand": [1, 6], "neck": [6, 6]}, "uncertain": ["left_hand"]}}
+    item = batch.BatchItem(recording, tmp_path / "o", 5, 10.0, rep)
+    monkeypatch.setattr(batch, "track_many", lambda *a, **k: [item])
+    assert main(["track", "--sequence", str(recording), "--out", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    assert "sensor offsets uncertain" in out and "left_hand (1/6)" in out and "neck" not in out
+    item.prepare["sensor_offsets"]["uncertain"] = []
+    assert main(["track", "--sequence", str(recording), "--out", str(tmp_path / "o")]) == 0
+    assert "sensor offsets uncertain" not in capsys.readouterr().out

@@ -224,6 +224,60 @@ def test_so3_search_runs_only_where_the_frames_disagree(indoor, monkeypatch):
     assert not info["limb_search"]
 
 
+def test_offset_agreement_counts_the_frames_near_the_kept_offset():
+    """Against a brute-force count of scipy angles; NaN estimates (no sample) and a NaN offset count
+    for nothing."""
+    from posenet_hybrid.tracking.offsets import offset_agreement
+
+    rng = np.random.default_rng(5)
+    K, S = 8, 3
+    R = Rotation.random(S, random_state=rng)
+    E = np.zeros((K, S, 3, 3))
+    for k in range(K):
+        E[k] = (R * Rotation.from_rotvec(rng.normal(scale=np.radians(18), size=(S, 3)))).as_matrix()
+    E[5, 1] = np.nan
+    R_BS = R.as_matrix().copy()
+    R_BS[2] = np.nan
+    agree, have = offset_agreement(torch.from_numpy(E), torch.from_numpy(R_BS), 25.0)
+    for s in range(S):
+        ok = [k for k in range(K) if np.isfinite(E[k, s]).all()]
+        want = 0 if s == 2 else sum(_angle_deg(R_BS[s], E[k, s]) <= 25.0 for k in ok)
+        assert int(agree[s]) == want and int(have[s]) == len(ok)
+    assert 0 < int(agree[0]) < K  # the noise leaves some frames out: the count is not trivially all
+
+
+def test_a_kept_offset_no_frame_supports_is_reported(indoor, monkeypatch):
+    """offsets_over_frames names a sensor whose kept offset few fitted frames support (here the left
+    hand's candidates replaced by its cluster turned 180°), warns, and leaves the agreeing ones out."""
+    import posenet_hybrid.tracking.offsets as off
+    from posenet_hybrid.errors import PosenetWarning
+    from posenet_hybrid.geometry import so3
+    from posenet_hybrid.tracking.bodyfit import FitSettings
+    from posenet_hybrid.tracking.init import SearchSettings
+
+    names = indoor.rig.names("tracking")
+    hand = names.index("left_hand")
+    real = off.offset_candidates
+
+    def turned(E, deg, *a, **k):
+        out = real(E, deg, *a, **k)
+        R, members = out[hand][0]
+        out[hand] = [(so3.exp(torch.tensor([math.pi, 0.0, 0.0], dtype=torch.float64)) @ R, members)]
+        return out
+
+    monkeypatch.setattr(off, "offset_candidates", turned)
+    cheap = SearchSettings(n_particles=60, n_layers=3, samples=200, offset_frames=3, offset_window=5,
+                           start_refinement=0)
+    fit = FitSettings(samples=300, observed=80, iterations=10)
+    with pytest.warns(PosenetWarning, match=r"left_hand \(0/3\)"):
+        _, _, info = off.offsets_over_frames(indoor.observed(), indoor.ground_truth.poses[0].double(),
+                                             cheap, fit)
+    assert info["agreement"]["left_hand"] == [0, 3] and "left_hand" in info["uncertain"]
+    assert set(info["agreement"]) == set(names)
+    for n in ("left_shin", "right_shin"):   # the truth at frame 0: the shins' frames agree
+        assert n not in info["uncertain"] and info["agreement"][n][0] >= 2
+
+
 def test_the_largest_cluster_stays_unless_clearly_beaten():
     from posenet_hybrid.tracking.offsets import _choose
 
