@@ -50,7 +50,20 @@ Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 How well the fitted frames support each kept offset is reported (:func:`offset_agreement`): the
 share of the frames with a sample whose own estimate lies within ``offset_inlier_deg`` of it.
 Below one half the sensor is listed as ``uncertain`` (a warning, and ``posenet-hybrid track``
-prints it): on the indoor v2 starts the gross errors are there (directing_traffic_1's hands,
+prints it), and
+
+7. where the masks hold no clutter (``offset_tracking="auto"``), the uncertain offsets are
+   re-estimated by tracking (:func:`offsets_by_tracking`): the first ``offset_tracking_frames``
+   frames are tracked by the hybrid local tracker with a small λ (the video decides, the IMU
+   anchors), each uncertain offset becomes the chordal mean of ``R_TB(x_t)ᵀ R_TS(t)`` (Eq. 4.9)
+   over the tracked frames, and the two alternate ``offset_tracking_iterations`` times: a
+   coordinate descent of the energy of Eq. 4.6 summed over the window, in the poses and the
+   offsets. Only the uncertain ones, because the alternation drifts: started at the true
+   offsets on exact masks and the exact body, a hand moves 2° per alternation (the tracked hand
+   is biased); started 169° off it comes to 25°. On the noisy outdoor masks it tipped either way
+   (RESULTS.md, session 15), so "auto" leaves them alone.
+
+Every such sensor is listed: on the indoor v2 starts the gross errors are there (directing_traffic_1's hands,
 104° and 169° off, are held by 1 and 2 of 6 frames), and with the true offsets lht's mean error
 there falls from 39.5° to 5.3° (RESULTS.md, session 15). With noisy masks the frames' own
 estimates scatter and every limb sensor may be listed, right or wrong (outdoor v2 walking_1 and
@@ -83,7 +96,8 @@ from .manifold import _is_ball_joint
 from .search import SearchSettings, limits_grid, locate_person, search_start_pose
 
 __all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_agreement",
-           "offset_candidates", "offsets_over_frames", "search_limb_offset", "uncertain_message"]
+           "offset_candidates", "offsets_by_tracking", "offsets_over_frames", "search_limb_offset",
+           "uncertain_message"]
 
 UNCERTAIN_BELOW = 0.5
 """A kept offset held by fewer than this share of the fitted frames is reported as uncertain."""
@@ -167,7 +181,8 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         "chosen" (per sensor: the index of the winning cluster, or ``"limb_search"``),
         "agreement" (per sensor: ``[frames that support the kept offset, frames with a sample]``,
         :func:`offset_agreement`), "uncertain" (the sensors supported by fewer than half; a
-        :class:`~posenet_hybrid.errors.PosenetWarning` names them),
+        :class:`~posenet_hybrid.errors.PosenetWarning` names them), "tracking_moved_deg" (with
+        step 7: per re-estimated sensor how far its offset moved, degrees),
         "limb_search" (per limb sensor, with ``offset_limb_candidates``: the score of step 5's
         offset), "refined_deg" (with step 6: per sensor how far its offset moved, degrees),
         "seconds"}``.
@@ -263,7 +278,8 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
                 R_BS[s] = R
                 info["chosen"][names[s]] = "limb_search"
     masks = torch.stack([torch.as_tensor(seq.silhouettes[k]) for k in used])   # (K, C, H, W), K ≥ 1
-    refine = cfg.offset_refinement == "on" or (cfg.offset_refinement == "auto" and masks_have_clutter(masks))
+    clutter = masks_have_clutter(masks)
+    refine = cfg.offset_refinement == "on" or (cfg.offset_refinement == "auto" and clutter)
     if refine and len(used) > 1 and bool(torch.isfinite(R_BS).all()):   # step 6
         R_TS = torch.stack([quaternion.to_matrix(q.double()) for q in quats])      # (K, S, 3, 3)
         steps = dataclasses.replace(fit or FitSettings(), iterations=cfg.offset_refinement_iterations)
@@ -276,6 +292,14 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     info["uncertain"] = [n for n, (a, h) in info["agreement"].items() if a < UNCERTAIN_BELOW * h]
     if info["uncertain"]:
         warnings.warn(uncertain_message(info), PosenetWarning, stacklevel=3)
+    track = cfg.offset_tracking == "on" or (cfg.offset_tracking == "auto" and not clutter)
+    if track and info["uncertain"] and seq.n_frames > 1 and bool(torch.isfinite(R_BS).all()):   # step 7
+        which = [names.index(n) for n in info["uncertain"]]
+        R_new = offsets_by_tracking(seq, x0, R_BS, which, cfg.offset_tracking_frames,
+                                    cfg.offset_tracking_iterations, cfg.offset_tracking_lambda)
+        info["tracking_moved_deg"] = {names[s]: math.degrees(float(so3.log(R_BS[s].T @ R_new[s]).norm()))
+                                      for s in which}
+        R_BS = R_new
     if cfg.start_refinement and bool(torch.isfinite(R_BS).all()):
         with_offsets = dataclasses.replace(seq, sensor_offsets=R_BS, start_pose=x0)
         lht.reset(with_offsets, x0[None])
@@ -286,6 +310,44 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         x0 = x[0].clone()
     info["seconds"] = time.perf_counter() - t0
     return R_BS, x0, info
+
+
+def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list[int], frames: int,
+                        iterations: int, lambda_sensor: float) -> torch.Tensor:
+    """Offsets of ``sensors`` re-estimated by tracking (step 7 of the module docstring).
+
+    Each alternation tracks frames ``0 … frames − 1`` of ``seq`` from ``x0`` with the hybrid
+    local tracker (λ = ``lambda_sensor``, the other settings its defaults) at the current
+    offsets, then sets each of ``sensors`` to the chordal L2 mean (the SVD projection of the sum
+    onto SO(3)) of ``R_TB(x_t)ᵀ R_TS(t)`` over the tracked frames 1 … with a sample: the offset
+    that minimises the sensor term of Eq. 4.6 summed over the window at those poses.
+
+    Args:
+        seq: the sequence (its fitted body, rig and IMUs).
+        x0: ``(D,)`` float64 the pose of frame 0.
+        R_BS: ``(S, 3, 3)`` float64 the offsets to start from (all finite).
+        sensors: indices of the tracking sensors to re-estimate; the others stay.
+        frames, iterations, lambda_sensor: the window, the alternations and the tracks' λ.
+
+    Returns:
+        ``(S, 3, 3)`` float64 offsets.
+    """
+    W = min(int(frames), seq.n_frames)
+    lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig, LHTConfig(lambda_sensor=lambda_sensor))
+    chain = KinematicChain(seq.skeleton, torch.float64)
+    bones = seq.rig.bone_index(seq.skeleton, "tracking")[sensors]
+    q = torch.stack([seq.observation(k).imu_quats[sensors] for k in range(1, W)]).double()   # (W−1, s, 4)
+    ok = torch.isfinite(q).all(-1)
+    R_TS = quaternion.to_matrix(torch.where(ok[..., None], q, torch.tensor([1.0, 0.0, 0.0, 0.0]).to(q)))
+    R = R_BS.clone()
+    for _ in range(iterations):
+        res = lht.track(dataclasses.replace(seq, sensor_offsets=R), x0, frames=W, progress=False)
+        R_TB = chain.bone_rotations(res.poses[1:W])[:, bones]                         # (W−1, s, 3, 3)
+        est = torch.where(ok[..., None, None], R_TB.transpose(-1, -2) @ R_TS, torch.zeros_like(R_TS))
+        has = ok.any(0)
+        mean = so3.project_to_so3(est.sum(0))
+        R[sensors] = torch.where(has[:, None, None], mean, R[sensors])
+    return R
 
 
 def uncertain_message(info: dict) -> str:

@@ -82,12 +82,24 @@ class SearchSettings:
     # on where the masks hold clutter (bodyfit.masks_have_clutter), whose per-frame fits disagree
     offset_refinement: str = "auto"
     offset_refinement_iterations: int = 80   # its Adam steps (outdoor v2: 40/80/200 -> 25.1/24.5/24.6 deg)
+    # the uncertain offsets (fewer than half of the fitted frames agree) re-estimated by tracking
+    # (offsets.py step 7): "on", "off", or "auto": where the masks hold no clutter (on the noisy
+    # outdoor masks it tipped either way: walking_1 30.3 -> 32.2 deg, soccer_1 27.3 -> 21.2)
+    offset_tracking: str = "auto"
+    offset_tracking_frames: int = 50      # the tracked window (frames 0 ... this − 1)
+    offset_tracking_iterations: int = 5   # alternations of tracking and the offsets' mean
+    offset_tracking_lambda: float = 0.1   # λ (Eq. 4.6) of those tracks: the video decides, the IMU anchors
     start_refinement: int = 3         # hybrid LM passes on frame 0 with the agreed offsets
 
     def __post_init__(self):
-        if self.offset_refinement not in ("auto", "on", "off"):
-            raise ConfigError(f"offset_refinement must be 'auto', 'on' or 'off', "
-                              f"got {self.offset_refinement!r}")
+        for name in ("offset_refinement", "offset_tracking"):
+            if getattr(self, name) not in ("auto", "on", "off"):
+                raise ConfigError(f"{name} must be 'auto', 'on' or 'off', got {getattr(self, name)!r}")
+        if (self.offset_tracking_frames < 2 or self.offset_tracking_iterations < 1
+                or self.offset_tracking_lambda < 0):
+            raise ConfigError(f"offset_tracking_frames must be >= 2, offset_tracking_iterations >= 1 and "
+                              f"offset_tracking_lambda >= 0, got {self.offset_tracking_frames}, "
+                              f"{self.offset_tracking_iterations}, {self.offset_tracking_lambda}")
         if not 0 <= self.offset_check_margin < 1:
             raise ConfigError(f"offset_check_margin must be in [0, 1), got {self.offset_check_margin}")
         if self.sweep_budget < 0 or self.offset_limb_candidates < 0:

@@ -276,6 +276,43 @@ def test_a_kept_offset_no_frame_supports_is_reported(indoor, monkeypatch):
     assert set(info["agreement"]) == set(names)
     for n in ("left_shin", "right_shin"):   # the truth at frame 0: the shins' frames agree
         assert n not in info["uncertain"] and info["agreement"][n][0] >= 2
+    # step 7 (exact masks: "auto" runs it) re-estimated the uncertain ones by tracking, and only them
+    moved = info["tracking_moved_deg"]
+    assert set(moved) == set(info["uncertain"]) and moved["left_hand"] > 90
+    with pytest.warns(PosenetWarning):
+        _, _, info = off.offsets_over_frames(indoor.observed(), indoor.ground_truth.poses[0].double(),
+                                             dataclasses.replace(cheap, offset_tracking="off"), fit)
+    assert "tracking_moved_deg" not in info
+
+
+@pytest.mark.parametrize("s, axis", [(0, (1.0, 0.0, 0.0)), (0, (0.0, 1.0, 0.0)), (2, (1.0, 0.0, 0.0)),
+                                     (4, (1.0, 0.0, 0.0))])
+def test_offsets_by_tracking_brings_a_turned_offset_back(indoor, s, axis):
+    """Step 7: one sensor's offset turned 90° from the true mounting (left shin, left hand, neck)
+    comes back near it after three alternations of tracking and the chordal mean over 6 frames
+    (measured 2–9°), one alternation already most of the way (5–16°); the other offsets stay."""
+    from posenet_hybrid.geometry import so3
+    from posenet_hybrid.tracking.offsets import offsets_by_tracking
+
+    R_true = indoor.ground_truth.R_BS[:5].double()
+    R = R_true.clone()
+    R[s] = so3.exp(torch.tensor(axis, dtype=torch.float64) * math.radians(90)) @ R_true[s]
+    x0 = indoor.ground_truth.poses[0].double()
+    others = [i for i in range(5) if i != s]
+    for iterations, within in ((1, 25.0), (3, 20.0)):
+        out = offsets_by_tracking(indoor.observed(), x0, R, [s], 6, iterations, 0.1)
+        assert _angle_deg(out[s].numpy(), R_true[s].numpy()) < within
+        assert torch.equal(out[others], R[others]) and bool(so3.is_rotation(out, atol=1e-9).all())
+    assert torch.equal(R[s], so3.exp(torch.tensor(axis, dtype=torch.float64) * math.radians(90)) @ R_true[s])
+
+
+def test_offset_tracking_settings():
+    from posenet_hybrid.tracking.init import SearchSettings
+
+    for bad in ({"offset_tracking": "yes"}, {"offset_tracking_frames": 1}, {"offset_tracking_iterations": 0},
+                {"offset_tracking_lambda": -0.1}):
+        with pytest.raises(ConfigError, match="offset_tracking"):
+            SearchSettings(**bad)
 
 
 def test_the_largest_cluster_stays_unless_clearly_beaten():
