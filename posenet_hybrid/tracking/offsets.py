@@ -50,7 +50,12 @@ Frame 0 is then refined by the hybrid tracker with the chosen offsets.
 How well the fitted frames support each kept offset is reported (:func:`offset_agreement`): the
 share of the frames with a sample whose own estimate lies within ``offset_inlier_deg`` of it.
 Below one half the sensor is listed as ``uncertain`` (a warning, and ``posenet-hybrid track``
-prints it), and
+prints it). On the indoor v2 starts the gross errors are among them (directing_traffic_1's hands,
+104° and 169° off, are held by 1 and 2 of 6 frames; with the true offsets lht's mean error there
+falls from 39.5° to 5.3°, RESULTS.md, session 15). With noisy masks the frames' own estimates
+scatter and every limb sensor may be listed, right or wrong (outdoor v2 walking_1 and soccer_1:
+all eight limb sensors held by 0–2 of 6 frames, 2–36° off). An exact start pose (a calibration
+pose, ``"exact": true``) fixes the offsets from frame 0 instead. Then
 
 7. where the masks hold no clutter (``offset_tracking="auto"``), the uncertain offsets are
    re-estimated by tracking (:func:`offsets_by_tracking`): the first ``offset_tracking_frames``
@@ -59,16 +64,9 @@ prints it), and
    over the tracked frames, and the two alternate ``offset_tracking_iterations`` times: a
    coordinate descent of the energy of Eq. 4.6 summed over the window, in the poses and the
    offsets. Only the uncertain ones, because the alternation drifts: started at the true
-   offsets on exact masks and the exact body, a hand moves 2° per alternation (the tracked hand
-   is biased); started 169° off it comes to 25°. On the noisy outdoor masks it tipped either way
-   (RESULTS.md, session 15), so "auto" leaves them alone.
-
-Every such sensor is listed: on the indoor v2 starts the gross errors are there (directing_traffic_1's hands,
-104° and 169° off, are held by 1 and 2 of 6 frames), and with the true offsets lht's mean error
-there falls from 39.5° to 5.3° (RESULTS.md, session 15). With noisy masks the frames' own
-estimates scatter and every limb sensor may be listed, right or wrong (outdoor v2 walking_1 and
-soccer_1: all eight limb sensors held by 0–2 of 6 frames, 2–36° off). An exact start pose (a calibration pose,
-``"exact": true``) fixes the offsets from frame 0 instead.
+   offsets on exact masks and the exact body, a hand moves ~2° per alternation (the tracked
+   hand is biased); started 169° off it comes to 25°. On the noisy outdoor masks it tipped
+   either way (RESULTS.md, session 15), so "auto" leaves them alone.
 """
 
 from __future__ import annotations
@@ -290,8 +288,6 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     agree, have_n = offset_agreement(torch.stack(ests), R_BS, cfg.offset_inlier_deg)
     info["agreement"] = {names[s]: [int(agree[s]), int(have_n[s])] for s in range(S) if int(have_n[s])}
     info["uncertain"] = [n for n, (a, h) in info["agreement"].items() if a < UNCERTAIN_BELOW * h]
-    if info["uncertain"]:
-        warnings.warn(uncertain_message(info), PosenetWarning, stacklevel=3)
     track = cfg.offset_tracking == "on" or (cfg.offset_tracking == "auto" and not clutter)
     if track and info["uncertain"] and seq.n_frames > 1 and bool(torch.isfinite(R_BS).all()):   # step 7
         which = [names.index(n) for n in info["uncertain"]]
@@ -300,6 +296,8 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         info["tracking_moved_deg"] = {names[s]: math.degrees(float(so3.log(R_BS[s].T @ R_new[s]).norm()))
                                       for s in which}
         R_BS = R_new
+    if info["uncertain"]:
+        warnings.warn(uncertain_message(info), PosenetWarning, stacklevel=3)
     if cfg.start_refinement and bool(torch.isfinite(R_BS).all()):
         with_offsets = dataclasses.replace(seq, sensor_offsets=R_BS, start_pose=x0)
         lht.reset(with_offsets, x0[None])
@@ -336,7 +334,9 @@ def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list
     lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig, LHTConfig(lambda_sensor=lambda_sensor))
     chain = KinematicChain(seq.skeleton, torch.float64)
     bones = seq.rig.bone_index(seq.skeleton, "tracking")[sensors]
-    q = torch.stack([seq.observation(k).imu_quats[sensors] for k in range(1, W)]).double()   # (W−1, s, 4)
+    lost = torch.full((len(sensors), 4), float("nan"), dtype=torch.float64)
+    q = torch.stack([lost if (qk := seq.observation(k).imu_quats) is None else qk[sensors].double()
+                     for k in range(1, W)])                                              # (W−1, s, 4)
     ok = torch.isfinite(q).all(-1)
     R_TS = quaternion.to_matrix(torch.where(ok[..., None], q, torch.tensor([1.0, 0.0, 0.0, 0.0]).to(q)))
     R = R_BS.clone()
@@ -352,11 +352,15 @@ def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list
 
 def uncertain_message(info: dict) -> str:
     """One line naming the sensors of ``info["uncertain"]`` (:func:`offsets_over_frames`) with
-    how many fitted frames support each kept offset, and what fixes them."""
+    how many fitted frames support each kept offset, how far step 7 moved them (where it ran),
+    and what fixes them."""
     agree = info["agreement"]
     parts = ", ".join(f"{n} ({agree[n][0]}/{agree[n][1]})" for n in info["uncertain"])
+    moved = info.get("tracking_moved_deg", {})
+    again = ("; re-estimated by tracking the first frames (moved "
+             + ", ".join(f"{n} {v:.0f}°" for n, v in moved.items()) + ")") if moved else ""
     return (f"sensor offsets uncertain: fewer than half of the fitted frames agree with the kept offset of "
-            f"{parts}; the IMU holds that bone where this offset puts it for the whole sequence. "
+            f"{parts}{again}; the IMU holds that bone where this offset puts it for the whole sequence. "
             f"A start pose marked \"exact\" (a calibration pose) fixes the offsets from frame 0")
 
 

@@ -74,14 +74,17 @@ def test_track_reports_the_tracked_mask_iou(tmp_path, capsys):
 
 
 def test_uncertain_sensor_offsets_are_printed(recording, tmp_path, monkeypatch, capsys):
-    """A sensor whose kept offset few fitted frames support is named in the summary, with its count."""
+    """A sensor whose kept offset few fitted frames support is named in the summary, with its count
+    and how far step 7 moved it."""
     rep = {"body": "fit", "start": "search",
-           "sensor_offsets": {"agreement": {"left_hand": [1, 6], "neck": [6, 6]}, "uncertain": ["left_hand"]}}
+           "sensor_offsets": {"agreement": {"left_hand": [1, 6], "neck": [6, 6]}, "uncertain": ["left_hand"],
+                              "tracking_moved_deg": {"left_hand": 147.2}}}
     item = batch.BatchItem(recording, tmp_path / "o", 5, 10.0, rep)
     monkeypatch.setattr(batch, "track_many", lambda *a, **k: [item])
     assert main(["track", "--sequence", str(recording), "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     assert "sensor offsets uncertain" in out and "left_hand (1/6)" in out and "neck" not in out
+    assert "re-estimated by tracking the first frames (moved left_hand 147°)" in out
     item.prepare["sensor_offsets"]["uncertain"] = []
     assert main(["track", "--sequence", str(recording), "--out", str(tmp_path / "o")]) == 0
     assert "sensor offsets uncertain" not in capsys.readouterr().out
