@@ -85,6 +85,7 @@ from ..body.pose import heading, upright_pose
 from ..body.shape import BodyShape
 from ..errors import ConfigError, PosenetWarning
 from ..geometry import quaternion, so3
+from ..geometry.distances import geodesic
 from ..observations.likelihoods import SilhouetteCost
 from ..sensors.imu import consensus_offsets, estimate_offsets
 from . import ik
@@ -146,10 +147,10 @@ def offset_agreement(estimates: torch.Tensor, R_BS: torch.Tensor, inlier_deg: fl
         ``(agree (S,) long, have (S,) long)``: the frames whose estimate lies within
         ``inlier_deg`` of ``R_BS`` and the frames with an estimate.
     """
-    E, R = torch.as_tensor(estimates), torch.as_tensor(R_BS).to(estimates.dtype)
+    E = torch.as_tensor(estimates)
+    R = torch.as_tensor(R_BS).to(E.dtype)
     have = torch.isfinite(E.flatten(2)).all(-1)                                   # (K, S)
-    cos = ((R[None].transpose(-1, -2) @ E).diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0
-    within = have & torch.isfinite(cos) & (cos >= math.cos(math.radians(inlier_deg)))
+    within = have & (geodesic(E, R[None]) <= math.radians(inlier_deg))            # NaN: False
     return within.sum(0), have.sum(0)
 
 
@@ -293,7 +294,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
         which = [names.index(n) for n in info["uncertain"]]
         R_new = offsets_by_tracking(seq, x0, R_BS, which, cfg.offset_tracking_frames,
                                     cfg.offset_tracking_iterations, cfg.offset_tracking_lambda)
-        info["tracking_moved_deg"] = {names[s]: math.degrees(float(so3.log(R_BS[s].T @ R_new[s]).norm()))
+        info["tracking_moved_deg"] = {names[s]: math.degrees(float(geodesic(R_BS[s], R_new[s])))
                                       for s in which}
         R_BS = R_new
     if info["uncertain"]:
@@ -338,13 +339,13 @@ def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list
     q = torch.stack([lost if (qk := seq.observation(k).imu_quats) is None else qk[sensors].double()
                      for k in range(1, W)])                                              # (W−1, s, 4)
     ok = torch.isfinite(q).all(-1)
+    has = ok.any(0)                                                                   # (s,)
     R_TS = quaternion.to_matrix(torch.where(ok[..., None], q, torch.tensor([1.0, 0.0, 0.0, 0.0]).to(q)))
     R = R_BS.clone()
     for _ in range(iterations):
         res = lht.track(dataclasses.replace(seq, sensor_offsets=R), x0, frames=W, progress=False)
         R_TB = chain.bone_rotations(res.poses[1:W])[:, bones]                         # (W−1, s, 3, 3)
         est = torch.where(ok[..., None, None], R_TB.transpose(-1, -2) @ R_TS, torch.zeros_like(R_TS))
-        has = ok.any(0)
         mean = so3.project_to_so3(est.sum(0))
         R[sensors] = torch.where(has[:, None, None], mean, R[sensors])
     return R
