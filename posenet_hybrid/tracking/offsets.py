@@ -311,6 +311,10 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     return R_BS, x0, info
 
 
+#: The local tracker's start settings in step 7 (:func:`offsets_by_tracking`).
+TRACKING_STEP_LHT = dict(icp_rounds=4, motion_prediction=False, sensor_prior=0.0, kernel_scale_start_m=0.0)
+
+
 def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list[int], frames: int,
                         iterations: int, lambda_sensor: float) -> torch.Tensor:
     """Offsets of ``sensors`` re-estimated by tracking (step 7 of the module docstring).
@@ -332,7 +336,11 @@ def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list
         ``(S, 3, 3)`` float64 offsets.
     """
     W = min(int(frames), seq.n_frames)
-    lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig, LHTConfig(lambda_sensor=lambda_sensor))
+    # the tracker of session 15's measurements: each frame starts from the last estimate, with no
+    # fit to the sensors (that would pull the poses to the offsets being re-estimated) and one
+    # kernel scale
+    lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig,
+                             LHTConfig(lambda_sensor=lambda_sensor, **TRACKING_STEP_LHT))
     chain = KinematicChain(seq.skeleton, torch.float64)
     bones = seq.rig.bone_index(seq.skeleton, "tracking")[sensors]
     lost = torch.full((len(sensors), 4), float("nan"), dtype=torch.float64)

@@ -16,7 +16,12 @@ from posenet_hybrid.geometry import quaternion
 from posenet_hybrid.sensors import imu as imu_mod
 from posenet_hybrid.tracking.registry import make_tracker
 
-LHT_CHEAP = {"per_camera": 30, "samples": 800, "icp_rounds": 1, "lm_iterations": 2}
+# each frame started from the last estimate, no fit to the sensors (the settings the margin below
+# was measured with; the start of session 16's defaults is tested in test_local_start.py: with it
+# this cheap config tracks the clean walk at 19 mm instead of 71, and loses 29 ± 16 mm to the
+# dropout, 48 mm on average against 59 mm before, RESULTS.md)
+LHT_CHEAP = {"per_camera": 30, "samples": 800, "icp_rounds": 1, "lm_iterations": 2,
+             "motion_prediction": False, "sensor_prior": 0.0}
 IKST_CHEAP = {"n_particles": 16, "n_layers": 3, "samples": 150}
 T = 10
 DROPOUT_SEED = 5  # loses the frame-0 samples of 4 of the 5 sensors; measured +3.5 mm (see below)
