@@ -94,6 +94,12 @@ from .local import LHTConfig, LocalHybridTracker
 from .manifold import _is_ball_joint
 from .search import SearchSettings, limits_grid, locate_person, search_start_pose
 
+#: The local tracker's settings inside these steps: the tracker they were measured with (session
+#: 15), each frame started from the last estimate, no fit to the sensors (in step 7 it would pull
+#: the tracked poses to the offsets being re-estimated: directing_traffic_1 23.0 → 44.9°), one
+#: kernel scale, 4 rounds. The tracker's own defaults start a frame otherwise (:mod:`.local`).
+OFFSETS_LHT = dict(icp_rounds=4, motion_prediction=False, sensor_prior=0.0, kernel_scale_start_m=0.0)
+
 __all__ = ["LimbBranch", "LimbOffsetScore", "limb_branch", "limb_poses", "offset_agreement",
            "offset_candidates", "offsets_by_tracking", "offsets_over_frames", "search_limb_offset",
            "uncertain_message"]
@@ -242,7 +248,7 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     if not ests:
         return R_BS, x0, {**info, "seconds": time.perf_counter() - t0}
     cands = offset_candidates(torch.stack(ests), cfg.offset_inlier_deg)
-    lht = LocalHybridTracker(body, seq.cameras, seq.rig, LHTConfig())
+    lht = LocalHybridTracker(body, seq.cameras, seq.rig, LHTConfig(**OFFSETS_LHT))
     names = seq.rig.names("tracking")
     bone_list = bones.tolist()
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -311,10 +317,6 @@ def offsets_over_frames(seq, x0: torch.Tensor, settings: SearchSettings | None =
     return R_BS, x0, info
 
 
-#: The local tracker's start settings in step 7 (:func:`offsets_by_tracking`).
-TRACKING_STEP_LHT = dict(icp_rounds=4, motion_prediction=False, sensor_prior=0.0, kernel_scale_start_m=0.0)
-
-
 def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list[int], frames: int,
                         iterations: int, lambda_sensor: float) -> torch.Tensor:
     """Offsets of ``sensors`` re-estimated by tracking (step 7 of the module docstring).
@@ -336,11 +338,8 @@ def offsets_by_tracking(seq, x0: torch.Tensor, R_BS: torch.Tensor, sensors: list
         ``(S, 3, 3)`` float64 offsets.
     """
     W = min(int(frames), seq.n_frames)
-    # the tracker of session 15's measurements: each frame starts from the last estimate, with no
-    # fit to the sensors (that would pull the poses to the offsets being re-estimated) and one
-    # kernel scale
     lht = LocalHybridTracker(seq.body(), seq.cameras, seq.rig,
-                             LHTConfig(lambda_sensor=lambda_sensor, **TRACKING_STEP_LHT))
+                             LHTConfig(lambda_sensor=lambda_sensor, **OFFSETS_LHT))
     chain = KinematicChain(seq.skeleton, torch.float64)
     bones = seq.rig.bone_index(seq.skeleton, "tracking")[sensors]
     lost = torch.full((len(sensors), 4), float("nan"), dtype=torch.float64)
