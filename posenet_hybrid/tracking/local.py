@@ -125,8 +125,9 @@ class LHTConfig(YAMLSettings):
             raise ConfigError(f"jacobian must be 'autograd' or 'analytic', got {self.jacobian!r}")
         if self.lambda_sensor < 0 or self.icp_rounds < 1 or self.lm_iterations < 1:
             raise ConfigError("need lambda_sensor ≥ 0, icp_rounds ≥ 1, lm_iterations ≥ 1")
-        if self.sensor_prior < 0 or self.sensor_fit_iterations < 1:
-            raise ConfigError("need sensor_prior ≥ 0 (0 = off) and sensor_fit_iterations ≥ 1")
+        if self.sensor_prior < 0 or self.sensor_fit_iterations < 1 or self.sensor_fit_min_deg < 0:
+            raise ConfigError("need sensor_prior ≥ 0 (0 = off), sensor_fit_iterations ≥ 1 and "
+                              "sensor_fit_min_deg ≥ 0")
         if self.kernel_scale_m <= 0 or self.kernel_scale_start_m < 0 or self.kernel_anneal_rounds < 0:
             raise ConfigError("need kernel_scale_m > 0, kernel_scale_start_m ≥ 0 and "
                               "kernel_anneal_rounds ≥ 0")

@@ -38,6 +38,7 @@ def test_kernel_scales_are_geometric_then_final():
 
 
 @pytest.mark.parametrize("bad", [dict(sensor_prior=-1.0), dict(sensor_fit_iterations=0),
+                                 dict(sensor_fit_min_deg=-5.0),
                                  dict(kernel_scale_m=0.0), dict(kernel_scale_start_m=-0.1),
                                  dict(kernel_anneal_rounds=-1)])
 def test_start_settings_errors(bad):
