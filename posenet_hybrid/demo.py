@@ -195,8 +195,11 @@ def _comment(suite: str, rows: dict, base: str, hybrid: str) -> str:
     eb, eh = headline_error(b)[1], headline_error(h)[1]
     B, H = LABELS[base], LABELS[hybrid]
     if suite == "indoor":
+        joints = (f"MPJPE {h['mpjpe_mm']:.0f} vs {b['mpjpe_mm']:.0f} mm"
+                  if h["mpjpe_mm"] <= b["mpjpe_mm"] else
+                  f"but its joints are further off: MPJPE {h['mpjpe_mm']:.0f} vs {b['mpjpe_mm']:.0f} mm")
         verdict = (f"The sensors help: {H} is {eb / max(eh, 1e-9):.1f}× closer to the truth than "
-                   f"{B} ({eh:.1f}° vs {eb:.1f}°, MPJPE {h['mpjpe_mm']:.0f} vs {b['mpjpe_mm']:.0f} mm)."
+                   f"{B} in the sensor orientations ({eh:.1f}° vs {eb:.1f}°), {joints}."
                    if eh < eb else
                    f"On this short walk {B} is as good as {H} ({eb:.1f}° vs {eh:.1f}°): with 8 "
                    "cameras and exact silhouettes video alone suffices for a while; the IMUs "

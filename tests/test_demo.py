@@ -74,3 +74,17 @@ def test_quick_demo(tmp_path):
                  str(out / "posebits_example.png"), "--joints", str(out / "posebits_example_joints.json"),
                  "--out", str(est)]) == 0
     assert len(json.loads((est / "pose.json").read_text())["pose"]) == 31
+
+
+def test_the_indoor_comment_says_when_the_joints_disagree():
+    """The demo's indoor sentence reads the sensor error and the MPJPE separately: fewer degrees
+    with more millimetres is said as such, not as 'closer' alone."""
+    from posenet_hybrid.demo import _comment
+
+    base = {"mean_deg": 8.4, "mpjpe_mm": 15.4}
+    rows = {"indoor/video-local": base, "indoor/lht": {"mean_deg": 3.0, "mpjpe_mm": 12.0}}
+    better = _comment("indoor", rows, "video-local", "lht")
+    assert "2.8× closer" in better and "MPJPE 12 vs 15 mm" in better and "further" not in better
+    rows["indoor/lht"] = {"mean_deg": 3.0, "mpjpe_mm": 24.0}
+    mixed = _comment("indoor", rows, "video-local", "lht")
+    assert "2.8× closer" in mixed and "its joints are further off: MPJPE 24 vs 15 mm" in mixed
