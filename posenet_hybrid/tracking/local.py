@@ -355,14 +355,16 @@ class LocalHybridTracker:
             return x
         target = torch.where(moved[..., None, None], R_meas.to(R_x), R_x)
 
-        def residuals(y):
-            e = self._sensor_terms(y, target) * w        # (B, S, 9)
+        def residuals(y, G=None):
+            e = self._sensor_terms(y, target, G) * w     # (B, S, 9)
             return torch.cat([e.reshape(B, -1), mu ** 0.5 * (y[:, 6:] - theta0)], 1)
 
         def linearize(y):
-            J = imu_mod.orientation_residual_jacobian(self.chain, y, self.sensor_bones, self.R_BS)
+            G = self.chain(y)                            # one FK for the residuals and the Jacobian
+            J = imu_mod.orientation_residual_jacobian(self.chain, y, self.sensor_bones, self.R_BS,
+                                                      bone_rotations=G[..., :3, :3])
             J = (J[..., 6:] * w[..., None]).reshape(B, -1, D - 6)  # the joint-angle columns
-            return LinearSystem(residuals(y), torch.cat([J, mu ** 0.5 * eye], 1))
+            return LinearSystem(residuals(y, G), torch.cat([J, mu ** 0.5 * eye], 1))
 
         def joint_step(y, d):                            # a step of the joint angles only
             return torch.cat([y[:, :6], y[:, 6:] + d], 1)
